@@ -1,0 +1,1 @@
+"""The controller server: vision, planning, control, and (later) its network shell."""

@@ -1,0 +1,1 @@
+"""Planning: the harmonic potential field, its guidance, and baselines."""

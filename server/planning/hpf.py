@@ -1,0 +1,219 @@
+"""The harmonic potential field of paper equation (5), held in log space.
+
+The paper's phi is 1 on obstacles and 0 at the goal. We solve for u = 1 - phi instead
+(0 on obstacles and outside the map, 1 at the goal) and store log u, because u falls
+below the smallest double in corridors and cluttered rooms (DESIGN.md section 5).
+
+How it is solved, exactly and fast:
+
+1. Once per map, the Dirichlet Laplacian over all free cells is factorized
+   (:class:`LaplaceMap`). A goal changes only one cell, so each goal then costs one pair
+   of triangular solves: the Green's function g = A^-1 e_goal is harmonic everywhere but
+   at the goal, and u = g / g[goal] is the Dirichlet solution with u = 1 at the goal.
+2. Where u has fallen below ``deep_threshold``, the region is re-solved alone with the
+   values around it as its Dirichlet boundary, rescaled so that they are of order one.
+   For a linear problem that is exact, and it repeats until every reachable cell holds
+   a normal double. The scales are added back in log space.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.planning import guidance as g
+from server.planning.laplace import CellIndex, Factorization, laplacian
+from shared.errors import GoalOccupied, GoalOutOfBounds, NoFreeSpace
+
+BoolGrid = npt.NDArray[np.bool_]
+FloatGrid = npt.NDArray[np.float64]
+Cell = tuple[int, int]
+
+
+class HPFParams(BaseModel):
+    """Parameters of the harmonic field solver.
+
+    ``deep_threshold``: cells whose u (relative to the values that bound their region)
+    falls below this are re-solved at a new scale. It sits far above the smallest normal
+    double (2.2e-308), so that no solve ever works in subnormal numbers.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    deep_threshold: float = Field(1e-200, ge=1e-290, le=1e-3)
+
+
+@dataclass(frozen=True, eq=False)
+class HarmonicField:
+    """A solved field: ``log_u`` is ln u, -inf where u = 0 (blocked or unreachable)."""
+
+    free: BoolGrid
+    goal: Cell
+    log_u: FloatGrid
+    levels: int = 1  # how many solves at different scales it took
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.free.shape  # type: ignore[return-value]
+
+    @property
+    def reachable(self) -> BoolGrid:
+        """Free cells connected to the goal."""
+        return np.isfinite(self.log_u)
+
+    @cached_property
+    def directions(self) -> FloatGrid:
+        """Unit guidance vectors V (eq. 6) at every cell centre, shape (H, W, 2)."""
+        return g.cell_directions(self.log_u, self.goal[0], self.goal[1])  # type: ignore[no-any-return]
+
+    def direction(self, row: float, col: float) -> tuple[float, float]:
+        """V (eq. 6) at a sub-pixel position, as (drow, dcol); (0, 0) where unreachable."""
+        return g.direction_at(self.directions, self.log_u, float(row), float(col))  # type: ignore[no-any-return]
+
+    def reference_point(self, row: float, col: float, steps: int) -> tuple[float, float]:
+        """The point reached after ``steps`` (delta-L) iterations of eq. (7), step 1 px."""
+        if steps < 0:
+            raise ValueError("steps must be non-negative")
+        return g.reference_point(self.directions, self.log_u, float(row), float(col), steps, 1.0)  # type: ignore[no-any-return]
+
+    def streamline(self, row: float, col: float, max_steps: int | None = None) -> Streamline:
+        """The delta-L = 1 path from a position toward the goal, in pixels."""
+        limit = max_steps if max_steps is not None else self.default_max_steps
+        code, path = g.trace(
+            self.directions, self.log_u, self.goal[0], self.goal[1], float(row), float(col), limit
+        )
+        return Streamline(int(code) == g.REACHED, _OUTCOMES[int(code)], path)
+
+    @property
+    def default_max_steps(self) -> int:
+        # Generous: a streamline is never longer than a few times the reachable area.
+        return 4 * int(self.reachable.sum()) + 1000
+
+    def outcomes(self, starts: npt.NDArray[np.int64]) -> list[str]:
+        """Outcome name for the streamline from each start cell (an (N, 2) array)."""
+        codes = g.trace_outcomes(
+            self.directions,
+            self.log_u,
+            self.goal[0],
+            self.goal[1],
+            np.ascontiguousarray(starts, dtype=np.int64).reshape(-1, 2),
+            self.default_max_steps,
+        )
+        return [_OUTCOMES[int(k)] for k in codes]
+
+
+_OUTCOMES = {
+    g.REACHED: "reached",
+    g.STUCK: "stuck",
+    g.TOO_LONG: "too_long",
+    g.BLOCKED_START: "blocked_start",
+}
+
+
+@dataclass(frozen=True)
+class Streamline:
+    reached: bool
+    outcome: str
+    path: FloatGrid  # (N, 2) sub-pixel (row, col)
+
+
+@dataclass(eq=False)
+class LaplaceMap:
+    """A grid map prepared for harmonic fields to any goal on it.
+
+    Preparing numbers the free cells, labels their 4-connected components and factorizes
+    the Laplacian; each :meth:`field` call then costs one solve (plus rescaled re-solves
+    in very deep regions).
+    """
+
+    free: BoolGrid
+    params: HPFParams = field(default_factory=HPFParams)
+
+    def __post_init__(self) -> None:
+        self.free = np.ascontiguousarray(self.free, dtype=bool)
+        if self.free.ndim != 2:
+            raise ValueError(f"a map must be 2-D, got shape {self.free.shape}")
+        if not self.free.any():
+            raise NoFreeSpace("the map has no free cell: nothing can be planned")
+        self.index = CellIndex.of(self.free)
+        _, labels = cv2.connectedComponents(self.free.astype(np.uint8), connectivity=4)
+        self.labels: npt.NDArray[np.int32] = labels
+        self._factor = Factorization(laplacian(self.index))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.index.shape
+
+    def check_goal(self, goal: Cell) -> Cell:
+        """The goal as a cell, or GoalOutOfBounds / GoalOccupied."""
+        r, c = int(goal[0]), int(goal[1])
+        h, w = self.shape
+        if not (0 <= r < h and 0 <= c < w):
+            raise GoalOutOfBounds(f"goal ({r}, {c}) is outside the {h}x{w} map")
+        if not self.free[r, c]:
+            raise GoalOccupied(f"goal ({r}, {c}) is on a blocked cell (an obstacle or its margin)")
+        return r, c
+
+    def connected(self, a: Cell, b: Cell) -> bool:
+        """Whether two free cells are 4-connected."""
+        return bool(self.labels[a] == self.labels[b] and self.free[a] and self.free[b])
+
+    def field(self, goal: Cell) -> HarmonicField:
+        """Solve eq. (5) with u = 1 at ``goal``; log u is exact to about 1e-12 everywhere."""
+        r, c = self.check_goal(goal)
+        h, w = self.shape
+        k = int(self.index.number[r * w + c])
+        rhs = np.zeros(self.index.size)
+        rhs[k] = 1.0
+        green = self._factor.solve(rhs)
+        u = green / green[k]
+        reach = self.labels.ravel()[self.index.cells] == self.labels[r, c]
+        u[~reach] = 0.0
+        log_u = np.full(h * w, -np.inf)
+        with np.errstate(divide="ignore"):
+            log_u[self.index.cells] = np.log(u)
+        deep = np.zeros(h * w, dtype=bool)
+        deep[self.index.cells] = reach & (u < self.params.deep_threshold)
+        levels = 1 + _rescaled_solves(self.index, log_u, deep, self.params.deep_threshold)
+        return HarmonicField(self.free, (r, c), log_u.reshape(h, w), levels)
+
+
+def _rescaled_solves(index: CellIndex, log_u: FloatGrid, deep: BoolGrid, threshold: float) -> int:
+    """Re-solve the ``deep`` cells (flat mask) at new scales until none is left.
+
+    Each round takes the deep region alone, with the accepted values around it as
+    Dirichlet data scaled by exp(-log_scale), so they are of order one. Cells that come
+    out at or above ``threshold`` are accepted; the rest form the next, deeper region.
+    Returns the number of rounds. ``log_u`` and ``deep`` are updated in place.
+    """
+    rounds = 0
+    while deep.any():
+        rounds += 1
+        sub = CellIndex.of(deep.reshape(index.shape))
+        nbrs = index.neighbours(sub.cells)
+        safe = [np.maximum(n, 0) for n in nbrs]
+        bound = [
+            (n >= 0) & ~deep[s] & np.isfinite(log_u[s]) for n, s in zip(nbrs, safe, strict=True)
+        ]
+        log_scale = max(float(log_u[n[b]].max(initial=-np.inf)) for n, b in zip(nbrs, bound, strict=True))
+        rhs = np.zeros(sub.size)
+        for n, b in zip(nbrs, bound, strict=True):
+            rhs[b] += np.exp(log_u[n[b]] - log_scale)
+        u = Factorization(laplacian(sub)).solve(rhs)
+        accepted = u >= threshold
+        with np.errstate(divide="ignore"):
+            values = np.log(u) + log_scale
+        # Next to an accepted cell u is at least a quarter of it (u_c = mean of its
+        # neighbours), so each round accepts something; the guard only stops a loop
+        # that bad numerics could start.
+        if not accepted.any():
+            log_u[sub.cells] = values
+            break
+        log_u[sub.cells[accepted]] = values[accepted]
+        deep[sub.cells[accepted]] = False
+    return rounds

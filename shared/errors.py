@@ -1,0 +1,81 @@
+"""Typed failures of the navigation system.
+
+Every failure the system can report is one of these classes. They are mapped to HTTP
+status codes, wire error messages and CLI exit codes in one place each, never by
+string matching. ``fault`` says whose fault it is, as h11 does: ``"remote"`` means the
+caller sent something we cannot use (fix the input), ``"local"`` means we failed.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar, Literal
+
+Fault = Literal["local", "remote"]
+
+
+class IspaceError(Exception):
+    """Base of every typed failure; ``str(err)`` is a message a person can act on."""
+
+    fault: ClassVar[Fault] = "remote"
+    code: ClassVar[str] = "error"
+
+
+class BadImage(IspaceError):
+    """An image that cannot be decoded, is empty, or is too large."""
+
+    code = "bad_image"
+
+
+class BadMap(IspaceError):
+    """A grid map file that does not follow the Moving AI octile format."""
+
+    code = "bad_map"
+
+
+class NoFreeSpace(IspaceError):
+    """A map in which no cell is free, so nothing can be planned."""
+
+    code = "no_free_space"
+
+
+class GoalOutOfBounds(IspaceError):
+    """A goal that lies outside the map."""
+
+    code = "goal_out_of_bounds"
+
+
+class GoalOccupied(IspaceError):
+    """A goal that lies on a blocked (configuration-space obstacle) cell."""
+
+    code = "goal_occupied"
+
+
+class GoalUnreachable(IspaceError):
+    """A goal that the start cannot reach: a barrier separates them (paper III.C)."""
+
+    code = "goal_unreachable"
+
+
+class StartOutOfBounds(IspaceError):
+    """A start position that lies outside the map."""
+
+    code = "start_out_of_bounds"
+
+
+class StartOccupied(IspaceError):
+    """A start position on a blocked cell."""
+
+    code = "start_occupied"
+
+
+class InvalidParameter(IspaceError):
+    """A parameter value that is out of range or malformed."""
+
+    code = "invalid_parameter"
+
+
+class SolverFailed(IspaceError):
+    """The numerical solver failed; this is our fault, not the caller's."""
+
+    fault = "local"
+    code = "solver_failed"
