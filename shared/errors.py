@@ -79,3 +79,9 @@ class SolverFailed(IspaceError):
 
     fault = "local"
     code = "solver_failed"
+
+
+class UnreadableInput(IspaceError):
+    """An input file that is missing or cannot be read."""
+
+    code = "unreadable_input"

@@ -96,3 +96,22 @@ class Factorization:
 
     def solve(self, rhs: FloatArray) -> FloatArray:
         return self._lu.solve(rhs)  # type: ignore[no-any-return]
+
+
+def dirichlet_system(
+    free: BoolGrid, goal: tuple[int, int]
+) -> tuple[sp.csc_matrix, FloatArray, CellIndex]:
+    """Eq. (5) for u = 1 - phi as a plain linear system, the textbook way.
+
+    Unknowns are the free cells other than the goal; the goal's value 1 moves to the
+    right-hand side of its neighbours. Baselines and tests solve this directly.
+    """
+    inner = free.copy()
+    inner[goal] = False
+    index = CellIndex.of(inner)
+    rhs = np.zeros(index.size)
+    h, w = free.shape
+    goal_flat = goal[0] * w + goal[1]
+    for nbr in index.neighbours(index.cells):
+        rhs[nbr == goal_flat] += 1.0
+    return laplacian(index), rhs, index
