@@ -131,7 +131,9 @@ def table(rows: list[Row]) -> str:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--repeat", type=int, default=5)
     p.add_argument("--maps", help="comma-separated names to run (default: all)")
     p.add_argument("--max-starts", type=int, default=30000)
@@ -149,8 +151,9 @@ def main() -> None:
         new = bench_map(bm, args)
         rows += new
         for r in new:
-            print(f"  {r.map:28s} {r.solver:11s} {r.ms if r.ms is not None else float('nan'):10.1f} ms"
-                  f"  success {r.success if r.success is not None else float('nan'):.4f}", flush=True)
+            ms = r.ms if r.ms is not None else float("nan")
+            ok = r.success if r.success is not None else float("nan")
+            print(f"  {r.map:28s} {r.solver:11s} {ms:10.1f} ms  success {ok:.4f}", flush=True)
     print()
     print(table(rows))
     ws = {r.map: r for r in rows if r.solver == "ours, cold"}
@@ -158,8 +161,10 @@ def main() -> None:
         a, b = ws["workspace-320x240"], ws["workspace-1280x960"]
         assert a.ms and b.ms
         nlogn = (b.cells * np.log(b.cells)) / (a.cells * np.log(a.cells))
-        print(f"\nscaling 320x240 -> 1280x960: time x{b.ms / a.ms:.1f}, cells x{b.cells / a.cells:.1f}, "
-              f"n log n x{nlogn:.1f}")
+        print(
+            f"\nscaling 320x240 -> 1280x960: time x{b.ms / a.ms:.1f}, "
+            f"cells x{b.cells / a.cells:.1f}, n log n x{nlogn:.1f}"
+        )
 
 
 if __name__ == "__main__":

@@ -57,8 +57,8 @@ def render(scene: Scene, noise_sigma: float = 3.0, seed: int = 0) -> npt.NDArray
     h, w = scene.geometry.height, scene.geometry.width
     rows, cols = np.mgrid[0:h, 0:w].astype(np.float32)
     floor = 175.0 + 15.0 * (cols / w) - 10.0 * (rows / h)  # a mild lighting gradient
-    gray = np.where(scene.truth_mask(), 60.0, floor).astype(np.float32)
-    gray = cv2.GaussianBlur(gray, (0, 0), 0.7)  # the lens is not perfectly sharp
+    sharp = np.where(scene.truth_mask(), 60.0, floor).astype(np.float32)
+    gray = cv2.GaussianBlur(sharp, (0, 0), 0.7)  # the lens is not perfectly sharp
     rng = np.random.default_rng(seed)
     image = np.empty((h, w, 3), np.float32)
     tint = np.array([1.0, 0.97, 0.94], np.float32)  # B, G, R: a slightly warm light

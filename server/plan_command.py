@@ -34,16 +34,30 @@ def register(sub: Any) -> None:
         description="Solve eq. (5) on a Moving AI .map file or a workspace image (PNG/JPEG), "
         "then follow the delta-L = 1 guidance from the requested starts.",
     )
-    p.add_argument("map", nargs="?", type=Path, help="a .map file or a workspace image "
-                   "(default: a built-in example workspace)")
+    p.add_argument(
+        "map",
+        nargs="?",
+        type=Path,
+        help="a .map file or a workspace image (default: a built-in example workspace)",
+    )
     p.add_argument("--goal", type=parse_cell, help="goal cell ROW,COL (default for the example)")
-    p.add_argument("--starts", default="all", help="'all' free cells connected to the goal, "
-                   "or a list 'R,C;R,C;...' (default: all)")
-    p.add_argument("--repeat", type=int, default=1, help="time the solve N times, report the median")
+    p.add_argument(
+        "--starts",
+        default="all",
+        help="'all' free cells connected to the goal, or a list 'R,C;R,C;...' (default: all)",
+    )
+    p.add_argument(
+        "--repeat", type=int, default=1, help="time the solve N times, report the median"
+    )
     p.add_argument("--save", type=Path, help="write free, goal and log_u to this .npz file")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--workspace-size", type=parse_size, default=(4.0, 3.0), metavar="XxY",
-                   help="workspace image extent in meters (default 4.0x3.0)")
+    p.add_argument(
+        "--workspace-size",
+        type=parse_size,
+        default=(4.0, 3.0),
+        metavar="XxY",
+        help="workspace image extent in meters (default 4.0x3.0)",
+    )
     p.set_defaults(run=run)
 
 
@@ -93,7 +107,9 @@ class Timing:
         return self.prepare_ms + self.goal_ms
 
 
-def solve_timed(free: npt.NDArray[np.bool_], goal: tuple[int, int], repeat: int) -> tuple[HarmonicField, Timing]:
+def solve_timed(
+    free: npt.NDArray[np.bool_], goal: tuple[int, int], repeat: int
+) -> tuple[HarmonicField, Timing]:
     """Solve ``repeat`` times from scratch; the medians of map preparation and goal solve."""
     prepare, per_goal = [], []
     field = None
@@ -159,7 +175,9 @@ def run(args: argparse.Namespace) -> int:
         "failure_count": len(failures),
         "failures": failures[:MAX_LISTED],
         "unreachable_count": len(start_cells["unreachable"]),
-        "unreachable_starts": [[int(r), int(c)] for r, c in start_cells["unreachable"][:MAX_LISTED]],
+        "unreachable_starts": [
+            [int(r), int(c)] for r, c in start_cells["unreachable"][:MAX_LISTED]
+        ],
         "trace_ms": round(trace_ms, 3),
     }
     if loaded.geometry is not None:
@@ -174,7 +192,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _start_cells(field: HarmonicField, starts: list[tuple[int, int]] | None) -> dict[str, npt.NDArray[np.int64]]:
+def _start_cells(
+    field: HarmonicField, starts: list[tuple[int, int]] | None
+) -> dict[str, npt.NDArray[np.int64]]:
     if starts is None:
         connected = np.argwhere(field.reachable)
         unreachable = np.argwhere(field.free & ~field.reachable)
@@ -198,7 +218,9 @@ def _save(path: Path, field: HarmonicField) -> None:
         raise UnreadableInput(f"{path}: cannot be written ({exc.strerror or exc})") from exc
 
 
-def _human(report: dict[str, Any], field: HarmonicField, loaded: LoadedMap, start: tuple[int, int] | None) -> str:
+def _human(
+    report: dict[str, Any], field: HarmonicField, loaded: LoadedMap, start: tuple[int, int] | None
+) -> str:
     h, w = report["shape"]
     gr, gc = report["goal"]
     lines = [f"map       {report['map']}: {w}x{h} cells ({report['kind']})"]
@@ -239,7 +261,9 @@ def _human(report: dict[str, Any], field: HarmonicField, loaded: LoadedMap, star
             length_txt = f"{length * loaded.geometry.resolution_m:.2f} m"
         else:
             length_txt = f"{length:.0f} px"
-        lines.append(f"path      from {start}: {line.outcome}, {len(line.path)} points, {length_txt}")
+        lines.append(
+            f"path      from {start}: {line.outcome}, {len(line.path)} points, {length_txt}"
+        )
     if "saved" in report:
         lines.append(f"saved     {report['saved']}")
     return "\n".join(lines)

@@ -12,6 +12,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+import numpy.typing as npt
+
 from shared.errors import InvalidParameter
 
 
@@ -30,7 +33,9 @@ class GridGeometry:
             raise InvalidParameter(f"resolution must be positive, got {self.resolution_m}")
 
     @classmethod
-    def from_workspace_size(cls, height: int, width: int, size_m: tuple[float, float]) -> GridGeometry:
+    def from_workspace_size(
+        cls, height: int, width: int, size_m: tuple[float, float]
+    ) -> GridGeometry:
         """Geometry of an image of ``height x width`` px showing ``size_m = (x_m, y_m)``.
 
         Pixels must be square: the two sizes must agree to 1 %.
@@ -61,10 +66,16 @@ class GridGeometry:
         s = self.resolution_m
         return self.height - y / s - 0.5, x / s - 0.5
 
+    def pixels_to_world(self, rc: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        """World (x, y) of an (N, 2) array of (row, col) positions."""
+        rc = np.asarray(rc, dtype=np.float64).reshape(-1, 2)
+        s = self.resolution_m
+        return np.column_stack(((rc[:, 1] + 0.5) * s, (self.height - rc[:, 0] - 0.5) * s))
+
     def contains_pixel(self, row: float, col: float) -> bool:
         """Whether a sub-pixel position lies inside the grid (cell squares included)."""
         return -0.5 <= row < self.height - 0.5 and -0.5 <= col < self.width - 0.5
 
     def cell_of(self, row: float, col: float) -> tuple[int, int]:
         """The integer cell whose square holds a sub-pixel position."""
-        return int(round(row)), int(round(col))
+        return round(row), round(col)

@@ -105,19 +105,19 @@ def cell_directions(log_u: FloatGrid, goal_r: int, goal_c: int) -> FloatGrid:
 @numba.njit(cache=True)
 def _is_free(log_u: FloatGrid, r: float, c: float) -> bool:
     h, w = log_u.shape
-    ri = int(math.floor(r + 0.5))
-    ci = int(math.floor(c + 0.5))
+    ri = math.floor(r + 0.5)
+    ci = math.floor(c + 0.5)
     if ri < 0 or ri >= h or ci < 0 or ci >= w:
         return False
-    return log_u[ri, ci] != _NEG_INF
+    return bool(log_u[ri, ci] != _NEG_INF)
 
 
 @numba.njit(cache=True)
 def direction_at(dirs: FloatGrid, log_u: FloatGrid, r: float, c: float) -> tuple[float, float]:
     """V of eq. (6) at a sub-pixel position: bilinear over the free neighbouring cells."""
     h, w = log_u.shape
-    r0 = int(math.floor(r))
-    c0 = int(math.floor(c))
+    r0 = math.floor(r)
+    c0 = math.floor(c)
     fr = r - r0
     fc = c - c0
     vr = 0.0
@@ -134,8 +134,8 @@ def direction_at(dirs: FloatGrid, log_u: FloatGrid, r: float, c: float) -> tuple
         vc += wt * dirs[rr, cc, 1]
     norm = math.hypot(vr, vc)
     if norm < 1e-12:
-        ri = int(math.floor(r + 0.5))
-        ci = int(math.floor(c + 0.5))
+        ri = math.floor(r + 0.5)
+        ci = math.floor(c + 0.5)
         if 0 <= ri < h and 0 <= ci < w:
             return dirs[ri, ci, 0], dirs[ri, ci, 1]
         return 0.0, 0.0
@@ -155,8 +155,8 @@ def _segment_free(log_u: FloatGrid, r: float, c: float, r2: float, c2: float) ->
 def potential(log_u: FloatGrid, r: float, c: float) -> float:
     """ln of u interpolated bilinearly between cell centres (blocked cells count as 0)."""
     h, w = log_u.shape
-    r0 = int(math.floor(r))
-    c0 = int(math.floor(c))
+    r0 = math.floor(r)
+    c0 = math.floor(c)
     fr = r - r0
     fc = c - c0
     top = _NEG_INF
@@ -214,8 +214,8 @@ def step(
             if _uphill(log_u, r, c, r2, c2, p0):
                 return r2, c2, True
     h, w = log_u.shape
-    ri = int(math.floor(r + 0.5))
-    ci = int(math.floor(c + 0.5))
+    ri = math.floor(r + 0.5)
+    ci = math.floor(c + 0.5)
     if ri < 0 or ri >= h or ci < 0 or ci >= w:
         return r, c, False
     best = log_u[ri, ci]

@@ -28,11 +28,19 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from server.planning import guidance as g
 from server.planning.laplace import CellIndex, Factorization, laplacian
-from shared.errors import GoalOccupied, GoalOutOfBounds, NoFreeSpace
+from shared.errors import (
+    GoalOccupied,
+    GoalOutOfBounds,
+    GoalUnreachable,
+    NoFreeSpace,
+    StartOutOfBounds,
+)
+from shared.geometry import GridGeometry
 
 BoolGrid = npt.NDArray[np.bool_]
 FloatGrid = npt.NDArray[np.float64]
 Cell = tuple[int, int]
+Point = tuple[float, float]
 
 
 class HPFParams(BaseModel):
@@ -59,7 +67,8 @@ class HarmonicField:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.free.shape  # type: ignore[return-value]
+        h, w = self.free.shape
+        return int(h), int(w)
 
     @property
     def reachable(self) -> BoolGrid:
@@ -69,17 +78,17 @@ class HarmonicField:
     @cached_property
     def directions(self) -> FloatGrid:
         """Unit guidance vectors V (eq. 6) at every cell centre, shape (H, W, 2)."""
-        return g.cell_directions(self.log_u, self.goal[0], self.goal[1])  # type: ignore[no-any-return]
+        return g.cell_directions(self.log_u, self.goal[0], self.goal[1])
 
     def direction(self, row: float, col: float) -> tuple[float, float]:
         """V (eq. 6) at a sub-pixel position, as (drow, dcol); (0, 0) where unreachable."""
-        return g.direction_at(self.directions, self.log_u, float(row), float(col))  # type: ignore[no-any-return]
+        return g.direction_at(self.directions, self.log_u, float(row), float(col))
 
     def reference_point(self, row: float, col: float, steps: int) -> tuple[float, float]:
         """The point reached after ``steps`` (delta-L) iterations of eq. (7), step 1 px."""
         if steps < 0:
             raise ValueError("steps must be non-negative")
-        return g.reference_point(self.directions, self.log_u, float(row), float(col), steps, 1.0)  # type: ignore[no-any-return]
+        return g.reference_point(self.directions, self.log_u, float(row), float(col), steps, 1.0)
 
     def streamline(self, row: float, col: float, max_steps: int | None = None) -> Streamline:
         """The delta-L = 1 path from a position toward the goal, in pixels."""
@@ -132,7 +141,7 @@ class LaplaceMap:
     """
 
     free: BoolGrid
-    params: HPFParams = field(default_factory=HPFParams)
+    params: HPFParams = field(default_factory=lambda: HPFParams())
 
     def __post_init__(self) -> None:
         self.free = np.ascontiguousarray(self.free, dtype=bool)
@@ -142,7 +151,7 @@ class LaplaceMap:
             raise NoFreeSpace("the map has no free cell: nothing can be planned")
         self.index = CellIndex.of(self.free)
         _, labels = cv2.connectedComponents(self.free.astype(np.uint8), connectivity=4)
-        self.labels: npt.NDArray[np.int32] = labels
+        self.labels: npt.NDArray[np.int32] = np.asarray(labels, dtype=np.int32)
         self._factor = Factorization(laplacian(self.index))
 
     @property
@@ -200,7 +209,9 @@ def _rescaled_solves(index: CellIndex, log_u: FloatGrid, deep: BoolGrid, thresho
         bound = [
             (n >= 0) & ~deep[s] & np.isfinite(log_u[s]) for n, s in zip(nbrs, safe, strict=True)
         ]
-        log_scale = max(float(log_u[n[b]].max(initial=-np.inf)) for n, b in zip(nbrs, bound, strict=True))
+        log_scale = max(
+            float(log_u[n[b]].max(initial=-np.inf)) for n, b in zip(nbrs, bound, strict=True)
+        )
         rhs = np.zeros(sub.size)
         for n, b in zip(nbrs, bound, strict=True):
             rhs[b] += np.exp(log_u[n[b]] - log_scale)
@@ -217,3 +228,75 @@ def _rescaled_solves(index: CellIndex, log_u: FloatGrid, deep: BoolGrid, thresho
         log_u[sub.cells[accepted]] = values[accepted]
         deep[sub.cells[accepted]] = False
     return rounds
+
+
+@dataclass(frozen=True, eq=False)
+class HarmonicPlan:
+    """A harmonic field seen in world meters: the region-to-point guidance of eqs. (6)-(7).
+
+    Every point connected to the goal has a direction, so the controller needs no path;
+    :meth:`reference_path` is the delta-L = 1 streamline, the paper's ideal path.
+    """
+
+    field: HarmonicField
+    geometry: GridGeometry
+    start_xy: Point
+
+    @property
+    def goal_xy(self) -> Point:
+        return self.geometry.pixel_to_world(*self.field.goal)
+
+    def direction(self, x: float, y: float) -> Point:
+        """Unit guidance vector V (eq. 6) at (x, y) in the world frame; (0, 0) if none."""
+        dr, dc = self.field.direction(*self.geometry.world_to_pixel(x, y))
+        return dc, -dr  # rows grow downward, y grows upward
+
+    def reference_point(self, x: float, y: float, steps: int) -> Point:
+        """Eq. (7) iterated ``steps`` (delta-L) times from (x, y); step G_D = one pixel."""
+        r, c = self.field.reference_point(*self.geometry.world_to_pixel(x, y), steps)
+        return self.geometry.pixel_to_world(r, c)
+
+    def reference_path(self) -> npt.NDArray[np.float64]:
+        line = self.field.streamline(*self.geometry.world_to_pixel(*self.start_xy))
+        return self.geometry.pixels_to_world(line.path)
+
+
+class HarmonicPlanner:
+    """The HPF planner on one obstacle map: prepared once, then cheap for every goal."""
+
+    name = "hpf"
+
+    def __init__(self, free: BoolGrid, geometry: GridGeometry, params: HPFParams | None = None):
+        if free.shape != (geometry.height, geometry.width):
+            raise ValueError(f"map {free.shape} does not match the geometry")
+        self.geometry = geometry
+        self.laplace = LaplaceMap(free, params or HPFParams())
+
+    def cell(self, xy: Point, what: str) -> Cell:
+        row, col = self.geometry.world_to_pixel(*xy)
+        if not self.geometry.contains_pixel(row, col):
+            w, h = self.geometry.size_m
+            error = GoalOutOfBounds if what == "goal" else StartOutOfBounds
+            raise error(f"{what} ({xy[0]:.3f}, {xy[1]:.3f}) m is off the {w:.2f} x {h:.2f} m map")
+        return self.geometry.cell_of(row, col)
+
+    def plan(self, start_xy: Point, goal_xy: Point) -> HarmonicPlan:
+        """The field toward ``goal_xy``; GoalUnreachable if a barrier cuts off the start.
+
+        A start on a blocked cell (the UGV seen inside an obstacle's margin) is allowed:
+        the robot is somewhere after all, and the nearest free cells guide it out.
+        """
+        goal = self.cell(goal_xy, "goal")
+        if not self.laplace.free[goal]:
+            raise GoalOccupied(
+                f"goal ({goal_xy[0]:.3f}, {goal_xy[1]:.3f}) m is inside an obstacle or its "
+                "safety margin; pick a point farther from obstacles"
+            )
+        start = self.cell(start_xy, "start")
+        field = self.laplace.field(goal)
+        if self.laplace.free[start] and not field.reachable[start]:
+            raise GoalUnreachable(
+                f"goal ({goal_xy[0]:.3f}, {goal_xy[1]:.3f}) m cannot be reached from "
+                f"({start_xy[0]:.3f}, {start_xy[1]:.3f}) m: a barrier separates them"
+            )
+        return HarmonicPlan(field, self.geometry, start_xy)

@@ -110,7 +110,7 @@ def dirichlet_system(
     inner[goal] = False
     index = CellIndex.of(inner)
     rhs = np.zeros(index.size)
-    h, w = free.shape
+    _h, w = free.shape
     goal_flat = goal[0] * w + goal[1]
     for nbr in index.neighbours(index.cells):
         rhs[nbr == goal_flat] += 1.0

@@ -18,8 +18,15 @@ FloatGrid = npt.NDArray[np.float64]
 
 
 @numba.njit(cache=True)
-def _sor(phi: FloatGrid, free: npt.NDArray[np.bool_], goal_r: int, goal_c: int,
-         omega: float, tol: float, max_sweeps: int) -> int:
+def _sor(
+    phi: FloatGrid,
+    free: npt.NDArray[np.bool_],
+    goal_r: int,
+    goal_c: int,
+    omega: float,
+    tol: float,
+    max_sweeps: int,
+) -> int:
     h, w = phi.shape
     for sweep in range(max_sweeps):
         biggest = 0.0

@@ -8,6 +8,7 @@ magnitude. Candidates whose contrast exceeds a threshold are the edge map E of e
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import Any
 
 import cv2
 import numpy as np
@@ -16,7 +17,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from shared.errors import BadImage
 
-FloatImage = npt.NDArray[np.float32]
+# OpenCV returns loosely typed arrays; float32 in practice.
+FloatImage = npt.NDArray[Any]
 BoolImage = npt.NDArray[np.bool_]
 
 # Immerkaer's noise operator: a difference of two Laplacians that cancels smooth image
@@ -40,7 +42,7 @@ class EdgeParams(BaseModel):
     min_contrast: float = Field(1.0, ge=0.0)
 
 
-def to_gray(image: npt.NDArray[np.generic]) -> FloatImage:
+def to_gray(image: npt.NDArray[Any]) -> FloatImage:
     """A float32 gray image (0-255 scale) from a gray, BGR or BGRA array."""
     if image.ndim == 3 and image.shape[2] in (3, 4):
         code = cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
@@ -77,11 +79,11 @@ def _gradient_noise_gain(sigma: float) -> float:
 
 def _gradient_x(smoothed: FloatImage) -> FloatImage:
     # Sobel / 8 is a unit-gain central difference with cross smoothing: gray levels per px.
-    return cv2.Sobel(smoothed, cv2.CV_32F, 1, 0, ksize=3) / 8.0  # type: ignore[no-any-return]
+    return cv2.Sobel(smoothed, cv2.CV_32F, 1, 0, ksize=3) / 8.0
 
 
 def _gradient_y(smoothed: FloatImage) -> FloatImage:
-    return cv2.Sobel(smoothed, cv2.CV_32F, 0, 1, ksize=3) / 8.0  # type: ignore[no-any-return]
+    return cv2.Sobel(smoothed, cv2.CV_32F, 0, 1, ksize=3) / 8.0
 
 
 def auto_threshold(gray: FloatImage, params: EdgeParams) -> float:
@@ -112,7 +114,7 @@ def zero_crossings(log_response: FloatImage) -> BoolImage:
     return out
 
 
-def detect_edges(image: npt.NDArray[np.generic], params: EdgeParams | None = None) -> BoolImage:
+def detect_edges(image: npt.NDArray[Any], params: EdgeParams | None = None) -> BoolImage:
     """The binary edge map E of eq. (4): True on obstacle boundary pixels.
 
     Branch one: zero crossings of the Laplacian of Gaussian (eq. 3). Branch two: the

@@ -36,7 +36,9 @@ def decode_image(data: bytes) -> npt.NDArray[np.uint8]:
     if image is None or image.size == 0:
         raise BadImage("the image is corrupt: it could not be decoded")
     if image.dtype != np.uint8:
-        image = (image / 257).astype(np.uint8) if image.dtype == np.uint16 else image.astype(np.uint8)
+        image = (
+            (image / 257).astype(np.uint8) if image.dtype == np.uint16 else image.astype(np.uint8)
+        )
     if image.ndim == 3 and image.shape[2] == 4:
         image = cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
     return np.ascontiguousarray(image)
@@ -55,7 +57,9 @@ def _declared_size(data: bytes) -> tuple[int, int]:
             continue
         marker = data[i + 1]
         if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-            return int.from_bytes(data[i + 7 : i + 9], "big"), int.from_bytes(data[i + 5 : i + 7], "big")
+            return int.from_bytes(data[i + 7 : i + 9], "big"), int.from_bytes(
+                data[i + 5 : i + 7], "big"
+            )
         if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
             i += 2
             continue

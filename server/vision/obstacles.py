@@ -67,7 +67,7 @@ class ObstacleMap:
 def disc_mask(shape: tuple[int, int], disc: Disc) -> BoolImage:
     """True inside ``disc``."""
     rows, cols = np.ogrid[: shape[0], : shape[1]]
-    return (rows - disc.row) ** 2 + (cols - disc.col) ** 2 <= disc.radius_px**2  # type: ignore[no-any-return]
+    return (rows - disc.row) ** 2 + (cols - disc.col) ** 2 <= disc.radius_px**2
 
 
 def fill_closed_regions(edges: BoolImage, max_fraction: float) -> BoolImage:
@@ -80,7 +80,8 @@ def fill_closed_regions(edges: BoolImage, max_fraction: float) -> BoolImage:
     areas = np.bincount(labels.ravel(), minlength=count)
     small = areas <= max_fraction * edges.size
     small[0] = True  # label 0 is the edge pixels themselves
-    return small[labels]  # type: ignore[no-any-return]
+    filled: BoolImage = small[labels]
+    return filled
 
 
 def grow(obstacles: BoolImage, radius_px: float, border_is_wall: bool) -> BoolImage:
@@ -98,7 +99,7 @@ def grow(obstacles: BoolImage, radius_px: float, border_is_wall: bool) -> BoolIm
     dist = cv2.distanceTransform(src.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     if pad:
         dist = dist[1:-1, 1:-1]
-    return dist > radius_px  # type: ignore[no-any-return]
+    return dist > radius_px
 
 
 def build_obstacle_map(

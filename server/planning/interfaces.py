@@ -1,0 +1,38 @@
+"""What a planner offers the controller, as Nav2's nav2_core does: interfaces only.
+
+A planner turns a start and a goal (world meters) into a :class:`Plan`, or raises one of
+GoalOutOfBounds, GoalOccupied or GoalUnreachable. A plan gives the reference point that
+the path-tracking controller steers to, and the ideal reference path used for scoring.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+Point = tuple[float, float]
+
+
+class Plan(Protocol):
+    """Guidance toward one goal."""
+
+    @property
+    def goal_xy(self) -> Point: ...
+
+    def reference_point(self, x: float, y: float, steps: int) -> Point:
+        """The point ``steps`` look-ahead steps (delta-L) ahead of (x, y), in meters."""
+        ...
+
+    def reference_path(self) -> npt.NDArray[np.float64]:
+        """The ideal path from the start to the goal, an (N, 2) array of (x, y) meters."""
+        ...
+
+
+class Planner(Protocol):
+    """Makes plans on one map."""
+
+    name: str
+
+    def plan(self, start_xy: Point, goal_xy: Point) -> Plan: ...
