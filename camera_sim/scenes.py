@@ -84,3 +84,19 @@ def several_boxes() -> Scene:
         Box(1.20, 1.95, 0.20, 0.20),
     )
     return Scene("several-boxes", REFERENCE_GEOMETRY, boxes, (0.30, 0.30), (3.70, 2.00))
+
+
+def random_boxes(seed: int, count: int = 12, geometry: GridGeometry = REFERENCE_GEOMETRY) -> Scene:
+    """``count`` boxes of random size and place (seeded), clear of the corners."""
+    rng = np.random.default_rng(seed)
+    w_m, h_m = geometry.size_m
+    boxes = tuple(
+        Box(
+            float(rng.uniform(0.6, w_m - 0.6)),
+            float(rng.uniform(0.5, h_m - 0.5)),
+            float(rng.uniform(0.15, 0.5)),
+            float(rng.uniform(0.15, 0.5)),
+        )
+        for _ in range(count)
+    )
+    return Scene(f"random-boxes-{seed}", geometry, boxes, (0.3, 0.3), (w_m - 0.3, h_m - 0.3))
