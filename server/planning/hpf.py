@@ -33,6 +33,7 @@ from shared.errors import (
     GoalOutOfBounds,
     GoalUnreachable,
     NoFreeSpace,
+    SolverFailed,
     StartOutOfBounds,
 )
 from shared.geometry import GridGeometry
@@ -219,12 +220,11 @@ def _rescaled_solves(index: CellIndex, log_u: FloatGrid, deep: BoolGrid, thresho
         accepted = u >= threshold
         with np.errstate(divide="ignore"):
             values = np.log(u) + log_scale
-        # Next to an accepted cell u is at least a quarter of it (u_c = mean of its
-        # neighbours), so each round accepts something; the guard only stops a loop
-        # that bad numerics could start.
+        # Beside the largest boundary value (scaled to 1) u is at least 1/4, since a cell
+        # holds the mean of its neighbours; so every round accepts something, and an
+        # empty round can only mean broken numerics.
         if not accepted.any():
-            log_u[sub.cells] = values
-            break
+            raise SolverFailed(f"rescaled solve {rounds} accepted no cell of {sub.size}")
         log_u[sub.cells[accepted]] = values[accepted]
         deep[sub.cells[accepted]] = False
     return rounds

@@ -10,6 +10,7 @@ from camera_sim.scenes import render, several_boxes
 from server.cli import main
 from shared.gridmap import format_octile_map
 from shared.mazes import perfect_maze
+from tests import fields
 
 
 def run_json(capsys, *args):
@@ -60,16 +61,9 @@ def test_save_writes_a_field_anyone_can_check(capsys, maze_file, tmp_path):
     free, goal, log_u = data["free"], tuple(data["goal"]), data["log_u"]
     assert free.dtype == bool and log_u.dtype == np.float64 and goal == (1, 1)
     assert np.all(log_u[~free] == -np.inf) and log_u[goal] == 0.0
-    # Harmonic in the 5-point sense at every free cell but the goal.
-    padded = np.pad(log_u, 1, constant_values=-np.inf)
-    with np.errstate(invalid="ignore"):
-        total = sum(
-            np.exp(padded[1 + dr : 1 + dr + free.shape[0], 1 + dc : 1 + dc + free.shape[1]] - log_u)
-            for dr, dc in ((0, 1), (0, -1), (1, 0), (-1, 0))
-        )
-    mask = free.copy()
-    mask[goal] = False
-    assert np.max(np.abs(total[mask] - 4) / 4) < 1e-9
+    # Harmonic in the 5-point sense at every free cell but the goal, one maximum.
+    assert fields.relative_harmonic_residual(log_u, goal).max() < 1e-9
+    assert fields.local_maxima(log_u) == [list(goal)]
 
 
 def test_workspace_image(capsys, tmp_path):

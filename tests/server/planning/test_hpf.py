@@ -8,6 +8,7 @@ from shared.errors import GoalOccupied, GoalOutOfBounds, GoalUnreachable, NoFree
 from shared.geometry import GridGeometry
 from shared.gridmap import parse_octile_map
 from shared.mazes import perfect_maze
+from tests import fields
 
 
 def random_map(rng, shape=(40, 50), density=0.25):
@@ -26,30 +27,11 @@ def spsolve_u(free, goal):
 
 
 def relative_harmonic_residual(field):
-    """|sum of neighbour u / u - 4| / 4 at every reachable cell but the goal."""
-    lu = field.log_u
-    padded = np.pad(lu, 1, constant_values=-np.inf)
-    total = np.zeros(lu.shape)
-    for dr, dc in ((0, 1), (0, -1), (1, 0), (-1, 0)):
-        nb = padded[1 + dr : 1 + dr + lu.shape[0], 1 + dc : 1 + dc + lu.shape[1]]
-        with np.errstate(invalid="ignore"):
-            total += np.where(np.isfinite(nb), np.exp(nb - lu), 0.0)
-    res = np.abs(total - 4.0) / 4.0
-    mask = field.reachable.copy()
-    mask[field.goal] = False
-    return res[mask]
+    return fields.relative_harmonic_residual(field.log_u, field.goal)
 
 
 def assert_no_local_maximum_but_goal(field):
-    lu = field.log_u
-    padded = np.pad(lu, 1, constant_values=-np.inf)
-    best = np.full(lu.shape, -np.inf)
-    for dr, dc in ((0, 1), (0, -1), (1, 0), (-1, 0)):
-        best = np.maximum(
-            best, padded[1 + dr : 1 + dr + lu.shape[0], 1 + dc : 1 + dc + lu.shape[1]]
-        )
-    maxima = field.reachable & (best <= lu)
-    assert np.argwhere(maxima).tolist() == [list(field.goal)]
+    assert fields.local_maxima(field.log_u) == [list(field.goal)]
 
 
 def test_matches_spsolve_on_random_maps(rng):
