@@ -280,7 +280,10 @@ def trace(
     return TOO_LONG, path[:n]
 
 
-@numba.njit(cache=True)
+_VISIT_CAP = 1 << 16  # how many cell centres one streamline records for reuse
+
+
+@numba.njit(cache=True, parallel=True)
 def trace_outcomes(
     dirs: FloatGrid,
     log_u: FloatGrid,
@@ -293,40 +296,59 @@ def trace_outcomes(
 
     A streamline that lands exactly on the centre of a cell already known to reach the
     goal follows the same deterministic path from there, so it is counted as reached;
-    in corridors one pixel wide that makes tracing every cell cheap.
+    in corridors one pixel wide that makes tracing every cell cheap. Starts are traced
+    in parallel chunks; sharing what is known only shortens work, so the outcomes do not
+    depend on the order.
     """
     h, w = log_u.shape
     known = np.zeros((h, w), dtype=np.bool_)
     known[goal_r, goal_c] = True
-    out = np.zeros(starts.shape[0], dtype=np.int8)
-    visited = np.empty((max_steps + 1, 2), dtype=np.int64)
-    for i in range(starts.shape[0]):
-        r = float(starts[i, 0])
-        c = float(starts[i, 1])
-        if not _is_free(log_u, r, c):
-            out[i] = BLOCKED_START
-            continue
-        nv = 0
-        result = TOO_LONG
-        for _ in range(max_steps):
-            if r == math.floor(r) and c == math.floor(c):
-                ri = int(r)
-                ci = int(c)
-                if known[ri, ci]:
-                    result = REACHED
-                    break
+    n = starts.shape[0]
+    out = np.zeros(n, dtype=np.int8)
+    chunks = min(n, 64)
+    for chunk in numba.prange(chunks):
+        visited = np.empty((min(max_steps + 1, _VISIT_CAP), 2), dtype=np.int64)
+        for i in range(chunk * n // chunks, (chunk + 1) * n // chunks):
+            out[i] = _outcome(dirs, log_u, goal_r, goal_c, starts[i], max_steps, known, visited)
+    return out
+
+
+@numba.njit(cache=True)
+def _outcome(
+    dirs: FloatGrid,
+    log_u: FloatGrid,
+    goal_r: int,
+    goal_c: int,
+    start: npt.NDArray[np.int64],
+    max_steps: int,
+    known: BoolGrid,
+    visited: npt.NDArray[np.int64],
+) -> int:
+    r = float(start[0])
+    c = float(start[1])
+    if not _is_free(log_u, r, c):
+        return BLOCKED_START
+    nv = 0
+    result = TOO_LONG
+    for _ in range(max_steps):
+        if r == math.floor(r) and c == math.floor(c):
+            ri = int(r)
+            ci = int(c)
+            if known[ri, ci]:
+                result = REACHED
+                break
+            if nv < visited.shape[0]:
                 visited[nv, 0] = ri
                 visited[nv, 1] = ci
                 nv += 1
-            if (r - goal_r) ** 2 + (c - goal_c) ** 2 <= 1.0:
-                result = REACHED
-                break
-            r, c, moved = step(dirs, log_u, r, c, 1.0)
-            if not moved:
-                result = STUCK
-                break
-        out[i] = result
-        if result == REACHED:
-            for k in range(nv):
-                known[visited[k, 0], visited[k, 1]] = True
-    return out
+        if (r - goal_r) ** 2 + (c - goal_c) ** 2 <= 1.0:
+            result = REACHED
+            break
+        r, c, moved = step(dirs, log_u, r, c, 1.0)
+        if not moved:
+            result = STUCK
+            break
+    if result == REACHED:
+        for k in range(nv):
+            known[visited[k, 0], visited[k, 1]] = True
+    return result
