@@ -110,7 +110,11 @@ class Timing:
 def solve_timed(
     free: npt.NDArray[np.bool_], goal: tuple[int, int], repeat: int
 ) -> tuple[HarmonicField, Timing]:
-    """Solve ``repeat`` times from scratch; the medians of map preparation and goal solve."""
+    """Solve ``repeat`` times from scratch; the medians of map preparation and goal solve.
+
+    A tiny solve first loads SuperLU and warms its code, so the first timing is fair.
+    """
+    LaplaceMap(np.ones((3, 3), dtype=bool)).field((1, 1))
     prepare, per_goal = [], []
     field = None
     for _ in range(repeat):
