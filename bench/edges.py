@@ -21,7 +21,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from camera_sim.scenes import Scene, random_boxes, render, several_boxes
+from camera_sim.camera import render
+from camera_sim.scenes import Scene, random_boxes, several_boxes
 from server.vision.edges import EdgeParams, auto_threshold, detect_edges, to_gray
 
 BoolImage = npt.NDArray[np.bool_]

@@ -10,7 +10,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from camera_sim.scenes import Scene, render, several_boxes
+from camera_sim.camera import render
+from camera_sim.scenes import Scene, several_boxes
 from server.maps import image_map
 from shared.geometry import GridGeometry
 from shared.gridmap import parse_octile_map
@@ -38,7 +39,7 @@ def workspace(scale: int) -> BenchMap:
     """The dozen-box reference workspace through the edge detector, at 320x240 * scale."""
     base = several_boxes()
     geo = GridGeometry(240 * scale, 320 * scale, 4.0 / (320 * scale))
-    scene = Scene(base.name, geo, base.boxes, base.start_xy, base.goal_xy)
+    scene = Scene(base.name, geo, base.shapes, base.start, base.goal_xy)
     free = image_map(render(scene), geo.size_m).free
     goal = geo.cell_of(*geo.world_to_pixel(*scene.goal_xy))
     return BenchMap(f"workspace-{geo.width}x{geo.height}", free, goal)

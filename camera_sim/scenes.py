@@ -1,70 +1,154 @@
-"""Workspace scenes with known obstacle geometry, rendered as an overhead camera sees them.
+"""Workspace scenes with known obstacle geometry.
 
-This first cut draws the floor and the obstacles; the UGV, texture and JPEG artefacts
-come with the camera simulator (issue 3). Every scene knows its true obstacle mask,
-so that edge maps and clearances can be scored against the truth.
+A scene is the truth of a workspace: its size, its obstacles as shapes in world meters
+(or, for a user's image, a truth mask), and a start pose and goal that suit it. The
+camera (``camera_sim.camera``) renders it; scoring uses the same truth, never the edge
+map, for clearance and collisions.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 import numpy.typing as npt
 
+from shared.errors import InvalidParameter
 from shared.geometry import GridGeometry
 
 REFERENCE_GEOMETRY = GridGeometry(240, 320, 4.0 / 320)
+BoolImage = npt.NDArray[np.bool_]
+Pose = tuple[float, float, float]  # x, y (m), theta (rad)
 
 
 @dataclass(frozen=True)
 class Box:
-    """An axis-aligned rectangular obstacle in world meters (centre and size)."""
+    """An axis-aligned rectangle: centre (x, y) and size (w, h), meters."""
 
     x: float
     y: float
     w: float
     h: float
 
+    def corners(self) -> list[tuple[float, float]]:
+        hw, hh = self.w / 2, self.h / 2
+        return [
+            (self.x - hw, self.y - hh),
+            (self.x + hw, self.y - hh),
+            (self.x + hw, self.y + hh),
+            (self.x - hw, self.y + hh),
+        ]
+
 
 @dataclass(frozen=True)
+class Round:
+    """A disc-shaped obstacle: centre (x, y) and radius r, meters."""
+
+    x: float
+    y: float
+    r: float
+
+
+@dataclass(frozen=True)
+class Polygon:
+    """A polygon given by its vertices in meters (any order around the outline)."""
+
+    points: tuple[tuple[float, float], ...]
+
+
+Shape = Box | Round | Polygon
+
+
+@dataclass(frozen=True, eq=False)
 class Scene:
-    """A workspace: its geometry, obstacles, and a start and goal that suit it (meters)."""
+    """A workspace: geometry, obstacles, start pose and goal (meters, radians).
+
+    ``shapes`` are drawn over a synthetic floor; a user's workspace instead brings its
+    own ``background`` image (BGR, the camera's size) and a ``mask`` of true obstacles.
+    """
 
     name: str
     geometry: GridGeometry
-    boxes: tuple[Box, ...]
-    start_xy: tuple[float, float]
+    shapes: tuple[Shape, ...]
+    start: Pose
     goal_xy: tuple[float, float]
+    background: npt.NDArray[np.uint8] | None = field(default=None, repr=False)
+    mask: BoolImage | None = field(default=None, repr=False)
 
-    def truth_mask(self) -> npt.NDArray[np.bool_]:
-        """True on the pixels the obstacles cover."""
-        mask = np.zeros((self.geometry.height, self.geometry.width), np.uint8)
-        for box in self.boxes:
-            r0, c0 = self.geometry.world_to_pixel(box.x - box.w / 2, box.y + box.h / 2)
-            r1, c1 = self.geometry.world_to_pixel(box.x + box.w / 2, box.y - box.h / 2)
-            # Pixel centres inside the box: round half-pixel edges inward.
-            top, left = int(np.ceil(r0)), int(np.ceil(c0))
-            bottom, right = int(np.floor(r1)), int(np.floor(c1))
-            if bottom >= top and right >= left:
-                mask[max(top, 0) : bottom + 1, max(left, 0) : right + 1] = 1
-        return mask.astype(bool)
+    @property
+    def start_xy(self) -> tuple[float, float]:
+        return self.start[0], self.start[1]
+
+    def truth_mask(self, scale: int = 1) -> BoolImage:
+        """True on the pixels (at ``scale`` x the camera resolution) obstacles cover."""
+        h, w = self.geometry.height * scale, self.geometry.width * scale
+        if self.mask is not None:
+            return (
+                cv2.resize(self.mask.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
+            )
+        canvas = np.zeros((h, w), np.uint8)
+        draw_shapes(canvas, self.shapes, self.geometry, scale, 1)
+        return canvas > 0
 
 
-def render(scene: Scene, noise_sigma: float = 3.0, seed: int = 0) -> npt.NDArray[np.uint8]:
-    """A BGR image of the scene: a lit floor, dark obstacles, Gaussian pixel noise."""
-    h, w = scene.geometry.height, scene.geometry.width
-    rows, cols = np.mgrid[0:h, 0:w].astype(np.float32)
-    floor = 175.0 + 15.0 * (cols / w) - 10.0 * (rows / h)  # a mild lighting gradient
-    sharp = np.where(scene.truth_mask(), 60.0, floor).astype(np.float32)
-    gray = cv2.GaussianBlur(sharp, (0, 0), 0.7)  # the lens is not perfectly sharp
-    rng = np.random.default_rng(seed)
-    image = np.empty((h, w, 3), np.float32)
-    tint = np.array([1.0, 0.97, 0.94], np.float32)  # B, G, R: a slightly warm light
-    image[:] = gray[..., None] * tint
-    image += rng.normal(0.0, noise_sigma, image.shape).astype(np.float32)
-    return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+def _px(geometry: GridGeometry, scale: int, x: float, y: float) -> tuple[float, float]:
+    """Continuous (col, row) image coordinates of a world point, pixel edges at integers."""
+    s = geometry.resolution_m / scale
+    return x / s, geometry.height * scale - y / s
+
+
+def draw_shapes(
+    canvas: npt.NDArray[np.uint8],
+    shapes: tuple[Shape, ...],
+    geometry: GridGeometry,
+    scale: int,
+    value: int | tuple[int, ...],
+) -> None:
+    """Fill the shapes into ``canvas`` (drawn at ``scale`` x the camera resolution)."""
+    shift = 4  # sub-pixel vertex precision for cv2 drawing
+    k = 1 << shift
+    colour = value if isinstance(value, tuple) else (value,)
+    for shape in shapes:
+        if isinstance(shape, Round):
+            cx, cy = _px(geometry, scale, shape.x, shape.y)
+            radius = shape.r / geometry.resolution_m * scale
+            cv2.circle(
+                canvas,
+                (round((cx - 0.5) * k), round((cy - 0.5) * k)),
+                round(radius * k),
+                colour,
+                -1,
+                cv2.LINE_8,
+                shift,
+            )
+            continue
+        points = shape.corners() if isinstance(shape, Box) else list(shape.points)
+        pts = np.array(
+            [
+                [round((p[0] - 0.5) * k), round((p[1] - 0.5) * k)]
+                for p in (_px(geometry, scale, x, y) for x, y in points)
+            ],
+            np.int32,
+        )
+        cv2.fillPoly(canvas, [pts], colour, cv2.LINE_8, shift)
+
+
+def clearance_map(scene: Scene, scale: int = 4) -> tuple[npt.NDArray[np.float32], float]:
+    """Distance (m) from each fine pixel centre to the nearest true obstacle or wall.
+
+    Returns the map at ``scale`` x the camera resolution and the size of its pixels.
+    """
+    blocked = scene.truth_mask(scale)
+    padded = np.pad(~blocked, 1, constant_values=False)  # the workspace walls
+    dist = cv2.distanceTransform(padded.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    pixel_m = scene.geometry.resolution_m / scale
+    return dist[1:-1, 1:-1] * pixel_m, pixel_m
+
+
+# ------------------------------------------------------------------ built-in scenes
 
 
 def several_boxes() -> Scene:
@@ -83,7 +167,81 @@ def several_boxes() -> Scene:
         Box(3.50, 2.55, 0.30, 0.25),
         Box(1.20, 1.95, 0.20, 0.20),
     )
-    return Scene("several-boxes", REFERENCE_GEOMETRY, boxes, (0.30, 0.30), (3.70, 2.00))
+    return Scene("several-boxes", REFERENCE_GEOMETRY, boxes, (0.30, 0.30, 0.0), (3.70, 2.00))
+
+
+def mixed_shapes() -> Scene:
+    """Obstacles of different shapes and sizes: discs, a triangle, an L, boxes (Fig. 10)."""
+    shapes: tuple[Shape, ...] = (
+        Round(1.00, 1.90, 0.25),
+        Round(2.60, 0.80, 0.15),
+        Polygon(((1.60, 0.40), (2.20, 0.40), (1.90, 1.00))),
+        Polygon(
+            ((2.70, 1.60), (3.30, 1.60), (3.30, 1.80), (2.90, 1.80), (2.90, 2.50), (2.70, 2.50))
+        ),
+        Box(1.80, 2.45, 0.60, 0.20),
+        Box(0.90, 0.80, 0.20, 0.50),
+    )
+    return Scene("mixed-shapes", REFERENCE_GEOMETRY, shapes, (0.30, 1.40, 0.0), (3.70, 1.00))
+
+
+def few_large() -> Scene:
+    """Two large obstacles that force a long detour."""
+    shapes = (Box(1.30, 1.80, 0.50, 1.90), Box(2.70, 1.20, 0.50, 1.90))
+    return Scene("few-large", REFERENCE_GEOMETRY, shapes, (0.35, 0.40, math.pi / 2), (3.65, 2.60))
+
+
+def cluttered_room() -> Scene:
+    """Many small obstacles: furniture legs, bins and boxes."""
+    rng = np.random.default_rng(17)
+    shapes: list[Shape] = []
+    while len(shapes) < 26:
+        x, y = float(rng.uniform(0.6, 3.4)), float(rng.uniform(0.4, 2.6))
+        if math.hypot(x - 0.3, y - 0.3) < 0.6 or math.hypot(x - 3.7, y - 2.7) < 0.6:
+            continue
+        if rng.random() < 0.5:
+            shapes.append(Round(x, y, float(rng.uniform(0.05, 0.10))))
+        else:
+            shapes.append(Box(x, y, float(rng.uniform(0.10, 0.20)), float(rng.uniform(0.10, 0.20))))
+    return Scene(
+        "cluttered-room", REFERENCE_GEOMETRY, tuple(shapes), (0.30, 0.30, 0.0), (3.70, 2.70)
+    )
+
+
+def corridor() -> Scene:
+    """A winding corridor about 0.5 m wide between long walls."""
+    shapes = (
+        Box(1.00, 1.95, 0.10, 2.10),
+        Box(2.00, 1.05, 0.10, 2.10),
+        Box(3.00, 1.95, 0.10, 2.10),
+    )
+    return Scene("corridor", REFERENCE_GEOMETRY, shapes, (0.40, 2.60, -math.pi / 2), (3.60, 2.60))
+
+
+def barrier() -> Scene:
+    """A wall splitting the room in two: the goal cannot be reached (paper III.C)."""
+    shapes = (Box(2.00, 1.50, 0.12, 3.00),)
+    return Scene("barrier", REFERENCE_GEOMETRY, shapes, (0.80, 1.50, 0.0), (3.20, 1.50))
+
+
+SCENES: dict[str, Callable[[], Scene]] = {
+    "several-boxes": several_boxes,
+    "mixed-shapes": mixed_shapes,
+    "few-large": few_large,
+    "cluttered-room": cluttered_room,
+    "corridor": corridor,
+    "barrier": barrier,
+}
+DEFAULT_SCENE = "several-boxes"
+
+
+def scene_by_name(name: str) -> Scene:
+    try:
+        return SCENES[name]()
+    except KeyError:
+        raise InvalidParameter(
+            f"unknown scene {name!r}; built-in scenes: {', '.join(SCENES)}"
+        ) from None
 
 
 def random_boxes(seed: int, count: int = 12, geometry: GridGeometry = REFERENCE_GEOMETRY) -> Scene:
@@ -99,4 +257,25 @@ def random_boxes(seed: int, count: int = 12, geometry: GridGeometry = REFERENCE_
         )
         for _ in range(count)
     )
-    return Scene(f"random-boxes-{seed}", geometry, boxes, (0.3, 0.3), (w_m - 0.3, h_m - 0.3))
+    return Scene(f"random-boxes-{seed}", geometry, boxes, (0.3, 0.3, 0.0), (w_m - 0.3, h_m - 0.3))
+
+
+def user_workspace(
+    name: str,
+    image: npt.NDArray[np.uint8],
+    mask: BoolImage | None,
+    size_m: tuple[float, float],
+    start: Pose,
+    goal_xy: tuple[float, float],
+) -> Scene:
+    """A scene from a user's workspace image, with an optional true obstacle mask."""
+    h, w = image.shape[:2]
+    geometry = GridGeometry.from_workspace_size(h, w, size_m)
+    if mask is not None and mask.shape[:2] != (h, w):
+        raise InvalidParameter(
+            f"the truth mask is {mask.shape[1]}x{mask.shape[0]}, the image {w}x{h}"
+        )
+    bgr = np.ascontiguousarray(
+        image if image.ndim == 3 else cv2.cvtColor(image, cv2.COLOR_GRAY2BGR), dtype=np.uint8
+    )
+    return Scene(name, geometry, (), start, goal_xy, background=bgr, mask=mask)

@@ -19,7 +19,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from camera_sim.scenes import render, several_boxes
+from camera_sim.camera import render
+from camera_sim.scenes import several_boxes
 from server.maps import LoadedMap, image_map, load_map
 from server.planning.hpf import HarmonicField, LaplaceMap
 from shared.errors import InvalidParameter, StartOccupied, StartOutOfBounds, UnreadableInput

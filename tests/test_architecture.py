@@ -10,7 +10,13 @@ CORE = [
     "shared",
     "server/vision",
     "server/planning",
+    "server/control",
+    "server/navigator.py",
     "camera_sim/scenes.py",
+    "camera_sim/camera.py",
+    "ugv_client/kinematics.py",
+    "ugv_client/intake.py",
+    "experiments/harness.py",
 ]
 FORBIDDEN = {"asyncio", "fastapi", "starlette", "uvicorn", "websockets", "socket"}
 

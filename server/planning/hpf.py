@@ -246,6 +246,10 @@ class HarmonicPlan:
     def goal_xy(self) -> Point:
         return self.geometry.pixel_to_world(*self.field.goal)
 
+    @property
+    def step_m(self) -> float:
+        return self.geometry.resolution_m
+
     def direction(self, x: float, y: float) -> Point:
         """Unit guidance vector V (eq. 6) at (x, y) in the world frame; (0, 0) if none."""
         dr, dc = self.field.direction(*self.geometry.world_to_pixel(x, y))

@@ -21,6 +21,11 @@ class Plan(Protocol):
     @property
     def goal_xy(self) -> Point: ...
 
+    @property
+    def step_m(self) -> float:
+        """Length of one look-ahead step (G_D of eq. 8), meters."""
+        ...
+
     def reference_point(self, x: float, y: float, steps: int) -> Point:
         """The point ``steps`` look-ahead steps (delta-L) ahead of (x, y), in meters."""
         ...

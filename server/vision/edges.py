@@ -39,7 +39,7 @@ class EdgeParams(BaseModel):
     sigma: float = Field(1.5, gt=0.3, le=10.0, description="Gaussian scale sigma, pixels")
     contrast_threshold: float | None = Field(None, ge=0.0)
     noise_factor: float = Field(5.0, gt=0.0)
-    min_contrast: float = Field(1.0, ge=0.0)
+    min_contrast: float = Field(4.0, ge=0.0)
 
 
 def to_gray(image: npt.NDArray[Any]) -> FloatImage:

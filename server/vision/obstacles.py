@@ -14,6 +14,8 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.vision.edges import EdgeParams, detect_edges
+from server.vision.localize import UGVNotFound, localize
 from shared.geometry import GridGeometry
 
 BoolImage = npt.NDArray[np.bool_]
@@ -122,3 +124,23 @@ def build_obstacle_map(
     grow_px = (params.robot_radius_m + params.margin_m) / geometry.resolution_m
     free = grow(obstacles, grow_px, params.border_is_wall)
     return ObstacleMap(edges, obstacles, free, geometry, grow_px)
+
+
+def obstacle_map_from_frame(
+    image: npt.NDArray[np.uint8],
+    geometry: GridGeometry,
+    params: ObstacleParams | None = None,
+    edge_params: EdgeParams | None = None,
+) -> ObstacleMap:
+    """The obstacle map seen in a camera frame, with the UGV's own footprint masked out.
+
+    If the UGV is not in view, nothing is masked.
+    """
+    params = params or ObstacleParams()
+    try:
+        pose = localize(image, geometry)
+        radius_px = params.robot_radius_m / geometry.resolution_m + 3.0
+        ugv = Disc(pose.row, pose.col, radius_px)
+    except UGVNotFound:
+        ugv = None
+    return build_obstacle_map(detect_edges(image, edge_params), geometry, params, ugv)

@@ -6,7 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from camera_sim.scenes import render, several_boxes
+from camera_sim.camera import render
+from camera_sim.scenes import several_boxes
 from server.cli import main
 from shared.gridmap import format_octile_map
 from shared.mazes import perfect_maze

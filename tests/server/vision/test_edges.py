@@ -2,7 +2,8 @@ import cv2
 import numpy as np
 import pytest
 
-from camera_sim.scenes import Box, Scene, render, several_boxes
+from camera_sim.camera import render
+from camera_sim.scenes import Box, Scene, several_boxes
 from server.vision.edges import (
     EdgeParams,
     auto_threshold,
@@ -69,7 +70,7 @@ def test_auto_threshold_rises_with_noise():
 
 def test_threshold_rejects_weak_edges():
     geo = GridGeometry(60, 80, 0.05)
-    scene = Scene("one", geo, (Box(2.0, 1.5, 1.0, 1.0),), (0.5, 0.5), (3.5, 2.5))
+    scene = Scene("one", geo, (Box(2.0, 1.5, 1.0, 1.0),), (0.5, 0.5, 0.0), (3.5, 2.5))
     image = render(scene, noise_sigma=0.0)
     assert detect_edges(image).any()
     assert not detect_edges(image, EdgeParams(contrast_threshold=500.0)).any()

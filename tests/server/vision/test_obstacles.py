@@ -1,7 +1,8 @@
 import cv2
 import numpy as np
 
-from camera_sim.scenes import Box, Scene, render, several_boxes
+from camera_sim.camera import render
+from camera_sim.scenes import Box, Scene, several_boxes
 from server.vision.edges import detect_edges
 from server.vision.obstacles import (
     Disc,
@@ -59,7 +60,7 @@ def test_scene_obstacle_map_blocks_truth_and_keeps_clearance():
 def test_ugv_disc_is_not_an_obstacle():
     geo = GridGeometry(120, 160, 0.025)
     robot = Box(2.0, 1.5, 0.2, 0.2)  # something robot-sized where the UGV stands
-    scene = Scene("ugv", geo, (robot,), (2.0, 1.5), (0.5, 0.5))
+    scene = Scene("ugv", geo, (robot,), (2.0, 1.5, 0.0), (0.5, 0.5))
     edges = detect_edges(render(scene))
     row, col = geo.world_to_pixel(2.0, 1.5)
     params = ObstacleParams()

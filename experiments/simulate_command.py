@@ -1,0 +1,188 @@
+"""``ispace simulate``: one closed-loop run in virtual time, with the paper's metrics.
+
+ispace simulate [--scene NAME | --workspace IMG [--truth-mask MASK]]
+                [--start X,Y,THETA_DEG] [--goal X,Y] [--delay S]
+                [--lookahead fixed:N | dynamic] [--seed N] [--json] [--plot OUT.png]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from camera_sim.scenes import DEFAULT_SCENE, SCENES, Scene, scene_by_name, user_workspace
+from experiments.harness import Clearance, RunConfig, run
+from server.control.quadratic import QuadraticParams
+from server.maps import read_bytes
+from server.vision.images import decode_image
+from shared.errors import GoalOutOfBounds, InvalidParameter, StartOccupied, StartOutOfBounds
+from ugv_client.kinematics import UGVParams
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "simulate",
+        help="run the closed loop (camera, server, UGV) in virtual time",
+        description="Simulate one run of the paper's loop with network delay; world meters.",
+    )
+    src = p.add_mutually_exclusive_group()
+    src.add_argument(
+        "--scene",
+        default=None,
+        help=f"built-in scene: {', '.join(SCENES)} (default {DEFAULT_SCENE})",
+    )
+    src.add_argument("--workspace", type=Path, help="your own workspace image (PNG/JPEG)")
+    p.add_argument("--truth-mask", type=Path, help="grayscale image, non-zero = obstacle")
+    p.add_argument("--workspace-size", type=_floats(2, "x"), default=(4.0, 3.0), metavar="XxY")
+    p.add_argument("--start", type=_floats(3, ","), help="X,Y,THETA_DEG (default: the scene's)")
+    p.add_argument("--goal", type=_floats(2, ","), help="X,Y (default: the scene's)")
+    p.add_argument("--delay", type=float, default=0.1, help="total added loop delay, s")
+    p.add_argument("--jitter", type=float, default=0.0, help="delay jitter, s (normal)")
+    p.add_argument("--lookahead", default="dynamic", help="'dynamic' (eq. 8) or 'fixed:N'")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-time", type=float, default=120.0, help="give up after this, s")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--plot", type=Path, help="draw the ideal and actual paths to this PNG")
+    p.set_defaults(run=run_command)
+
+
+def _floats(count: int, sep: str) -> Any:
+    def parse(text: str) -> tuple[float, ...]:
+        parts = text.lower().split(sep)
+        try:
+            values = tuple(float(v) for v in parts)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected {count} numbers separated by '{sep}', got {text!r}"
+            ) from None
+        if len(values) != count or not all(math.isfinite(v) for v in values):
+            raise argparse.ArgumentTypeError(
+                f"expected {count} numbers separated by '{sep}', got {text!r}"
+            )
+        return values
+
+    return parse
+
+
+def parse_lookahead(text: str) -> QuadraticParams:
+    if text == "dynamic":
+        return QuadraticParams(lookahead="dynamic")
+    if text.startswith("fixed:"):
+        try:
+            steps = int(text.split(":", 1)[1])
+        except ValueError:
+            steps = 0
+        if steps >= 1:
+            return QuadraticParams(lookahead="fixed", fixed_steps=steps)
+    raise InvalidParameter(f"--lookahead must be 'dynamic' or 'fixed:N' with N >= 1, got {text!r}")
+
+
+def build_scene(args: argparse.Namespace) -> Scene:
+    if args.workspace is None:
+        if args.truth_mask is not None:
+            raise InvalidParameter("--truth-mask goes with --workspace")
+        return scene_by_name(args.scene or DEFAULT_SCENE)
+    if args.start is None or args.goal is None:
+        raise InvalidParameter("--start and --goal are required with --workspace")
+    image = decode_image(read_bytes(args.workspace))
+    mask = None
+    if args.truth_mask is not None:
+        raw = decode_image(read_bytes(args.truth_mask))
+        mask = (raw if raw.ndim == 2 else raw.max(axis=2)) > 0
+    start = (args.start[0], args.start[1], math.radians(args.start[2]))
+    return user_workspace(
+        args.workspace.stem, image, mask, args.workspace_size, start, (args.goal[0], args.goal[1])
+    )
+
+
+def run_command(args: argparse.Namespace) -> int:
+    if args.delay < 0 or args.jitter < 0 or args.max_time <= 0:
+        raise InvalidParameter("--delay and --jitter must be >= 0 and --max-time > 0")
+    controller = parse_lookahead(args.lookahead)
+    scene = build_scene(args)
+    start = scene.start
+    if args.start is not None:
+        start = (args.start[0], args.start[1], math.radians(args.start[2]))
+    goal = (args.goal[0], args.goal[1]) if args.goal is not None else scene.goal_xy
+    w_m, h_m = scene.geometry.size_m
+    if not (0 <= goal[0] < w_m and 0 <= goal[1] < h_m):
+        raise GoalOutOfBounds(
+            f"goal ({goal[0]:.3f}, {goal[1]:.3f}) m is off the {w_m:.2f} x {h_m:.2f} m workspace"
+        )
+    if not (0 <= start[0] < w_m and 0 <= start[1] < h_m):
+        raise StartOutOfBounds(
+            f"start ({start[0]:.3f}, {start[1]:.3f}) m is off the {w_m:.2f} x {h_m:.2f} m workspace"
+        )
+    if Clearance(scene, UGVParams().radius_m)(start[0], start[1]) < 0:
+        raise StartOccupied(
+            f"the UGV at ({start[0]:.3f}, {start[1]:.3f}) m would overlap an obstacle or a wall"
+        )
+    result = run(
+        RunConfig(
+            scene,
+            start=start,
+            goal_xy=goal,
+            delay_s=args.delay,
+            jitter_s=args.jitter,
+            controller=controller,
+            seed=args.seed,
+            max_time_s=args.max_time,
+        )
+    )
+    if result.final_state == "idle" and result.error:
+        # The planner refused the goal (inside an obstacle or its margin): say why.
+        print(f"ispace simulate: error: {result.error}", file=sys.stderr)
+        return 2
+    if args.plot is not None:
+        from experiments.plots import plot_run
+
+        plot_run(
+            Scene(
+                scene.name, scene.geometry, scene.shapes, start, goal, scene.background, scene.mask
+            ),
+            result,
+            args.plot,
+        )
+    summary = result.summary()
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(_human(scene, start, goal, args, summary, result.reference_path))
+    return 0
+
+
+def _human(
+    scene: Scene,
+    start: tuple[float, float, float],
+    goal: tuple[float, float],
+    args: argparse.Namespace,
+    s: dict[str, Any],
+    ref: np.ndarray,
+) -> str:
+    err = s["distance_error_cm"]
+    lines = [
+        f"scene     {scene.name}: start ({start[0]:.2f}, {start[1]:.2f}) m at "
+        f"{math.degrees(start[2]):.0f} deg, goal ({goal[0]:.2f}, {goal[1]:.2f}) m",
+        f"network   {args.delay:.2f} s added loop delay (half on each link), "
+        f"look-ahead {args.lookahead}, seed {args.seed}",
+        f"outcome   {s['final_state']}" + (f": {s['error']}" if s["error"] else ""),
+        f"time      {s['time_s']:.2f} s simulated in {s['wall_s']:.2f} s of wall time",
+        f"path      {s['path_length_m']:.2f} m driven; ideal path {_length(ref):.2f} m",
+        f"error     distance to the ideal path: mean {err['mean']:.2f} cm, median "
+        f"{err['median']:.2f} cm, max {err['max']:.2f} cm",
+        f"clearance {s['min_clearance_cm']:.1f} cm at the closest"
+        + (" (collision)" if s["collided"] else ""),
+    ]
+    if args.plot is not None:
+        lines.append(f"plot      {args.plot}")
+    return "\n".join(lines)
+
+
+def _length(path: np.ndarray) -> float:
+    return float(np.sum(np.hypot(*np.diff(path, axis=0).T))) if len(path) > 1 else 0.0

@@ -1,0 +1,49 @@
+import numpy as np
+import pytest
+
+from camera_sim.scenes import SCENES, scene_by_name
+from experiments.harness import RunConfig, distance_to_path, run
+
+
+def test_distance_to_polyline():
+    path = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]])
+    assert distance_to_path((0.5, 0.2), path) == pytest.approx(0.2)
+    assert distance_to_path((1.3, 0.5), path) == pytest.approx(0.3)
+    assert distance_to_path((-1.0, 0.0), path) == pytest.approx(1.0)
+
+
+def test_deterministic_for_a_seed():
+    scene = scene_by_name("mixed-shapes")
+    cfg = RunConfig(scene, delay_s=0.3, jitter_s=0.05, seed=3, max_time_s=8.0)
+    a, b = run(cfg), run(cfg)
+    assert [s.true_pose for s in a.samples] == [s.true_pose for s in b.samples]
+    assert np.array_equal(a.trajectory, b.trajectory)
+    c = run(RunConfig(scene, delay_s=0.3, jitter_s=0.05, seed=4, max_time_s=8.0))
+    assert not np.array_equal(a.trajectory, c.trajectory)
+
+
+@pytest.mark.parametrize("name", [n for n in SCENES if n != "barrier"])
+@pytest.mark.parametrize("delay", [0.1, 1.2])
+def test_every_scene_reaches_its_goal(name, delay):
+    result = run(RunConfig(scene_by_name(name), delay_s=delay, seed=1))
+    assert result.arrived and not result.collided, result.summary()
+    assert result.min_clearance_cm > 0
+    assert result.distance_error_cm["max"] < 15.0
+    assert result.path_length_m > 0.9 * np.sum(np.hypot(*np.diff(result.reference_path, axis=0).T))
+
+
+def test_barrier_scene_stays_put():
+    result = run(RunConfig(scene_by_name("barrier"), delay_s=0.3))
+    assert result.final_state == "unreachable" and not result.arrived
+    assert result.path_length_m < 0.01
+    assert "barrier" in (result.error or "")
+
+
+def test_delay_shows_in_the_loop():
+    # The first command cannot act before one full loop delay has passed.
+    scene = scene_by_name("several-boxes")
+    result = run(RunConfig(scene, delay_s=1.0, max_time_s=3.0))
+    moved = [
+        s.t for s in result.samples if np.hypot(s.true_pose[0] - 0.3, s.true_pose[1] - 0.3) > 1e-4
+    ]
+    assert moved and moved[0] >= 1.0

@@ -1,0 +1,109 @@
+import math
+
+import pytest
+
+from camera_sim.camera import Camera
+from camera_sim.scenes import scene_by_name
+from server.navigator import TRANSITIONS, Event, InvalidTransition, Navigator, NavState
+from server.vision.images import decode_image
+from shared.errors import GoalOccupied
+
+
+class Rig:
+    """A navigator and a camera on one scene; frames at poses we choose."""
+
+    def __init__(self, name="several-boxes"):
+        self.scene = scene_by_name(name)
+        self.camera = Camera(self.scene, seed=1)
+        self.nav = Navigator(self.scene.geometry)
+        self.seq = 0
+
+    def frame(self, pose):
+        self.seq += 1
+        image = decode_image(self.camera.jpeg(pose))
+        return self.nav.on_frame(image, self.seq, 0.1 * self.seq)
+
+    def plan(self):
+        job = self.nav.next_job()
+        assert job is not None
+        self.nav.plan_finished(job.run())
+
+
+def test_idle_planning_navigating_arrived():
+    rig = Rig()
+    start = rig.scene.start
+    assert rig.frame(start).state == NavState.IDLE
+    rig.nav.set_goal(rig.scene.goal_xy)
+    held = rig.frame(start)
+    assert held.state == NavState.PLANNING and (held.linear_x, held.angular_z) == (0.0, 0.0)
+    rig.plan()
+    assert rig.nav.next_job() is None  # one job per goal
+    assert rig.nav.state == NavState.NAVIGATING
+    cmd = rig.frame(start)
+    assert cmd.state == NavState.NAVIGATING and cmd.linear_x > 0
+    assert (cmd.seq, cmd.t_capture) == (3, pytest.approx(0.3))
+    gx, gy = rig.scene.goal_xy
+    done = rig.frame((gx + 0.01, gy, 0.0))
+    assert done.state == NavState.ARRIVED and done.linear_x == 0.0
+
+
+def test_unreachable_goal_holds_still():
+    rig = Rig("barrier")
+    rig.nav.set_goal(rig.scene.goal_xy)
+    rig.frame(rig.scene.start)
+    rig.plan()
+    assert rig.nav.state == NavState.UNREACHABLE
+    assert "barrier" in str(rig.nav.last_error)
+    cmd = rig.frame(rig.scene.start)
+    assert (cmd.linear_x, cmd.angular_z) == (0.0, 0.0)
+
+
+def test_lost_and_found():
+    rig = Rig()
+    rig.nav.set_goal(rig.scene.goal_xy)
+    rig.frame(rig.scene.start)
+    rig.plan()
+    lost = rig.frame(None)
+    assert lost.state == NavState.UGV_LOST and lost.linear_x == 0.0
+    assert rig.frame(rig.scene.start).state == NavState.NAVIGATING
+
+
+def test_goal_in_obstacle_is_refused_with_reason():
+    rig = Rig()
+    box = rig.scene.shapes[0]
+    rig.nav.set_goal((box.x, box.y))
+    rig.frame(rig.scene.start)
+    rig.plan()
+    assert rig.nav.state == NavState.IDLE
+    assert isinstance(rig.nav.last_error, GoalOccupied)
+
+
+def test_stale_plan_result_is_ignored():
+    rig = Rig()
+    rig.nav.set_goal(rig.scene.goal_xy)
+    rig.frame(rig.scene.start)
+    job = rig.nav.next_job()
+    rig.nav.set_goal((3.7, 0.9))  # the user changed their mind while planning
+    rig.nav.plan_finished(job.run())
+    assert rig.nav.state == NavState.PLANNING
+    rig.plan()
+    assert rig.nav.state == NavState.NAVIGATING
+    assert rig.nav.plan.goal_xy == pytest.approx((3.7, 0.9), abs=0.01)
+
+
+def test_cancel_from_anywhere_and_invalid_events():
+    assert all((state, Event.CANCEL) in TRANSITIONS for state in NavState)
+    rig = Rig()
+    rig.nav.set_goal(rig.scene.goal_xy)
+    rig.nav.cancel()
+    assert rig.nav.state == NavState.IDLE and rig.nav.next_job() is None
+    with pytest.raises(InvalidTransition):
+        rig.nav._fire(Event.ARRIVED)
+
+
+def test_obstacle_map_from_first_frame_masks_the_ugv():
+    rig = Rig()
+    x, y, _ = rig.scene.start
+    rig.frame((x, y, math.pi / 3))
+    cell = rig.scene.geometry.cell_of(*rig.scene.geometry.world_to_pixel(x, y))
+    assert rig.nav.obstacles is not None and rig.nav.obstacles.free[cell]
