@@ -25,7 +25,7 @@ BACK_BGR = (200.0, 90.0, 40.0)  # blue
 _SUPERSAMPLE = 4
 _HALF_TURN = np.linspace(-math.pi / 2, math.pi / 2, 48)
 _FULL_TURN = np.linspace(0.0, 2 * math.pi, 96, endpoint=False)
-_NOISE_POOL = 16
+_NOISE_POOL = 12
 
 
 @lru_cache(maxsize=8192)
@@ -172,7 +172,7 @@ class Camera:
         self._rng = np.random.default_rng(seed)
         sigma = self.params.noise_sigma
         self._noise = [
-            self._rng.normal(0.0, sigma, self.background.shape).astype(np.float32)
+            self._rng.standard_normal(self.background.shape, dtype=np.float32) * np.float32(sigma)
             for _ in range(_NOISE_POOL)
         ]
         # Noisy empty frames, ready as uint8: a frame only re-renders the UGV's patch.

@@ -83,7 +83,7 @@ def localize(
             f"{geometry.width}x{geometry.height} workspace"
         )
     if hint is not None:
-        reach = int(params.ugv_radius_m / geometry.resolution_m) + 24
+        reach = int(params.ugv_radius_m / geometry.resolution_m) + 12
         top, left = max(int(hint[0]) - reach, 0), max(int(hint[1]) - reach, 0)
         bottom = min(int(hint[0]) + reach + 1, image.shape[0])
         right = min(int(hint[1]) + reach + 1, image.shape[1])
