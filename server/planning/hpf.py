@@ -18,7 +18,8 @@ How it is solved, exactly and fast:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from dataclasses import field as dataclass_field
 from functools import cached_property
 
 import cv2
@@ -142,7 +143,7 @@ class LaplaceMap:
     """
 
     free: BoolGrid
-    params: HPFParams = field(default_factory=lambda: HPFParams())
+    params: HPFParams = dataclass_field(default_factory=lambda: HPFParams())
 
     def __post_init__(self) -> None:
         self.free = np.ascontiguousarray(self.free, dtype=bool)
@@ -241,6 +242,8 @@ class HarmonicPlan:
     field: HarmonicField
     geometry: GridGeometry
     start_xy: Point
+    step_px: float = 1.0  # G_D of eq. (8) in pixels: the length of one step of eq. (7)
+    work: list[int] = dataclass_field(default_factory=lambda: [0, 0])  # [calls, additions]
 
     @property
     def goal_xy(self) -> Point:
@@ -248,7 +251,7 @@ class HarmonicPlan:
 
     @property
     def step_m(self) -> float:
-        return self.geometry.resolution_m
+        return self.step_px * self.geometry.resolution_m
 
     def direction(self, x: float, y: float) -> Point:
         """Unit guidance vector V (eq. 6) at (x, y) in the world frame; (0, 0) if none."""
@@ -256,8 +259,16 @@ class HarmonicPlan:
         return dc, -dr  # rows grow downward, y grows upward
 
     def reference_point(self, x: float, y: float, steps: int) -> Point:
-        """Eq. (7) iterated ``steps`` (delta-L) times from (x, y); step G_D = one pixel."""
-        r, c = self.field.reference_point(*self.geometry.world_to_pixel(x, y), steps)
+        """Eq. (7) iterated ``steps`` (delta-L) times from (x, y), each step G_D long.
+
+        Counts its real-time work, ``steps`` vector additions (paper II.B).
+        """
+        self.work[0] += 1
+        self.work[1] += steps
+        row, col = self.geometry.world_to_pixel(x, y)
+        r, c = g.reference_point(
+            self.field.directions, self.field.log_u, row, col, steps, self.step_px
+        )
         return self.geometry.pixel_to_world(r, c)
 
     def reference_path(self) -> npt.NDArray[np.float64]:
@@ -265,12 +276,24 @@ class HarmonicPlan:
         return self.geometry.pixels_to_world(line.path)
 
 
+GUIDANCE_STEP_M = 0.05
+"""G_D: the length of one look-ahead step. With it, the paper's delta-L = 8 is its 0.4 m
+look-ahead (Fig. 6 and Fig. 14 agree only so); never shorter than one pixel."""
+
+
 class HarmonicPlanner:
     """The HPF planner on one obstacle map: prepared once, then cheap for every goal."""
 
     name = "hpf"
 
-    def __init__(self, free: BoolGrid, geometry: GridGeometry, params: HPFParams | None = None):
+    def __init__(
+        self,
+        free: BoolGrid,
+        geometry: GridGeometry,
+        params: HPFParams | None = None,
+        step_m: float = GUIDANCE_STEP_M,
+    ):
+        self.step_px = max(1.0, step_m / geometry.resolution_m)
         if free.shape != (geometry.height, geometry.width):
             raise ValueError(f"map {free.shape} does not match the geometry")
         self.geometry = geometry
@@ -303,4 +326,4 @@ class HarmonicPlanner:
                 f"goal ({goal_xy[0]:.3f}, {goal_xy[1]:.3f}) m cannot be reached from "
                 f"({start_xy[0]:.3f}, {start_xy[1]:.3f}) m: a barrier separates them"
             )
-        return HarmonicPlan(field, self.geometry, start_xy)
+        return HarmonicPlan(field, self.geometry, start_xy, self.step_px)
