@@ -25,7 +25,7 @@ import numpy.typing as npt
 
 from camera_sim.camera import Camera, CameraParams
 from camera_sim.scenes import Pose, Scene, clearance_map
-from server.control.quadratic import QuadraticCurveController, QuadraticParams
+from server.control.quadratic import Controller, QuadraticCurveController, QuadraticParams
 from server.navigator import Navigator, NavigatorParams, NavState, PlannerFactory, _harmonic
 from server.vision.images import decode_image
 from shared.delay import DelayModel, DelaySpec, Distribution, OrderedLink
@@ -136,8 +136,11 @@ class Clearance:
         return float(self.dist[r, c]) - self.radius_m
 
 
-def run(config: RunConfig) -> RunResult:
-    """Simulate one run to arrival, collision, an unreachable verdict or the time limit."""
+def run(config: RunConfig, controller: Controller | None = None) -> RunResult:
+    """Simulate one run to arrival, collision, an unreachable verdict or the time limit.
+
+    ``controller`` replaces the one ``config.controller`` describes (to instrument it).
+    """
     wall0 = time.perf_counter()
     scene = config.scene
     start = config.start or scene.start
@@ -155,7 +158,7 @@ def run(config: RunConfig) -> RunResult:
     intake = CommandIntake(config.intake)
     navigator = Navigator(
         scene.geometry,
-        QuadraticCurveController(config.controller),
+        controller or QuadraticCurveController(config.controller),
         NavigatorParams(make_planner=config.make_planner),
     )
     navigator.set_goal(goal)

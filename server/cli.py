@@ -10,7 +10,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from experiments import simulate_command
+from experiments import experiment_command, simulate_command
 from server import plan_command
 from shared.errors import IspaceError
 
@@ -25,6 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     plan_command.register(sub)
     simulate_command.register(sub)
+    experiment_command.register(sub)
     return parser
 
 

@@ -58,12 +58,13 @@ def _gradient(time_map: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         bwd = t - np.roll(t, 1, axis)
         ok_f = np.roll(finite, -1, axis)
         ok_b = np.roll(finite, 1, axis)
-        n = time_map.shape[axis]
-        edge = [slice(None), slice(None)]
-        edge[axis] = n - 1
-        ok_f[tuple(edge)] = False
-        edge[axis] = 0
-        ok_b[tuple(edge)] = False
+        # np.roll wraps around: nothing lies beyond the grid's edges.
+        if axis == 0:
+            ok_f[-1, :] = False
+            ok_b[0, :] = False
+        else:
+            ok_f[:, -1] = False
+            ok_b[:, 0] = False
         g = np.where(ok_f & ok_b, (fwd + bwd) / 2, np.where(ok_f, fwd, np.where(ok_b, bwd, 0.0)))
         grads.append(np.where(finite, g, 0.0))
     return np.stack(grads, axis=-1)
@@ -89,8 +90,12 @@ def descend(
         r0, c0 = int(np.floor(p[0])), int(np.floor(p[1]))
         fr, fc = p[0] - r0, p[1] - c0
         g = np.zeros(2)
-        for dr, dc, wt in ((0, 0, (1 - fr) * (1 - fc)), (0, 1, (1 - fr) * fc),
-                           (1, 0, fr * (1 - fc)), (1, 1, fr * fc)):
+        for dr, dc, wt in (
+            (0, 0, (1 - fr) * (1 - fc)),
+            (0, 1, (1 - fr) * fc),
+            (1, 0, fr * (1 - fc)),
+            (1, 1, fr * fc),
+        ):
             rr, cc = r0 + dr, c0 + dc
             if 0 <= rr < h and 0 <= cc < w and finite[rr, cc]:
                 g += wt * grad[rr, cc]
@@ -197,7 +202,9 @@ class FastMarchingPlanner:
         spacing = self.geometry.resolution_m
         return FastMarchingPlan(resample(world, spacing), spacing, self.step_m)
 
-    def _nearest_reached(self, times: npt.NDArray[np.float64], cell: tuple[int, int]) -> tuple[int, int]:
+    def _nearest_reached(
+        self, times: npt.NDArray[np.float64], cell: tuple[int, int]
+    ) -> tuple[int, int]:
         # The UGV seen inside a margin: start the path from the nearest cell with a time.
         cells = np.argwhere(np.isfinite(times))
         k = int(np.argmin(((cells - np.array(cell)) ** 2).sum(axis=1)))

@@ -1,0 +1,91 @@
+"""``ispace experiment NAME|all [--out DIR] [--seeds K] [--workers W] [--reduced]``.
+
+Runs the paper's experiments in the virtual-time harness and writes, per experiment,
+``DIR/NAME/runs.csv``, PNG plots and ``summary.md``; ``all`` also writes
+``DIR/summary.md`` with every summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from experiments.catalog import EXPERIMENTS, Experiment
+from experiments.runner import RunSpec, run_specs, write_csv
+from shared.errors import InvalidParameter, UnreadableInput
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "experiment",
+        help="reproduce the paper's experiments (tables, CSV, plots)",
+        description="Experiments: " + ", ".join(EXPERIMENTS) + ", or all.",
+    )
+    p.add_argument("name", help="an experiment name, or 'all'")
+    p.add_argument("--out", type=Path, default=Path("results"), help="output folder")
+    p.add_argument("--seeds", type=int, default=5, help="seeds per point (default 5)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--reduced", action="store_true", help="a 2-point grid, for quick checks")
+    p.set_defaults(run=run_command)
+
+
+def run_command(args: argparse.Namespace) -> int:
+    if args.name != "all" and args.name not in EXPERIMENTS:
+        raise InvalidParameter(
+            f"unknown experiment {args.name!r}; choose one of {', '.join(EXPERIMENTS)} or all"
+        )
+    if args.seeds < 1 or args.workers < 1:
+        raise InvalidParameter("--seeds and --workers must be at least 1")
+    chosen = list(EXPERIMENTS.values()) if args.name == "all" else [EXPERIMENTS[args.name]]
+    summaries = run_experiments(chosen, args.out, args.seeds, args.workers, args.reduced)
+    if args.name == "all":
+        index = args.out / "summary.md"
+        index.write_text("\n\n".join(summaries) + "\n")
+        print(f"wrote {index}")
+    return 0
+
+
+def run_experiments(
+    chosen: list[Experiment], out: Path, seeds: int, workers: int, reduced: bool
+) -> list[str]:
+    """Run every spec of the chosen experiments in one pool, then write their reports."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UnreadableInput(f"{out}: cannot create the output folder ({exc.strerror})") from exc
+    specs: list[RunSpec] = [s for e in chosen for s in e.specs(seeds, reduced)]
+    t0 = time.perf_counter()
+    bar = tqdm(total=len(specs), desc="runs", unit="run", file=sys.stderr)
+
+    def progress(done: int, total: int) -> None:
+        bar.update(1)
+
+    try:
+        rows = run_specs(specs, workers=workers, progress=progress)
+    finally:
+        bar.close()
+    summaries = []
+    for experiment in chosen:
+        folder = out / experiment.name
+        folder.mkdir(exist_ok=True)
+        mine = [r for r in rows if r["experiment"] == experiment.name]
+        write_csv(folder / "runs.csv", mine)
+        body = experiment.report(mine, folder)
+        command = f"ispace experiment {experiment.name} --seeds {seeds}" + (
+            " --reduced" if reduced else ""
+        )
+        text = (
+            f"## {experiment.name}: {experiment.shows} (paper {experiment.paper})\n\n"
+            f"Made by `{command}`: {len(mine)} runs, mean ± standard deviation over "
+            f"{seeds} seed(s).\n\n{body}"
+        )
+        (folder / "summary.md").write_text(text)
+        summaries.append(text.replace("](", f"]({experiment.name}/"))
+        print(f"wrote {folder}/summary.md")
+    print(f"{len(specs)} runs in {time.perf_counter() - t0:.0f} s")
+    return summaries

@@ -1,0 +1,166 @@
+"""Running many simulations: picklable run specs, one function per run, any executor.
+
+A run is described by a :class:`RunSpec` (plain data, so it pickles) and carried out by
+:func:`execute`, which returns one CSV row. :func:`run_specs` hands the specs to any
+``concurrent.futures.Executor``: by default a local process pool, but a user with a
+cluster can pass another, such as Dask's ``Client(...).get_executor()``. There is no
+scheduler here of our own.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from camera_sim.scenes import Pose, scene_by_name
+from experiments.harness import RunConfig, RunResult, run
+from server.control.quadratic import Controller, ControlOutput, QuadraticParams
+from server.navigator import PlannerFactory, _harmonic
+from server.planning.fast_marching import FastMarchingPlanner
+from server.planning.interfaces import Plan
+
+PLANNERS: dict[str, PlannerFactory] = {"hpf": _harmonic, "fm": FastMarchingPlanner}
+
+COLUMNS = [
+    "experiment", "scene", "planner", "lookahead", "delta_l", "delay_s", "seed",
+    "start_theta_deg", "arrived", "collided", "final_state", "time_s", "path_length_m",
+    "err_mean_cm", "err_median_cm", "err_max_cm", "min_clearance_cm", "cycles",
+    "work_per_cycle", "control_us_per_cycle", "wall_s",
+]  # fmt: skip
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    experiment: str
+    scene: str
+    planner: str = "hpf"
+    delay_s: float = 0.1
+    lookahead: str = "dynamic"  # or "fixed:N"
+    seed: int = 0
+    start: Pose | None = None
+    goal: tuple[float, float] | None = None
+    max_time_s: float = 240.0
+    d_max_m: float = 0.4
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def controller(self) -> QuadraticParams:
+        if self.lookahead == "dynamic":
+            return QuadraticParams(lookahead="dynamic", d_max_m=self.d_max_m)
+        steps = int(self.lookahead.split(":", 1)[1])
+        return QuadraticParams(lookahead="fixed", fixed_steps=steps, d_max_m=self.d_max_m)
+
+
+class TimedController:
+    """Wraps a controller to time each cycle and read the plan's work counter."""
+
+    def __init__(self, inner: Controller) -> None:
+        self.inner = inner
+        self.seconds = 0.0
+        self.cycles = 0
+        self.work = 0
+
+    def compute(self, pose: tuple[float, float, float], plan: Plan) -> ControlOutput:
+        counter = getattr(plan, "work", None)
+        before = counter[1] if counter is not None else 0
+        t0 = time.perf_counter()
+        out = self.inner.compute(pose, plan)
+        self.seconds += time.perf_counter() - t0
+        self.cycles += 1
+        if counter is not None:
+            self.work += counter[1] - before
+        return out
+
+
+def execute(spec: RunSpec) -> dict[str, Any]:
+    """One simulated run, as a CSV row."""
+    from server.control.quadratic import QuadraticCurveController
+
+    scene = scene_by_name(spec.scene)
+    timed = TimedController(QuadraticCurveController(spec.controller()))
+    config = RunConfig(
+        scene,
+        start=spec.start,
+        goal_xy=spec.goal,
+        delay_s=spec.delay_s,
+        controller=spec.controller(),
+        make_planner=PLANNERS[spec.planner],
+        seed=spec.seed,
+        max_time_s=spec.max_time_s,
+    )
+    result = run(config, controller=timed)
+    return row(spec, result, timed)
+
+
+def row(spec: RunSpec, result: RunResult, timed: TimedController) -> dict[str, Any]:
+    s = result.summary()
+    err = s["distance_error_cm"]
+    start = spec.start or scene_by_name(spec.scene).start
+    cycles = max(timed.cycles, 1)
+    out = {
+        "experiment": spec.experiment,
+        "scene": spec.scene,
+        "planner": spec.planner,
+        "lookahead": spec.lookahead,
+        "delta_l": spec.lookahead.split(":", 1)[1] if spec.lookahead != "dynamic" else "",
+        "delay_s": spec.delay_s,
+        "seed": spec.seed,
+        "start_theta_deg": round(math.degrees(start[2]), 1),
+        "arrived": s["arrived"],
+        "collided": s["collided"],
+        "final_state": s["final_state"],
+        "time_s": s["time_s"],
+        "path_length_m": s["path_length_m"],
+        "err_mean_cm": err["mean"],
+        "err_median_cm": err["median"],
+        "err_max_cm": err["max"],
+        "min_clearance_cm": s["min_clearance_cm"],
+        "cycles": timed.cycles,
+        "work_per_cycle": round(timed.work / cycles, 1),
+        "control_us_per_cycle": round(1e6 * timed.seconds / cycles, 2),
+        "wall_s": s["wall_s"],
+    }
+    out.update(spec.extra)
+    return out
+
+
+def run_specs(
+    specs: Sequence[RunSpec],
+    executor: Executor | None = None,
+    workers: int = 2,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Execute every spec; rows come back in the order of ``specs``."""
+    if not specs:
+        return []
+    own = executor is None
+    pool: Executor = executor or ProcessPoolExecutor(max_workers=max(1, workers))
+    try:
+        futures = {pool.submit(execute, spec): i for i, spec in enumerate(specs)}
+        rows: list[dict[str, Any] | None] = [None] * len(specs)
+        for done, future in enumerate(as_completed(futures), start=1):
+            rows[futures[future]] = future.result()
+            if progress is not None:
+                progress(done, len(specs))
+    finally:
+        if own:
+            pool.shutdown()
+    return [r for r in rows if r is not None]
+
+
+def write_csv(path: Path, rows: Iterable[dict[str, Any]]) -> None:
+    rows = list(rows)
+    extra = sorted({k for r in rows for k in r} - set(COLUMNS))
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=COLUMNS + extra)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def spec_dict(spec: RunSpec) -> dict[str, Any]:
+    return asdict(spec)
