@@ -66,12 +66,21 @@ def col(rows: list[Row], name: str) -> list[float]:
     return [float(r[name]) for r in rows]
 
 
+def is_true(value: Any) -> bool:
+    """A boolean column, from memory (bool) or from a CSV ("True")."""
+    return value is True or str(value) == "True"
+
+
+def count_true(rows: list[Row], name: str) -> int:
+    return sum(is_true(r[name]) for r in rows)
+
+
 def all_true(rows: list[Row], name: str) -> bool:
-    return all(str(r[name]) == "True" or r[name] is True for r in rows)
+    return count_true(rows, name) == len(rows)
 
 
 def any_true(rows: list[Row], name: str) -> bool:
-    return any(str(r[name]) == "True" or r[name] is True for r in rows)
+    return count_true(rows, name) > 0
 
 
 def errorbar_plot(
@@ -155,7 +164,7 @@ def lookahead_report(rows: list[Row], out: Path) -> str:
         r = by[k]
         lines.append(
             f"| {k[0]} | {fmt(col(r, 'time_s'), 1)} | {fmt(col(r, 'err_mean_cm'))} | "
-            f"{fmt(col(r, 'err_max_cm'))} | {sum(x['arrived'] in (True, 'True') for x in r)}"
+            f"{fmt(col(r, 'err_max_cm'))} | {count_true(r, 'arrived')}"
             f"/{len(r)} |"
         )
     t_first, t_last = times[0][0], times[-1][0]
@@ -262,8 +271,8 @@ def workspace_report(rows: list[Row], out: Path) -> str:
     ]
     for (scene,), r in group(rows, "scene").items():
         lines.append(
-            f"| {scene} | {sum(x['arrived'] in (True, 'True') for x in r)}/{len(r)} | "
-            f"{sum(x['collided'] in (True, 'True') for x in r)} | {fmt(col(r, 'time_s'), 1)} | "
+            f"| {scene} | {count_true(r, 'arrived')}/{len(r)} | "
+            f"{count_true(r, 'collided')} | {fmt(col(r, 'time_s'), 1)} | "
             f"{fmt(col(r, 'err_mean_cm'))} | {fmt(col(r, 'err_max_cm'))} | "
             f"{fmt(col(r, 'min_clearance_cm'), 1)} |"
         )
@@ -317,8 +326,8 @@ def delay_report(rows: list[Row], out: Path) -> str:
         lines.append(
             f"| {k[0]} | {fmt(col(r, 'err_mean_cm'))} | {fmt(col(r, 'err_median_cm'))} | "
             f"{fmt(col(r, 'err_max_cm'))} | "
-            f"{sum(x['arrived'] in (True, 'True') for x in r)}/{len(r)} | "
-            f"{sum(x['collided'] in (True, 'True') for x in r)} |"
+            f"{count_true(r, 'arrived')}/{len(r)} | "
+            f"{count_true(r, 'collided')} |"
         )
     at = {float(k[0]): by[k] for k in keys}
     notes = [
@@ -390,7 +399,7 @@ def compare_report(rows: list[Row], out: Path) -> str:
                 f"| {d} | {planner.upper()} | {fmt(col(r, 'err_max_cm'))} | "
                 f"{fmt(col(r, 'err_mean_cm'))} | {fmt(col(r, 'time_s'), 1)} | "
                 f"{fmt(col(r, 'min_clearance_cm'), 1)} | "
-                f"{sum(x['arrived'] in (True, 'True') for x in r)}/{len(r)} |"
+                f"{count_true(r, 'arrived')}/{len(r)} |"
             )
         for metric in wins:
             h, f = mean_sd(col(cells["hpf"], metric))[0], mean_sd(col(cells["fm"], metric))[0]
@@ -403,12 +412,15 @@ def compare_report(rows: list[Row], out: Path) -> str:
         f"- Ours: HPF is better on max error at {wins['err_max_cm']}/{n} delays, on mean error "
         f"at {wins['err_mean_cm']}/{n}, on total time at {wins['time_s']}/{n}, and keeps more "
         f"clearance at {wins['min_clearance_cm']}/{n}.",
+        "- FM tracks its path with a set look-ahead of 0.4 m (the earlier iSpace had no eq. 8); "
+        "HPF uses eq. (8). Both are scored against their own ideal path.",
         "- Where fast marching wins here, our best reading: its path is the shortest one, "
-        "straight between obstacle corners, so the quadratic controller (slow on curvature) "
-        "drives it faster and tracks it closely at small delays; the paper's FM system also "
-        "had template-matching localization and no curvature-aware look-ahead. The price is "
-        "clearance: the FM path grazes the configuration-space boundary, the HPF path keeps "
-        "to the middle of free space (the Dirichlet setting).",
+        "straight between obstacle corners, so the quadratic controller (which slows on "
+        "curvature) drives it faster, and the tracker pulls the UGV back onto it, while HPF "
+        "guidance from a displaced position follows a neighbouring streamline and never "
+        "returns to the ideal one. The paper's FM system also localized by template "
+        "matching. The price of FM is clearance: its path grazes the configuration-space "
+        "boundary, the HPF path keeps to the middle of free space (the Dirichlet setting).",
     ]
     images = "![max](max_error.png) ![mean](mean_error.png) ![time](total_time.png)"
     return "\n".join(lines) + "\n\n" + "\n".join(notes) + "\n\n" + images + "\n"

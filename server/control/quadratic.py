@@ -4,10 +4,10 @@ Paper section II.B and eq. (8). In the robot frame (x forward, y left) the refer
 point (e_x, e_y) is joined to the robot by the parabola y = A x^2, tangent to the
 robot's heading. Then
 
-    K = sign(e_x) * alpha / (1 + |A|),   v = K,   omega = 2 A K
+    K = sign(e_x) * alpha / (1 + |A|),   v = K,   omega = 2 A |K|
 
-so the robot slows on tight curves, and a reference behind it (e_x < 0) makes it drive
-in reverse while turning: the paper's turn-around manoeuvre (Fig. 14). As the paper
+so the robot slows on tight curves, and a reference behind it (e_x < 0) makes it back
+up while turning toward it: the paper's turn-around manoeuvre (Fig. 14). As the paper
 says, v and omega scale with the distance to the reference point: alpha = gain * d.
 
 The look-ahead of eq. (8): d0 = d_max / (1 + beta |A_n|) and delta-L = ceil(d0 / G_D),
@@ -86,10 +86,16 @@ def parabola(e_x: float, e_y: float) -> float:
 
 
 def quadratic_twist(e_x: float, e_y: float, alpha: float) -> tuple[float, float]:
-    """Eq. of [10]: v = K, omega = 2 A K with K = sign(e_x) alpha / (1 + |A|)."""
+    """[10]'s law: v = K with K = sign(e_x) alpha / (1 + |A|), and omega = 2 A |K|.
+
+    Ahead (e_x > 0) that is omega = 2 A K. Behind, the turn keeps its sign: the UGV backs
+    up while swinging its front toward the reference, and drives forward once the
+    reference is ahead, the paper's turn-around (Fig. 14). With omega = 2 A K it would
+    reverse along the parabola all the way to the goal and never turn.
+    """
     a = parabola(e_x, e_y)
     k = (1.0 if e_x >= 0 else -1.0) * alpha / (1.0 + abs(a))
-    return k, 2.0 * a * k
+    return k, 2.0 * a * abs(k)
 
 
 def saturate(v: float, w: float, params: QuadraticParams) -> tuple[float, float]:

@@ -35,9 +35,28 @@ def test_formulas_by_hand():
 def test_reverse_when_reference_is_behind():
     v, w = quadratic_twist(-1.0, 0.5, alpha=0.3)
     assert v == pytest.approx(-0.3 / 1.5)  # sign(e_x) = -1: drive backward
-    assert w == pytest.approx(2 * 0.5 * -0.3 / 1.5)
-    # The arc still passes through the reference: curvature omega / v = 2A.
-    assert w / v == pytest.approx(1.0)
+    # ...while turning toward the reference (left, counter-clockwise): omega = 2 A |K|.
+    assert w == pytest.approx(2 * 0.5 * 0.3 / 1.5)
+    _, w_right = quadratic_twist(-1.0, -0.5, alpha=0.3)
+    assert w_right < 0
+
+
+def test_turn_around_brings_the_reference_ahead():
+    # Integrate the law with the reference fixed behind-left: the UGV must end up
+    # facing it and driving forward (the paper's Fig. 14 manoeuvre).
+    x, y, th = 0.0, 0.0, 0.0
+    target = (-1.0, 0.6)
+    for _ in range(4000):
+        e_x, e_y = robot_frame((x, y, th), target)
+        if math.hypot(e_x, e_y) < 0.05:
+            break
+        v, w = quadratic_twist(e_x, e_y, alpha=0.2)
+        x += v * math.cos(th) * 0.01
+        y += v * math.sin(th) * 0.01
+        th += w * 0.01
+        last_v = v
+    assert math.hypot(x - target[0], y - target[1]) < 0.05
+    assert last_v > 0  # it arrived driving forward
 
 
 def test_reference_abeam_turns_on_the_spot():
