@@ -353,8 +353,17 @@ def delay_report(rows: list[Row], out: Path) -> str:
 
 def compare_specs(seeds: int, reduced: bool) -> list[RunSpec]:
     delays = (0.1, 1.2) if reduced else COMPARE_DELAYS
+    # The earlier iSpace took its reference a set distance along the path: the 0.4 m
+    # look-ahead, fixed. The curvature-aware eq. (8) belongs to the HPF system.
     return [
-        RunSpec("hpf-vs-fm", MAIN_SCENE, planner=p, delay_s=d, seed=s)
+        RunSpec(
+            "hpf-vs-fm",
+            MAIN_SCENE,
+            planner=p,
+            delay_s=d,
+            seed=s,
+            lookahead="dynamic" if p == "hpf" else "fixed:8",
+        )
         for p in ("hpf", "fm")
         for d in delays
         for s in seeds_of(seeds)
@@ -481,7 +490,7 @@ def turnaround_report(rows: list[Row], out: Path) -> str:
             np.cos(every[:, 2]),
             np.sin(every[:, 2]),
             color="yellow",
-            scale=30,
+            scale=45,
             width=0.004,
         )
         a.set_xlabel("x (m)")
