@@ -26,7 +26,8 @@ import numpy.typing as npt
 from camera_sim.camera import Camera, CameraParams
 from camera_sim.scenes import Pose, Scene, clearance_map
 from server.control.quadratic import Controller, QuadraticCurveController, QuadraticParams
-from server.navigator import Navigator, NavigatorParams, NavState, PlannerFactory, _harmonic
+from server.navigator import Navigator, NavigatorParams, NavState, PlannerFactory
+from server.planning.hpf import HarmonicPlanner
 from server.vision.images import decode_image
 from shared.delay import DelayModel, DelaySpec, Distribution, OrderedLink
 from ugv_client.intake import CommandIntake, IntakeParams, VelocityCommand
@@ -51,7 +52,7 @@ class RunConfig:
     camera: CameraParams = field(default_factory=CameraParams)
     ugv: UGVParams = field(default_factory=UGVParams)
     intake: IntakeParams = field(default_factory=IntakeParams)
-    make_planner: PlannerFactory = _harmonic
+    make_planner: PlannerFactory = HarmonicPlanner
     seed: int = 0
     max_time_s: float = 120.0
     settle_s: float = 3.0  # how long to watch a UGV that was told its goal is unreachable

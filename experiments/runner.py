@@ -21,11 +21,12 @@ from typing import Any
 from camera_sim.scenes import Pose, scene_by_name
 from experiments.harness import RunConfig, RunResult, run
 from server.control.quadratic import Controller, ControlOutput, QuadraticParams
-from server.navigator import PlannerFactory, _harmonic
+from server.navigator import PlannerFactory
 from server.planning.fast_marching import FastMarchingPlanner
+from server.planning.hpf import HarmonicPlanner
 from server.planning.interfaces import Plan
 
-PLANNERS: dict[str, PlannerFactory] = {"hpf": _harmonic, "fm": FastMarchingPlanner}
+PLANNERS: dict[str, PlannerFactory] = {"hpf": HarmonicPlanner, "fm": FastMarchingPlanner}
 
 COLUMNS = [
     "experiment", "scene", "planner", "lookahead", "delta_l", "delay_s", "seed",

@@ -126,14 +126,10 @@ class PlanResult:
     error: IspaceError | None
 
 
-def _harmonic(free: npt.NDArray[np.bool_], geometry: GridGeometry) -> Planner:
-    return HarmonicPlanner(free, geometry)
-
-
 @dataclass
 class NavigatorParams:
     goal_tolerance_m: float = 0.05
-    make_planner: PlannerFactory = field(default=_harmonic)
+    make_planner: PlannerFactory = field(default=HarmonicPlanner)
 
 
 class Navigator:
