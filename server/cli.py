@@ -11,7 +11,7 @@ import sys
 from collections.abc import Sequence
 
 from experiments import experiment_command, simulate_command
-from server import plan_command
+from server import demo, plan_command, process_commands
 from shared.errors import IspaceError
 
 EXIT_BAD_INPUT = 2
@@ -26,6 +26,8 @@ def build_parser() -> argparse.ArgumentParser:
     plan_command.register(sub)
     simulate_command.register(sub)
     experiment_command.register(sub)
+    process_commands.register(sub)
+    demo.register(sub)
     return parser
 
 

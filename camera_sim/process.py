@@ -1,0 +1,143 @@
+"""``ispace camera``: the simulated overhead camera as a process.
+
+It follows the UGV's true pose (from the UGV's own truth endpoint), renders at 15 fps
+and sends each frame to the server. The newest frame wins: while a send is still in
+flight, new frames are dropped, never queued. Both links reconnect with backoff.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from pathlib import Path
+
+from pydantic import AliasChoices, Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+from websockets.asyncio.client import ClientConnection, connect
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+
+from camera_sim.camera import Camera
+from camera_sim.scenes import DEFAULT_SCENE, Pose, Scene, scene_by_name, user_workspace
+from shared.errors import IspaceError
+from shared.wire import PoseMsg, decode_json, encode_frame
+
+log = logging.getLogger("ispace.camera")
+
+
+class CameraSettings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="ISPACE_CAMERA_", extra="ignore")
+
+    server: str = "ws://127.0.0.1:8000"
+    ugv_truth: str = "ws://127.0.0.1:8001"
+    token: str = Field("", validation_alias=AliasChoices("ISPACE_TOKEN", "ISPACE_CAMERA_TOKEN"))
+    scene: str = DEFAULT_SCENE
+    workspace: Path | None = None
+    fps: float = Field(15.0, gt=0, le=60)
+    seed: int = 0
+
+
+def load_scene(settings: CameraSettings) -> Scene:
+    if settings.workspace is None:
+        return scene_by_name(settings.scene)
+    from server.maps import read_bytes
+    from server.vision.images import decode_image
+
+    image = decode_image(read_bytes(settings.workspace))
+    return user_workspace(
+        settings.workspace.stem, image, None, (4.0, 3.0), (0.3, 0.3, 0.0), (3.7, 2.7)
+    )
+
+
+class CameraProcess:
+    def __init__(self, settings: CameraSettings) -> None:
+        self.settings = settings
+        self.camera = Camera(load_scene(settings), seed=settings.seed)
+        self.pose: Pose | None = None
+        self.sent = 0
+        self.dropped = 0
+
+    async def follow_truth(self) -> None:
+        while True:
+            try:
+                async for ws in connect(
+                    self.settings.ugv_truth, proxy=None, compression=None, open_timeout=5
+                ):
+                    try:
+                        async for raw in ws:
+                            try:
+                                msg = decode_json(raw)
+                            except IspaceError:
+                                continue
+                            if isinstance(msg, PoseMsg):
+                                self.pose = (msg.x, msg.y, msg.theta)
+                    except ConnectionClosed:
+                        self.pose = None  # no truth, no UGV in the picture we can draw
+                        continue
+            except (InvalidStatus, OSError, TimeoutError) as exc:
+                log.warning("cannot reach the UGV's truth endpoint (%s); retrying", exc)
+                await asyncio.sleep(0.5)
+
+    async def stream(self) -> None:
+        uri = f"{self.settings.server.rstrip('/')}/ws/camera"
+        headers = {"Authorization": f"Bearer {self.settings.token}"}
+        while True:
+            try:
+                async for ws in connect(
+                    uri,
+                    additional_headers=headers,
+                    proxy=None,
+                    compression=None,
+                    open_timeout=5,
+                    max_size=2**16,
+                ):
+                    log.info("streaming to %s", uri)
+                    try:
+                        await self._stream_to(ws)
+                    except ConnectionClosed as closed:
+                        log.warning("server link closed (%s); reconnecting", closed)
+                        continue
+            except (InvalidStatus, OSError, TimeoutError) as exc:
+                log.warning("cannot reach the server (%s); retrying", exc)
+                await asyncio.sleep(0.5)
+
+    async def _stream_to(self, ws: ClientConnection) -> None:
+        period = 1.0 / self.settings.fps
+        seq = 0
+        in_flight: asyncio.Task[None] | None = None
+        drain = asyncio.create_task(self._drain(ws))
+        next_tick = time.monotonic()
+        try:
+            while True:
+                next_tick += period
+                await asyncio.sleep(max(0.0, next_tick - time.monotonic()))
+                if drain.done():
+                    drain.result()  # re-raises ConnectionClosed
+                if self.pose is None:
+                    continue
+                if in_flight is not None and not in_flight.done():
+                    self.dropped += 1  # back-pressure: this frame is dropped, not queued
+                    continue
+                if in_flight is not None:
+                    in_flight.result()
+                t_capture = time.time()
+                jpeg = self.camera.jpeg(self.pose)
+                seq += 1
+                in_flight = asyncio.create_task(ws.send(encode_frame(seq, t_capture, jpeg)))
+                self.sent += 1
+        finally:
+            drain.cancel()
+
+    async def _drain(self, ws: ClientConnection) -> None:
+        async for raw in ws:  # the server answers only with error messages
+            log.warning("server: %s", raw if isinstance(raw, str) else "<binary>")
+
+    async def run(self) -> None:
+        await asyncio.gather(self.follow_truth(), self.stream())
+
+
+def main(settings: CameraSettings) -> None:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s camera %(message)s")
+    with contextlib.suppress(KeyboardInterrupt):
+        asyncio.run(CameraProcess(settings).run())

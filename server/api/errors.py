@@ -1,0 +1,42 @@
+"""The one place where typed failures become HTTP status codes."""
+
+from __future__ import annotations
+
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
+
+from server.runtime import NotReady, UnknownUGV
+from shared import errors as e
+from shared.wire import WireError
+
+STATUS: dict[type[e.IspaceError], int] = {
+    e.BadImage: 400,
+    WireError: 400,
+    e.BadMap: 400,
+    e.UnreadableInput: 400,
+    e.InvalidParameter: 422,
+    e.GoalOutOfBounds: 422,
+    e.GoalOccupied: 422,
+    e.StartOutOfBounds: 422,
+    e.StartOccupied: 422,
+    e.NoFreeSpace: 422,
+    e.GoalUnreachable: 409,
+    NotReady: 409,
+    UnknownUGV: 404,
+    e.SolverFailed: 500,
+}
+
+
+def status_of(err: e.IspaceError) -> int:
+    for cls in type(err).__mro__:
+        if cls in STATUS:
+            return STATUS[cls]
+    return 500 if err.fault == "local" else 400
+
+
+def install(app: FastAPI) -> None:
+    async def handle(request: Request, exc: Exception) -> JSONResponse:
+        assert isinstance(exc, e.IspaceError)
+        return JSONResponse({"error": exc.code, "detail": str(exc)}, status_code=status_of(exc))
+
+    app.add_exception_handler(e.IspaceError, handle)

@@ -1,0 +1,83 @@
+from __future__ import annotations
+
+from typing import Any
+
+import cv2
+import numpy as np
+from fastapi import APIRouter, HTTPException, Request, Response
+
+from server.api.deps import AuthDep, RuntimeDep
+from shared.errors import BadImage
+
+router = APIRouter(prefix="/api/workspace", tags=["workspace"])
+IMAGE_TYPES = {"image/png", "image/jpeg"}
+
+
+@router.put("", dependencies=[AuthDep])
+async def upload(request: Request, runtime: RuntimeDep) -> dict[str, Any]:
+    """Upload an empty-workspace image (PNG or JPEG): edges, obstacles and the field's
+    factorization are computed from it. A bad upload leaves the previous one in place."""
+    kind = (request.headers.get("content-type") or "").split(";")[0].strip().lower()
+    if kind not in IMAGE_TYPES:
+        raise HTTPException(415, f"content type {kind or 'missing'}: send image/png or image/jpeg")
+    declared = request.headers.get("content-length")
+    limit = runtime.settings.max_upload_bytes
+    if declared is not None and declared.isdigit() and int(declared) > limit:
+        raise HTTPException(413, f"upload of {declared} bytes exceeds the {limit}-byte limit")
+    body = bytearray()
+    async for chunk in request.stream():
+        body += chunk
+        if len(body) > limit:
+            raise HTTPException(413, f"upload exceeds the {limit}-byte limit")
+    return await runtime.upload_workspace(bytes(body))
+
+
+def _png(image: np.ndarray) -> Response:
+    ok, data = cv2.imencode(".png", image)
+    if not ok:
+        raise BadImage("could not encode the image")
+    return Response(data.tobytes(), media_type="image/png")
+
+
+@router.get("/edges.png")
+def edges(runtime: RuntimeDep) -> Response:
+    obstacles = _obstacles(runtime)
+    return _png(obstacles.edges.astype(np.uint8) * 255)
+
+
+@router.get("/field.png")
+def field(runtime: RuntimeDep) -> Response:
+    """The obstacle map with HPF direction arrows and, with a goal, the reference path."""
+    obstacles = _obstacles(runtime)
+    scale = 3
+    h, w = obstacles.free.shape
+    image = np.full((h, w, 3), 235, np.uint8)
+    image[~obstacles.free] = (170, 170, 170)
+    image[obstacles.obstacles] = (60, 60, 60)
+    image = cv2.resize(image, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
+    link = next(iter(runtime.ugvs.values()), None)
+    plan = link.navigator.plan if link is not None else None
+    field_ = getattr(plan, "field", None)
+    if field_ is not None:
+        for r in range(6, h, 12):
+            for c in range(6, w, 12):
+                dr, dc = field_.directions[r, c]
+                if dr or dc:
+                    p0 = (c * scale, r * scale)
+                    p1 = (int((c + 8 * dc) * scale), int((r + 8 * dr) * scale))
+                    cv2.arrowedLine(image, p0, p1, (200, 80, 20), 1, tipLength=0.3)
+        geo = runtime.geometry
+        assert geo is not None
+        for x, y in plan.reference_path():  # type: ignore[union-attr]
+            row, col = geo.world_to_pixel(x, y)
+            cv2.circle(image, (int(col * scale), int(row * scale)), 1, (255, 255, 255), -1)
+    return _png(image)
+
+
+def _obstacles(runtime: RuntimeDep) -> Any:
+    if runtime.obstacles is not None:
+        return runtime.obstacles
+    for link in runtime.ugvs.values():
+        if link.navigator.obstacles is not None:
+            return link.navigator.obstacles
+    raise HTTPException(404, "no workspace yet: upload one or connect the camera")

@@ -1,0 +1,33 @@
+"""The controller server: ``create_app(settings)`` builds the FastAPI app."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+
+from server.api import errors, health, runs, ugvs, workspace, ws
+from server.runtime import ServerRuntime
+from server.settings import ServerSettings
+
+
+def create_app(settings: ServerSettings) -> FastAPI:
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        app.state.runtime = ServerRuntime(settings)
+        try:
+            yield
+        finally:
+            app.state.runtime.close()
+
+    app = FastAPI(
+        title="ispace-nav controller server",
+        description="Delay-tolerant UGV navigation with a harmonic potential field.",
+        version="0.1.0",
+        lifespan=lifespan,
+    )
+    errors.install(app)
+    for module in (health, workspace, ugvs, runs, ws):
+        app.include_router(module.router)
+    return app

@@ -1,0 +1,209 @@
+"""``ispace demo``: the whole system as three local processes, driven to one goal.
+
+It starts the server, the UGV and the camera on free loopback ports with a random
+token, uploads the scene's empty workspace, sets the goal, and prints the progress and
+the final metrics. Its children are always stopped, also on Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import itertools
+import math
+import os
+import secrets
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import httpx
+
+from camera_sim.camera import Camera
+from camera_sim.scenes import DEFAULT_SCENE, SCENES, scene_by_name
+from shared.errors import InvalidParameter, SolverFailed
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("demo", help="run server, UGV and camera locally and drive to a goal")
+    p.add_argument("--scene", default=DEFAULT_SCENE, help=f"one of {', '.join(SCENES)}")
+    p.add_argument("--goal", default=None, help="X,Y in meters (default: the scene's)")
+    p.add_argument("--timeout", type=float, default=180.0, help="give up after this, s")
+    p.set_defaults(run=run_demo)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Children:
+    """Child processes that are stopped however the demo ends."""
+
+    def __init__(self) -> None:
+        self.procs: list[subprocess.Popen[bytes]] = []
+
+    def start(self, args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen[bytes]:
+        out = log.open("wb")
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "server.cli", *args],
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+        )
+        self.procs.append(proc)
+        return proc
+
+    def stop(self) -> None:
+        for proc in self.procs:
+            if proc.poll() is None:
+                proc.terminate()
+        deadline = time.monotonic() + 5
+        for proc in self.procs:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+
+
+def wait_for(check: Any, timeout: float, what: str) -> Any:
+    deadline = time.monotonic() + timeout
+    last: Exception | None = None
+    while time.monotonic() < deadline:
+        try:
+            value = check()
+            if value:
+                return value
+        except (httpx.HTTPError, KeyError) as exc:
+            last = exc
+        time.sleep(0.1)
+    raise SolverFailed(f"timed out waiting for {what}" + (f" ({last})" if last else ""))
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    scene = scene_by_name(args.scene)
+    goal = scene.goal_xy
+    if args.goal is not None:
+        try:
+            gx, gy = (float(v) for v in args.goal.split(","))
+        except ValueError:
+            raise InvalidParameter(f"--goal must be X,Y, got {args.goal!r}") from None
+        goal = (gx, gy)
+    token = secrets.token_urlsafe(24)
+    port, truth_port = free_port(), free_port()
+    work = Path(tempfile.mkdtemp(prefix="ispace-demo-"))
+    env = {**os.environ, "ISPACE_TOKEN": token, "ISPACE_SERVER_DB_PATH": str(work / "runs.sqlite3")}
+    base, ws = f"http://127.0.0.1:{port}", f"ws://127.0.0.1:{port}"
+    x, y, theta = scene.start
+    children = Children()
+    try:
+        children.start(["server", "--port", str(port)], env, work / "server.log")
+        children.start(
+            [
+                "ugv",
+                "--server",
+                ws,
+                "--id",
+                "ugv1",
+                "--truth-port",
+                str(truth_port),
+                "--start",
+                f"{x},{y},{math.degrees(theta)}",
+            ],
+            env,
+            work / "ugv.log",
+        )
+        children.start(
+            [
+                "camera",
+                "--server",
+                ws,
+                "--ugv-truth",
+                f"ws://127.0.0.1:{truth_port}",
+                "--scene",
+                scene.name,
+            ],
+            env,
+            work / "camera.log",
+        )
+        auth = {"Authorization": f"Bearer {token}"}
+        with httpx.Client(base_url=base, timeout=10, trust_env=False) as http:
+            wait_for(lambda: http.get("/healthz").status_code == 200, 30, "the server")
+            _, png = cv2.imencode(".png", Camera(scene).frame(None))
+            up = http.put(
+                "/api/workspace",
+                content=png.tobytes(),
+                headers={**auth, "Content-Type": "image/png"},
+            )
+            up.raise_for_status()
+            print(
+                f"workspace  {scene.name}: {100 * up.json()['obstacle_fraction']:.1f} % obstacles"
+            )
+
+            def seen() -> bool:
+                r = http.get("/api/ugvs/ugv1")
+                return r.status_code == 200 and r.json()["pose"] is not None
+
+            wait_for(seen, 30, "the camera to see the UGV")
+            r = http.post("/api/ugvs/ugv1/goal", json={"x": goal[0], "y": goal[1]}, headers=auth)
+            if r.status_code != 202:
+                print(f"goal refused ({r.status_code}): {r.json().get('detail')}", file=sys.stderr)
+                return 2
+            plan = r.json()
+            print(
+                f"goal       ({goal[0]:.2f}, {goal[1]:.2f}) m, path {plan['path_length_m']:.2f} m,"
+                f" run {plan['run_id']}"
+            )
+            t0 = time.monotonic()
+            status: dict[str, Any] = {}
+            while time.monotonic() - t0 < args.timeout:
+                status = http.get("/api/ugvs/ugv1").json()
+                rtt = status["rtt_s"]
+                dist = status["distance_to_goal_m"]
+                print(
+                    f"  {time.monotonic() - t0:5.1f} s  {status['state']:<11} "
+                    f"to goal {dist if dist is None else f'{dist:.2f} m'}  "
+                    f"rtt {'-' if rtt is None else f'{1e3 * rtt:.1f} ms'}  "
+                    f"gain {status['gain']:.2f}",
+                    flush=True,
+                )
+                if status["state"] not in ("planning", "navigating", "ugv_lost"):
+                    break
+                time.sleep(1.0)
+            run = http.get(f"/api/runs/{plan['run_id']}").json()
+            report(run, time.monotonic() - t0)
+            print(f"API docs   {base}/docs\nmetrics    {base}/metrics\nlogs       {work}")
+            return 0 if status.get("state") == "arrived" else 1
+    finally:
+        children.stop()
+
+
+def report(run: dict[str, Any], elapsed: float) -> None:
+    samples = [s for s in run["samples"] if s["true_x"] is not None and s["est_x"] is not None]
+    errors = [math.hypot(s["est_x"] - s["true_x"], s["est_y"] - s["true_y"]) for s in samples]
+    path = sum(
+        math.hypot(b["true_x"] - a["true_x"], b["true_y"] - a["true_y"])
+        for a, b in itertools.pairwise(samples)
+    )
+    rtts = sorted(s["rtt_s"] for s in run["samples"] if s["rtt_s"] is not None)
+    print(
+        f"result     {run['end_state'] or 'running'} after {elapsed:.1f} s; "
+        f"{len(run['samples'])} control steps stored"
+    )
+    if samples:
+        print(
+            f"path       {path:.2f} m driven; localization error mean "
+            f"{100 * sum(errors) / len(errors):.2f} cm, max {100 * max(errors):.2f} cm"
+        )
+    if rtts:
+        print(
+            f"network    round trip p50 {1e3 * rtts[len(rtts) // 2]:.1f} ms, "
+            f"max {1e3 * rtts[-1]:.1f} ms"
+        )

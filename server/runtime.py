@@ -1,0 +1,295 @@
+"""The server's live state: workspace, one Navigator per UGV, links, runs and metrics.
+
+This is the glue between the sans-I/O cores and the FastAPI shell: the routes call
+these coroutines, and CPU-heavy work (edge detection, factorizing the field, planning)
+goes to a worker thread so frames and commands keep flowing.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+
+from server.navigator import Navigator, NavState
+from server.planning.hpf import HarmonicPlanner
+from server.settings import ServerSettings
+from server.store import RunStore
+from server.vision.edges import detect_edges
+from server.vision.images import decode_image
+from server.vision.obstacles import ObstacleMap, build_obstacle_map
+from shared.errors import BadImage, GoalOutOfBounds, IspaceError
+from shared.geometry import GridGeometry
+from shared.wire import AckMsg, CommandMsg, decode_frame, encode_json
+
+GOAL_LOG = 64
+
+
+class Sender(Protocol):
+    async def send_text(self, data: str) -> None: ...
+
+
+class NotReady(IspaceError):
+    """The request needs something the server does not have yet (a camera frame)."""
+
+    code = "not_ready"
+
+
+class UnknownUGV(IspaceError):
+    code = "unknown_ugv"
+
+
+@dataclass
+class UGVLink:
+    """The server's view of one UGV."""
+
+    ugv_id: str
+    navigator: Navigator
+    sender: Sender | None = None
+    run_id: int | None = None
+    sent: OrderedDict[int, float] = field(default_factory=OrderedDict)
+    rtt_s: float | None = None
+    loop_delay_s: float | None = None
+    last_command: CommandMsg | None = None
+    true_pose: tuple[float, float, float] | None = None
+    gain: float = 1.0
+
+    def status(self) -> dict[str, Any]:
+        nav = self.navigator
+        pose = nav.pose
+        goal = nav.goal_xy
+        cmd = self.last_command
+        return {
+            "id": self.ugv_id,
+            "connected": self.sender is not None,
+            "state": nav.state.value,
+            "pose": None if pose is None else {"x": pose.x, "y": pose.y, "theta": pose.theta},
+            "goal": None if goal is None else {"x": goal[0], "y": goal[1]},
+            "distance_to_goal_m": None
+            if pose is None or goal is None
+            else math.hypot(pose.x - goal[0], pose.y - goal[1]),
+            "last_command": None if cmd is None else cmd.model_dump(),
+            "rtt_s": self.rtt_s,
+            "loop_delay_s": self.loop_delay_s,
+            "gain": self.gain,
+            "run_id": self.run_id,
+            "error": str(nav.last_error) if nav.last_error is not None else None,
+        }
+
+
+class Metrics:
+    def __init__(self) -> None:
+        self.registry = CollectorRegistry()
+        self.frames = Counter(
+            "ispace_frames_total", "Camera frames received", registry=self.registry
+        )
+        self.bad_frames = Counter(
+            "ispace_bad_frames_total", "Frames refused", registry=self.registry
+        )
+        self.commands = Counter("ispace_commands_total", "Commands sent", registry=self.registry)
+        self.processing = Histogram(
+            "ispace_frame_processing_seconds",
+            "Frame received to command sent",
+            buckets=(0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1),
+            registry=self.registry,
+        )
+        self.rtt = Gauge("ispace_rtt_seconds", "Round-trip time to the UGV", registry=self.registry)
+        self.gain = Gauge("ispace_gain", "Current GSM gain", registry=self.registry)
+
+
+class ServerRuntime:
+    def __init__(self, settings: ServerSettings) -> None:
+        self.settings = settings
+        self.store = RunStore(settings.db_path, settings.flush_interval_s)
+        self.metrics = Metrics()
+        self.geometry: GridGeometry | None = None
+        self.obstacles: ObstacleMap | None = None
+        self.planner: HarmonicPlanner | None = None
+        self.ugvs: dict[str, UGVLink] = {}
+        self._planning: set[asyncio.Task[None]] = set()
+
+    def close(self) -> None:
+        for link in self.ugvs.values():
+            self._end_run(link, "server_stopped")
+        self.store.close()
+
+    # -- workspace ------------------------------------------------------------------
+    def _geometry_for(self, shape: tuple[int, ...]) -> GridGeometry:
+        s = self.settings
+        return GridGeometry.from_workspace_size(
+            int(shape[0]), int(shape[1]), (s.workspace_width_m, s.workspace_height_m)
+        )
+
+    async def upload_workspace(self, data: bytes) -> dict[str, Any]:
+        """Replace the workspace with an empty-workspace image; the old one stays on error."""
+        if len(data) > self.settings.max_upload_bytes:
+            raise BadImage(f"upload of {len(data)} bytes exceeds {self.settings.max_upload_bytes}")
+
+        def work() -> tuple[GridGeometry, ObstacleMap, HarmonicPlanner]:
+            image = decode_image(data)
+            geometry = self._geometry_for(image.shape)
+            obstacles = build_obstacle_map(detect_edges(image), geometry)
+            return geometry, obstacles, HarmonicPlanner(obstacles.free, geometry)
+
+        geometry, obstacles, planner = await asyncio.to_thread(work)
+        self.geometry, self.obstacles, self.planner = geometry, obstacles, planner
+        for link in self.ugvs.values():
+            link.navigator = self._new_navigator(keep=link.navigator)
+        return {
+            "width_px": geometry.width,
+            "height_px": geometry.height,
+            "resolution_m": geometry.resolution_m,
+            "obstacle_fraction": obstacles.obstacle_fraction,
+            "free_fraction": float(obstacles.free.mean()),
+        }
+
+    def _new_navigator(self, keep: Navigator | None = None) -> Navigator:
+        assert self.geometry is not None
+        nav = Navigator(self.geometry)
+        if self.obstacles is not None:
+            nav.set_obstacle_map(self.obstacles)
+            nav._planner = self.planner  # the factorization made at upload
+        if keep is not None:
+            nav.pose = keep.pose
+        return nav
+
+    # -- UGVs and goals -----------------------------------------------------------------
+    def link(self, ugv_id: str, create: bool = False) -> UGVLink:
+        if ugv_id not in self.ugvs:
+            if not create:
+                raise UnknownUGV(f"no UGV {ugv_id!r} has connected")
+            if self.geometry is None:
+                self.geometry = self._geometry_for((240, 320))
+            self.ugvs[ugv_id] = UGVLink(ugv_id, self._new_navigator())
+        return self.ugvs[ugv_id]
+
+    async def set_goal(self, ugv_id: str, goal: tuple[float, float]) -> dict[str, Any]:
+        link = self.link(ugv_id)
+        nav = link.navigator
+        if self.geometry is not None:
+            w, h = self.geometry.size_m
+            if not (0 <= goal[0] < w and 0 <= goal[1] < h):
+                raise GoalOutOfBounds(
+                    f"goal ({goal[0]:.3f}, {goal[1]:.3f}) m is off the "
+                    f"{w:.2f} x {h:.2f} m workspace"
+                )
+        if nav.pose is None or nav.obstacles is None:
+            raise NotReady("the UGV has not been seen by the camera yet; try again shortly")
+        self._end_run(link, "replaced")
+        nav.set_goal(goal)
+        job = nav.next_job()
+        assert job is not None
+        result = await asyncio.to_thread(job.run)
+        nav.plan_finished(result)
+        if result.error is not None:
+            raise result.error
+        start = (nav.pose.x, nav.pose.y, nav.pose.theta)
+        link.run_id = self.store.start_run(ugv_id, goal, start)
+        path = nav.plan.reference_path() if nav.plan is not None else np.zeros((0, 2))
+        length = float(np.sum(np.hypot(*np.diff(path, axis=0).T))) if len(path) > 1 else 0.0
+        return {
+            "run_id": link.run_id,
+            "state": nav.state.value,
+            "goal": {"x": goal[0], "y": goal[1]},
+            "path_length_m": length,
+            "path_points": len(path),
+        }
+
+    def cancel(self, ugv_id: str) -> dict[str, Any]:
+        link = self.link(ugv_id)
+        self._end_run(link, "cancelled")
+        link.navigator.cancel()
+        return link.status()
+
+    def _end_run(self, link: UGVLink, state: str) -> None:
+        if link.run_id is None:
+            return
+        self.store.end_run(link.run_id, state, {"final": link.status()})
+        link.run_id = None
+
+    # -- the camera stream ---------------------------------------------------------
+    async def on_frame(self, data: bytes) -> None:
+        t_recv = time.perf_counter()
+        seq, t_capture, jpeg = decode_frame(data)
+        image = decode_image(jpeg)
+        if self.geometry is None or image.shape[:2] != (self.geometry.height, self.geometry.width):
+            if self.obstacles is not None:
+                raise BadImage(
+                    f"frame is {image.shape[1]}x{image.shape[0]}, the workspace "
+                    f"{self.geometry.width if self.geometry else '?'} px wide"
+                )
+            self.geometry = self._geometry_for(image.shape)
+            for link in self.ugvs.values():
+                link.navigator = self._new_navigator(keep=None)
+        self.metrics.frames.inc()
+        for link in self.ugvs.values():
+            await self._drive(link, image, seq, t_capture)
+        self.metrics.processing.observe(time.perf_counter() - t_recv)
+
+    async def _drive(
+        self, link: UGVLink, image: npt.NDArray[np.uint8], seq: int, t_capture: float
+    ) -> None:
+        nav = link.navigator
+        before = nav.state
+        command = nav.on_frame(image, seq, t_capture)
+        now = time.time()
+        msg = CommandMsg(
+            seq=seq,
+            t_capture=t_capture,
+            t_sent=now,
+            linear_x=command.linear_x,
+            angular_z=command.angular_z,
+            gain=link.gain,
+        )
+        link.last_command = msg
+        if link.sender is not None:
+            link.sent[seq] = now
+            while len(link.sent) > GOAL_LOG:
+                link.sent.popitem(last=False)
+            try:
+                await link.sender.send_text(encode_json(msg))
+                self.metrics.commands.inc()
+            except Exception:  # the UGV vanished mid-send: its endpoint will clean up
+                link.sender = None
+        if link.run_id is not None:
+            pose = nav.pose
+            truth = link.true_pose
+            self.store.add_sample(
+                {
+                    "run_id": link.run_id,
+                    "t": now,
+                    "seq": seq,
+                    "est_x": pose.x if pose else None,
+                    "est_y": pose.y if pose else None,
+                    "est_theta": pose.theta if pose else None,
+                    "linear_x": command.linear_x,
+                    "angular_z": command.angular_z,
+                    "loop_delay_s": link.loop_delay_s,
+                    "rtt_s": link.rtt_s,
+                    "gain": link.gain,
+                    "true_x": truth[0] if truth else None,
+                    "true_y": truth[1] if truth else None,
+                    "true_theta": truth[2] if truth else None,
+                    "state": nav.state.value,
+                }
+            )
+            if nav.state in (NavState.ARRIVED, NavState.UNREACHABLE) and before != nav.state:
+                self._end_run(link, nav.state.value)
+
+    def on_ack(self, link: UGVLink, ack: AckMsg) -> None:
+        now = time.time()
+        sent = link.sent.pop(ack.seq, None)
+        if sent is not None:
+            link.rtt_s = now - sent
+            self.metrics.rtt.set(link.rtt_s)
+        if link.last_command is not None and ack.seq == link.last_command.seq:
+            link.loop_delay_s = ack.t_apply - link.last_command.t_capture
+        if ack.true_x is not None and ack.true_y is not None and ack.true_theta is not None:
+            link.true_pose = (ack.true_x, ack.true_y, ack.true_theta)

@@ -1,0 +1,27 @@
+"""Settings of the controller server (pydantic-settings, ``ISPACE_SERVER_*``), built in a
+factory, never at import time."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import AliasChoices, Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class ServerSettings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="ISPACE_SERVER_", extra="ignore")
+
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    token: str = Field("", validation_alias=AliasChoices("ISPACE_TOKEN", "ISPACE_SERVER_TOKEN"))
+    db_path: Path = Path("ispace-runs.sqlite3")
+    workspace_width_m: float = Field(4.0, gt=0)
+    workspace_height_m: float = Field(3.0, gt=0)
+    max_upload_bytes: int = Field(8 * 1024 * 1024, gt=0)
+    flush_interval_s: float = Field(0.25, gt=0, le=1.0)
+
+
+def load_settings(**overrides: object) -> ServerSettings:
+    """Settings from the environment, with explicit overrides (e.g. from the CLI)."""
+    return ServerSettings(**overrides)  # type: ignore[arg-type]

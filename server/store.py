@@ -1,0 +1,146 @@
+"""The run store: SQLite in WAL mode, one row per run and one per control step.
+
+Samples are buffered and committed by a background thread at least every
+``flush_interval_s`` (0.25 s by default), so after a ``kill -9`` every sample older than
+a second is in the file. All access goes through one connection guarded by a lock.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS runs (
+    run_id INTEGER PRIMARY KEY AUTOINCREMENT,
+    ugv_id TEXT NOT NULL,
+    goal_x REAL, goal_y REAL,
+    start_x REAL, start_y REAL, start_theta REAL,
+    started_at REAL NOT NULL,
+    ended_at REAL,
+    end_state TEXT,
+    metrics TEXT
+);
+CREATE TABLE IF NOT EXISTS samples (
+    run_id INTEGER NOT NULL REFERENCES runs(run_id),
+    t REAL NOT NULL,
+    seq INTEGER,
+    est_x REAL, est_y REAL, est_theta REAL,
+    linear_x REAL, angular_z REAL,
+    loop_delay_s REAL, rtt_s REAL, gain REAL,
+    true_x REAL, true_y REAL, true_theta REAL,
+    state TEXT
+);
+CREATE INDEX IF NOT EXISTS samples_run ON samples(run_id, t);
+"""
+
+SAMPLE_COLUMNS = (
+    "run_id", "t", "seq", "est_x", "est_y", "est_theta", "linear_x", "angular_z",
+    "loop_delay_s", "rtt_s", "gain", "true_x", "true_y", "true_theta", "state",
+)  # fmt: skip
+
+
+class RunStore:
+    def __init__(self, path: Path, flush_interval_s: float = 0.25) -> None:
+        self.path = path
+        self._db = sqlite3.connect(str(path), check_same_thread=False, isolation_level=None)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=NORMAL")
+        self._db.executescript(SCHEMA)
+        self._lock = threading.Lock()
+        self._pending: list[tuple[Any, ...]] = []
+        self._stop = threading.Event()
+        self._interval = flush_interval_s
+        self._thread = threading.Thread(target=self._flusher, name="run-store", daemon=True)
+        self._thread.start()
+
+    # -- runs ---------------------------------------------------------------------
+    def start_run(
+        self, ugv_id: str, goal: tuple[float, float], start: tuple[float, float, float] | None
+    ) -> int:
+        sx, sy, st = start if start is not None else (None, None, None)
+        with self._lock:
+            cur = self._db.execute(
+                "INSERT INTO runs (ugv_id, goal_x, goal_y, start_x, start_y, start_theta, "
+                "started_at) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                (ugv_id, goal[0], goal[1], sx, sy, st, time.time()),
+            )
+            return int(cur.lastrowid or 0)
+
+    def end_run(self, run_id: int, state: str, metrics: dict[str, Any]) -> None:
+        self.flush()
+        with self._lock:
+            self._db.execute(
+                "UPDATE runs SET ended_at = ?, end_state = ?, metrics = ? WHERE run_id = ?",
+                (time.time(), state, json.dumps(metrics), run_id),
+            )
+
+    def add_sample(self, sample: dict[str, Any]) -> None:
+        row = tuple(sample.get(c) for c in SAMPLE_COLUMNS)
+        with self._lock:
+            self._pending.append(row)
+
+    # -- reads --------------------------------------------------------------------
+    def runs(self) -> list[dict[str, Any]]:
+        with self._lock:
+            cur = self._db.execute(
+                "SELECT r.*, (SELECT COUNT(*) FROM samples s WHERE s.run_id = r.run_id) AS samples "
+                "FROM runs r ORDER BY run_id DESC"
+            )
+            return [
+                _decode(dict(zip([d[0] for d in cur.description], r, strict=True)))
+                for r in cur.fetchall()
+            ]
+
+    def run(self, run_id: int) -> dict[str, Any] | None:
+        with self._lock:
+            cur = self._db.execute("SELECT * FROM runs WHERE run_id = ?", (run_id,))
+            row = cur.fetchone()
+            if row is None:
+                return None
+            out = _decode(dict(zip([d[0] for d in cur.description], row, strict=True)))
+        out["samples"] = self.samples(run_id)
+        return out
+
+    def samples(self, run_id: int) -> list[dict[str, Any]]:
+        self.flush()
+        with self._lock:
+            cur = self._db.execute(
+                f"SELECT {', '.join(SAMPLE_COLUMNS)} FROM samples WHERE run_id = ? ORDER BY t",
+                (run_id,),
+            )
+            return [dict(zip(SAMPLE_COLUMNS, r, strict=True)) for r in cur.fetchall()]
+
+    # -- durability ---------------------------------------------------------------
+    def flush(self) -> None:
+        with self._lock:
+            rows, self._pending = self._pending, []
+            if rows:
+                placeholders = ", ".join("?" * len(SAMPLE_COLUMNS))
+                self._db.execute("BEGIN")
+                self._db.executemany(
+                    f"INSERT INTO samples ({', '.join(SAMPLE_COLUMNS)}) VALUES ({placeholders})",
+                    rows,
+                )
+                self._db.execute("COMMIT")
+
+    def _flusher(self) -> None:
+        while not self._stop.wait(self._interval):
+            self.flush()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self.flush()
+        with self._lock:
+            self._db.close()
+
+
+def _decode(row: dict[str, Any]) -> dict[str, Any]:
+    if row.get("metrics"):
+        row["metrics"] = json.loads(row["metrics"])
+    return row

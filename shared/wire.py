@@ -1,0 +1,125 @@
+"""The wire format between camera, server and UGV: a pure codec, no sockets.
+
+* Camera -> server, binary: a 16-byte header (magic ``ISF1``, ``seq`` uint32, capture
+  time float64 seconds, big-endian) followed by the JPEG bytes.
+* Server <-> UGV, JSON text: velocity commands one way, acknowledgements the other, and
+  error messages either way. Every message is validated with pydantic: unknown fields,
+  wrong types, NaN and infinity are refused with a :class:`WireError` that says why.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+
+from shared.errors import IspaceError
+
+FRAME_MAGIC = b"ISF1"
+_HEADER = struct.Struct("!4sId")
+FRAME_HEADER_BYTES = _HEADER.size
+MAX_FRAME_BYTES = 2 * 1024 * 1024
+MAX_JSON_BYTES = 4096
+
+
+class WireError(IspaceError):
+    """A message that does not follow the wire format (the sender's fault)."""
+
+    code = "bad_message"
+
+
+def encode_frame(seq: int, t_capture: float, jpeg: bytes) -> bytes:
+    return _HEADER.pack(FRAME_MAGIC, seq & 0xFFFFFFFF, t_capture) + jpeg
+
+
+def decode_frame(data: bytes) -> tuple[int, float, bytes]:
+    """(seq, capture time, JPEG bytes) of a binary camera frame."""
+    if len(data) > MAX_FRAME_BYTES:
+        raise WireError(f"frame of {len(data)} bytes exceeds the {MAX_FRAME_BYTES}-byte limit")
+    if len(data) <= FRAME_HEADER_BYTES:
+        raise WireError(f"frame of {len(data)} bytes is shorter than its header")
+    magic, seq, t_capture = _HEADER.unpack_from(data)
+    if magic != FRAME_MAGIC:
+        raise WireError("frame does not start with the ISF1 magic: not a camera frame")
+    if t_capture != t_capture or abs(t_capture) == float("inf"):
+        raise WireError("frame capture time is not a finite number")
+    return int(seq), float(t_capture), data[FRAME_HEADER_BYTES:]
+
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class _Message(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class CommandMsg(_Message):
+    """A velocity command (Twist-like) for one frame."""
+
+    type: Literal["cmd"] = "cmd"
+    seq: int = Field(ge=0)
+    t_capture: Finite
+    t_sent: Finite
+    linear_x: Finite
+    angular_z: Finite
+    gain: Finite = 1.0
+
+
+class AckMsg(_Message):
+    """The UGV's acknowledgement: when it received and applied command ``seq``.
+
+    ``true_x/true_y/true_theta`` are the simulated UGV's true pose (for scoring only).
+    """
+
+    type: Literal["ack"] = "ack"
+    seq: int = Field(ge=0)
+    t_recv: Finite
+    t_apply: Finite
+    accepted: bool = True
+    true_x: Finite | None = None
+    true_y: Finite | None = None
+    true_theta: Finite | None = None
+
+
+class ErrorMsg(_Message):
+    type: Literal["error"] = "error"
+    code: str = Field(max_length=64)
+    message: str = Field(max_length=1000)
+
+
+class PoseMsg(_Message):
+    """A true pose (simulation only), as published by the UGV for the camera."""
+
+    type: Literal["pose"] = "pose"
+    t: Finite
+    x: Finite
+    y: Finite
+    theta: Finite
+    linear_x: Finite = 0.0
+    angular_z: Finite = 0.0
+
+
+Message = Annotated[CommandMsg | AckMsg | ErrorMsg | PoseMsg, Field(discriminator="type")]
+_ADAPTER: TypeAdapter[CommandMsg | AckMsg | ErrorMsg | PoseMsg] = TypeAdapter(Message)
+
+
+def decode_json(text: str | bytes) -> CommandMsg | AckMsg | ErrorMsg | PoseMsg:
+    """Parse and validate one JSON message; WireError with the reason otherwise."""
+    if len(text) > MAX_JSON_BYTES:
+        raise WireError(f"message of {len(text)} bytes exceeds the {MAX_JSON_BYTES}-byte limit")
+    try:
+        raw = json.loads(text)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise WireError(f"message is not valid JSON: {exc}") from None
+    try:
+        return _ADAPTER.validate_python(raw)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first.get("loc", ())) or "message"
+        raise WireError(f"invalid message ({where}: {first.get('msg')})") from None
+
+
+def encode_json(msg: _Message) -> str:
+    return msg.model_dump_json()

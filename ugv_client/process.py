@@ -1,0 +1,157 @@
+"""``ispace ugv``: the simulated UGV as a process (the I/O shell around its cores).
+
+It runs the kinematics at 100 Hz, executes the newest valid command from the server,
+acknowledges each with its receive and apply times, and stops by itself (the intake's
+watchdog) when commands stop. It reconnects with backoff and, after a reconnect,
+moves again only on fresh commands. Its true pose (simulation only) is published on
+its own WebSocket endpoint for the camera; the server never connects to it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+
+from pydantic import AliasChoices, Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+from websockets.asyncio.client import connect
+from websockets.asyncio.server import ServerConnection, serve
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+
+from shared.errors import IspaceError
+from shared.wire import AckMsg, CommandMsg, PoseMsg, decode_json, encode_json
+from ugv_client.intake import CommandIntake, IntakeParams, VelocityCommand, Verdict
+from ugv_client.kinematics import DiffDrive
+
+log = logging.getLogger("ispace.ugv")
+PHYSICS_HZ = 100.0
+TRUTH_HZ = 50.0
+
+
+class UGVSettings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="ISPACE_UGV_", extra="ignore")
+
+    server: str = "ws://127.0.0.1:8000"
+    id: str = "ugv1"
+    token: str = Field("", validation_alias=AliasChoices("ISPACE_TOKEN", "ISPACE_UGV_TOKEN"))
+    truth_host: str = "127.0.0.1"
+    truth_port: int = Field(8001, ge=0, le=65535)
+    start_x: float = 0.30
+    start_y: float = 0.30
+    start_theta_deg: float = 0.0
+    seed: int = 0
+    cmd_timeout_s: float = Field(0.5, gt=0)
+    max_age_s: float = Field(1.0, gt=0, description="reject commands this much later than usual")
+
+
+class SimulatedUGV:
+    def __init__(self, settings: UGVSettings) -> None:
+        self.settings = settings
+        start = (settings.start_x, settings.start_y, math.radians(settings.start_theta_deg))
+        self.body = DiffDrive(start, seed=settings.seed)
+        self.intake = CommandIntake(
+            IntakeParams(cmd_timeout_s=settings.cmd_timeout_s, max_age_s=settings.max_age_s)
+        )
+        self._best_delay = math.inf
+        self.truth_port = settings.truth_port
+
+    # -- physics ------------------------------------------------------------------------
+    async def physics(self) -> None:
+        period = 1.0 / PHYSICS_HZ
+        last = time.monotonic()
+        while True:
+            await asyncio.sleep(period)
+            now_mono = time.monotonic()
+            v, w = self.intake.twist(time.time())
+            self.body.advance(max(now_mono - last, 1e-4), v, w)
+            last = now_mono
+
+    def pose_msg(self) -> PoseMsg:
+        s = self.body.state
+        v, w = s.twist(self.body.params.track_m)
+        return PoseMsg(t=time.time(), x=s.x, y=s.y, theta=s.theta, linear_x=v, angular_z=w)
+
+    # -- the truth endpoint (for the camera and scoring) ----------------------------
+    async def truth(self, ws: ServerConnection) -> None:
+        with contextlib.suppress(ConnectionClosed):
+            while True:
+                await ws.send(encode_json(self.pose_msg()))
+                await asyncio.sleep(1.0 / TRUTH_HZ)
+
+    # -- the link to the server -----------------------------------------------------
+    def accept(self, cmd: CommandMsg) -> AckMsg:
+        t_recv = time.time()
+        # Clock offset over the link: the smallest send-to-receive gap seen stands for
+        # the link's own latency; anything much later than that is stale.
+        self._best_delay = min(self._best_delay, t_recv - cmd.t_sent)
+        self.intake.clock_offset_s = -self._best_delay
+        verdict = self.intake.offer(
+            VelocityCommand(cmd.seq, cmd.t_sent, cmd.linear_x, cmd.angular_z), t_recv
+        )
+        s = self.body.state
+        return AckMsg(
+            seq=cmd.seq,
+            t_recv=t_recv,
+            t_apply=time.time(),
+            accepted=verdict == Verdict.ACCEPTED,
+            true_x=s.x,
+            true_y=s.y,
+            true_theta=s.theta,
+        )
+
+    async def link(self) -> None:
+        uri = f"{self.settings.server.rstrip('/')}/ws/ugv/{self.settings.id}"
+        headers = {"Authorization": f"Bearer {self.settings.token}"}
+        async for ws in connect(
+            uri, additional_headers=headers, proxy=None, compression=None, open_timeout=5
+        ):
+            # A new session: forget the old one's commands, move only on fresh ones.
+            self.intake = CommandIntake(self.intake.params)
+            self._best_delay = math.inf
+            log.info("connected to %s", uri)
+            try:
+                async for raw in ws:
+                    try:
+                        msg = decode_json(raw)
+                    except IspaceError as err:
+                        log.warning("bad message from the server: %s", err)
+                        continue
+                    if isinstance(msg, CommandMsg):
+                        await ws.send(encode_json(self.accept(msg)))
+                    else:
+                        log.info("server says: %s", msg)
+            except ConnectionClosed as closed:
+                log.warning("link to the server closed (%s); reconnecting", closed)
+                if closed.rcvd is not None and closed.rcvd.code == 1008:
+                    log.error("the server refused us: %s", closed.rcvd.reason)
+                continue
+
+    async def run(self) -> None:
+        async with serve(
+            self.truth, self.settings.truth_host, self.settings.truth_port, compression=None
+        ) as server:
+            self.truth_port = server.sockets[0].getsockname()[1] if server.sockets else 0
+            log.info("true pose published on ws://%s:%d", self.settings.truth_host, self.truth_port)
+            tasks = [asyncio.create_task(self.physics()), asyncio.create_task(self._link_forever())]
+            try:
+                await asyncio.gather(*tasks)
+            finally:
+                for t in tasks:
+                    t.cancel()
+
+    async def _link_forever(self) -> None:
+        while True:
+            try:
+                await self.link()
+            except (InvalidStatus, OSError, TimeoutError) as exc:
+                log.warning("cannot reach the server (%s); retrying", exc)
+                await asyncio.sleep(0.5)
+
+
+def main(settings: UGVSettings) -> None:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s ugv %(message)s")
+    with contextlib.suppress(KeyboardInterrupt):
+        asyncio.run(SimulatedUGV(settings).run())
