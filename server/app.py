@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
@@ -15,11 +16,14 @@ from server.settings import ServerSettings
 def create_app(settings: ServerSettings) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        app.state.runtime = ServerRuntime(settings)
+        runtime = ServerRuntime(settings)
+        app.state.runtime = runtime
+        watchdog = asyncio.create_task(runtime.watch_frames())
         try:
             yield
         finally:
-            app.state.runtime.close()
+            watchdog.cancel()
+            runtime.close()
 
     app = FastAPI(
         title="ispace-nav controller server",

@@ -213,6 +213,11 @@ class Navigator:
             self.goal_xy = None
             self._fire(Event.CANCEL)
 
+    def on_frames_stopped(self) -> None:
+        """The camera has gone quiet: a UGV we cannot see is a UGV we must not drive."""
+        if self.state == NavState.NAVIGATING:
+            self._fire(Event.UGV_LOST)
+
     def on_frame(self, image: npt.NDArray[np.uint8], seq: int, t_capture: float) -> Command:
         """Localize, update the state, and return the command for this frame."""
         hint = (self.pose.row, self.pose.col) if self.pose is not None else None

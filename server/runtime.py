@@ -30,6 +30,7 @@ from shared.geometry import GridGeometry
 from shared.wire import AckMsg, CommandMsg, decode_frame, encode_json
 
 GOAL_LOG = 64
+FRAME_TIMEOUT_S = 0.5
 
 
 class Sender(Protocol):
@@ -113,7 +114,7 @@ class ServerRuntime:
         self.obstacles: ObstacleMap | None = None
         self.planner: HarmonicPlanner | None = None
         self.ugvs: dict[str, UGVLink] = {}
-        self._planning: set[asyncio.Task[None]] = set()
+        self.last_frame = -math.inf  # time.monotonic() of the last good frame
 
     def close(self) -> None:
         for link in self.ugvs.values():
@@ -229,6 +230,7 @@ class ServerRuntime:
             for link in self.ugvs.values():
                 link.navigator = self._new_navigator(keep=None)
         self.metrics.frames.inc()
+        self.last_frame = time.monotonic()
         for link in self.ugvs.values():
             await self._drive(link, image, seq, t_capture)
         self.metrics.processing.observe(time.perf_counter() - t_recv)
@@ -282,6 +284,14 @@ class ServerRuntime:
             )
             if nav.state in (NavState.ARRIVED, NavState.UNREACHABLE) and before != nav.state:
                 self._end_run(link, nav.state.value)
+
+    async def watch_frames(self, timeout_s: float = FRAME_TIMEOUT_S) -> None:
+        """Declare the UGV lost when frames stop (the camera died or its link did)."""
+        while True:
+            await asyncio.sleep(timeout_s / 4)
+            if time.monotonic() - self.last_frame > timeout_s:
+                for link in self.ugvs.values():
+                    link.navigator.on_frames_stopped()
 
     def on_ack(self, link: UGVLink, ack: AckMsg) -> None:
         now = time.time()

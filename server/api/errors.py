@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from server.runtime import NotReady, UnknownUGV
@@ -39,4 +40,18 @@ def install(app: FastAPI) -> None:
         assert isinstance(exc, e.IspaceError)
         return JSONResponse({"error": exc.code, "detail": str(exc)}, status_code=status_of(exc))
 
+    async def invalid(request: Request, exc: Exception) -> JSONResponse:
+        # Say what is wrong without echoing the input back: it may hold NaN, which is
+        # not JSON, or be large.
+        assert isinstance(exc, RequestValidationError)
+        problems = [
+            f"{'.'.join(str(p) for p in err.get('loc', ()) if p != 'body') or 'body'}: "
+            f"{err.get('msg', 'invalid')}"
+            for err in exc.errors()[:5]
+        ]
+        return JSONResponse(
+            {"error": "invalid_request", "detail": "; ".join(problems)}, status_code=422
+        )
+
     app.add_exception_handler(e.IspaceError, handle)
+    app.add_exception_handler(RequestValidationError, invalid)

@@ -1,0 +1,166 @@
+"""Real processes for integration tests: free ports, readiness waits, certain cleanup."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import httpx
+from websockets.sync.client import connect
+
+from camera_sim.camera import Camera
+from camera_sim.scenes import scene_by_name
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_until(check, timeout: float = 30.0, what: str = "condition", interval: float = 0.05):
+    deadline = time.monotonic() + timeout
+    last = None
+    while time.monotonic() < deadline:
+        try:
+            value = check()
+            if value:
+                return value
+        except (httpx.HTTPError, OSError, KeyError, ValueError) as exc:
+            last = exc
+        time.sleep(interval)
+    raise AssertionError(f"timed out waiting for {what} (last error: {last})")
+
+
+class System:
+    """Server, UGV and camera as real processes on loopback."""
+
+    def __init__(self, tmp: Path, scene: str = "several-boxes", start: tuple | None = None):
+        self.tmp = tmp
+        self.scene = scene_by_name(scene)
+        self.token = secrets.token_urlsafe(16)
+        self.port, self.truth_port = free_port(), free_port()
+        self.db = tmp / "runs.sqlite3"
+        self.env = {
+            **os.environ,
+            "ISPACE_TOKEN": self.token,
+            "ISPACE_SERVER_DB_PATH": str(self.db),
+            "PYTHONPATH": str(REPO),
+        }
+        self.start_pose = start or self.scene.start
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.http = httpx.Client(
+            base_url=f"http://127.0.0.1:{self.port}", timeout=10, trust_env=False
+        )
+
+    @property
+    def auth(self) -> dict[str, str]:
+        return {"Authorization": f"Bearer {self.token}"}
+
+    @property
+    def ws(self) -> str:
+        return f"ws://127.0.0.1:{self.port}"
+
+    def spawn(self, name: str, *args: str, env: dict | None = None) -> subprocess.Popen:
+        log = (self.tmp / f"{name}.log").open("ab")
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "server.cli", *args],
+            cwd=REPO,
+            env=env or self.env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+        self.procs[name] = proc
+        return proc
+
+    def start_server(self) -> None:
+        self.spawn("server", "server", "--port", str(self.port))
+        wait_until(lambda: self.http.get("/healthz").status_code == 200, 60, "the server")
+
+    def start_ugv(self, token: str | None = None) -> None:
+        x, y, theta = self.start_pose
+        env = dict(self.env, ISPACE_TOKEN=token) if token is not None else None
+        self.spawn(
+            "ugv",
+            "ugv",
+            "--server",
+            self.ws,
+            "--id",
+            "ugv1",
+            "--truth-port",
+            str(self.truth_port),
+            "--start",
+            f"{x},{y},{math.degrees(theta)}",
+            env=env,
+        )
+        wait_until(lambda: self.truth() is not None, 60, "the UGV's truth endpoint")
+
+    def start_camera(self) -> None:
+        self.spawn(
+            "camera",
+            "camera",
+            "--server",
+            self.ws,
+            "--ugv-truth",
+            f"ws://127.0.0.1:{self.truth_port}",
+            "--scene",
+            self.scene.name,
+        )
+
+    def start_all(self) -> None:
+        self.start_server()
+        self.start_ugv()
+        self.start_camera()
+        self.wait_seen()
+
+    def wait_seen(self) -> None:
+        def seen():
+            r = self.http.get("/api/ugvs/ugv1")
+            return r.status_code == 200 and r.json()["connected"] and r.json()["pose"]
+
+        wait_until(seen, 60, "the server to see and reach the UGV")
+
+    def upload(self, scene=None) -> httpx.Response:
+        _, png = cv2.imencode(".png", Camera(scene or self.scene).frame(None))
+        return self.http.put(
+            "/api/workspace",
+            content=png.tobytes(),
+            headers={**self.auth, "Content-Type": "image/png"},
+        )
+
+    def status(self) -> dict:
+        return self.http.get("/api/ugvs/ugv1").json()
+
+    def truth(self) -> dict | None:
+        """The UGV's true pose and twist, read from its own endpoint."""
+        with connect(f"ws://127.0.0.1:{self.truth_port}", open_timeout=2, proxy=None) as ws:
+            return json.loads(ws.recv(timeout=2))
+
+    def kill(self, name: str) -> None:
+        proc = self.procs.pop(name)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+
+    def close(self) -> None:
+        self.http.close()
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.terminate()
+        for proc in self.procs.values():
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(timeout=5)
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()

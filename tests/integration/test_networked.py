@@ -1,0 +1,200 @@
+"""The three real processes over real WebSockets and HTTP."""
+
+import json
+import math
+import sqlite3
+import struct
+import time
+import zlib
+
+import pytest
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import connect
+
+from tests.integration.system import System, wait_until
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture
+def system(tmp_path):
+    s = System(tmp_path)
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+def moving(system, threshold=0.05):
+    t = system.truth()
+    return t is not None and abs(t["linear_x"]) > threshold
+
+
+def stopped(system):
+    t = system.truth()
+    return t is not None and abs(t["linear_x"]) < 0.005 and abs(t["angular_z"]) < 0.01
+
+
+def test_upload_goal_arrive_and_estimate_matches_truth(system):
+    system.start_all()
+    up = system.upload()
+    assert up.status_code == 200 and 0.05 < up.json()["obstacle_fraction"] < 0.2
+    r = system.http.post("/api/ugvs/ugv1/goal", json={"x": 0.9, "y": 0.28}, headers=system.auth)
+    assert r.status_code == 202, r.text
+    run_id = r.json()["run_id"]
+    wait_until(lambda: system.status()["state"] == "arrived", 60, "arrival")
+    run = system.http.get(f"/api/runs/{run_id}").json()
+    assert run["end_state"] == "arrived"
+    samples = [s for s in run["samples"] if s["true_x"] is not None and s["est_x"] is not None]
+    assert len(samples) > 20
+    worst = max(math.hypot(s["est_x"] - s["true_x"], s["est_y"] - s["true_y"]) for s in samples)
+    assert worst < 0.02
+    csv_text = system.http.get(f"/api/runs/{run_id}", params={"format": "csv"}).text
+    assert (
+        csv_text.startswith("run_id,t,seq")
+        and len(csv_text.splitlines()) == len(run["samples"]) + 1
+    )
+    metrics = system.http.get("/metrics").text
+    assert "ispace_frames_total" in metrics and "ispace_rtt_seconds" in metrics
+
+
+def test_without_the_token_nothing_mutates_and_nothing_drives(system):
+    system.start_server()
+    system.start_ugv(token="wrong-token")
+    system.start_camera()
+    assert (
+        system.http.put(
+            "/api/workspace", content=b"x", headers={"Content-Type": "image/png"}
+        ).status_code
+        == 401
+    )
+    bad = {"Authorization": "Bearer nope"}
+    assert (
+        system.http.post("/api/ugvs/ugv1/goal", json={"x": 1, "y": 1}, headers=bad).status_code
+        == 401
+    )
+    assert system.http.delete("/api/ugvs/ugv1/goal").status_code == 401
+    for path in ("/ws/camera", "/ws/ugv/ugv1"):
+        with connect(system.ws + path, proxy=None) as ws, pytest.raises(ConnectionClosed) as info:
+            ws.recv(timeout=5)
+        assert info.value.rcvd.code == 1008
+    time.sleep(1.0)
+    assert system.http.get("/api/ugvs/ugv1").status_code == 404  # the UGV never got in
+    assert stopped(system)
+
+
+def test_bad_uploads_and_goals_get_reasons_and_keep_the_workspace(system):
+    system.start_all()
+    assert system.upload().status_code == 200
+    before = system.http.get("/api/workspace/edges.png").content
+    a = system.auth
+    png = {**a, "Content-Type": "image/png"}
+    assert (
+        system.http.put(
+            "/api/workspace", content=b"\x89PNG\r\n\x1a\nbroken", headers=png
+        ).status_code
+        == 400
+    )
+    ihdr = struct.pack(">IIBBBBB", 100_000, 100_000, 8, 0, 0, 0, 0)
+    bomb = (
+        b"\x89PNG\r\n\x1a\n"
+        + struct.pack(">I", 13)
+        + b"IHDR"
+        + ihdr
+        + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr))
+    )
+    r = system.http.put("/api/workspace", content=bomb, headers=png)
+    assert r.status_code == 400 and "declares" in r.json()["detail"]
+    assert (
+        system.http.put(
+            "/api/workspace", content=b"GIF89a", headers={**a, "Content-Type": "image/gif"}
+        ).status_code
+        == 415
+    )
+    big = system.http.put("/api/workspace", content=b"\0" * (9 * 1024 * 1024), headers=png)
+    assert big.status_code == 413
+    assert system.http.get("/api/workspace/edges.png").content == before
+    goal = "/api/ugvs/ugv1/goal"
+    off = system.http.post(goal, json={"x": 9.0, "y": 1.0}, headers=a)
+    assert off.status_code == 422 and "off the" in off.json()["detail"]
+    inside = system.http.post(goal, json={"x": 0.7, "y": 2.3}, headers=a)
+    assert inside.status_code == 422 and "obstacle" in inside.json()["detail"]
+    nan = system.http.post(
+        goal, content=b'{"x": NaN, "y": 1}', headers={**a, "Content-Type": "application/json"}
+    )
+    assert nan.status_code == 422
+    from camera_sim.scenes import scene_by_name
+
+    assert system.upload(scene_by_name("barrier")).status_code == 200
+    walled = system.http.post(goal, json={"x": 3.2, "y": 1.5}, headers=a)
+    assert walled.status_code == 409 and "barrier" in walled.json()["detail"]
+    assert system.status()["state"] == "unreachable" and stopped(system)
+
+
+def test_hostile_websocket_messages_leave_others_unaffected(system):
+    system.start_all()
+    system.upload()
+    with connect(system.ws + "/ws/ugv/intruder", proxy=None, additional_headers=system.auth) as ws:
+        for bad in (
+            "not json",
+            '{"type": "ack", "seq": 1, "t_recv": NaN, "t_apply": 1}',
+            json.dumps({"type": "ack", "seq": 1, "t_recv": 1, "t_apply": 1, "x": "y" * 5000}),
+            '{"type": "cmd"}',
+        ):
+            ws.send(bad)
+            reply = json.loads(ws.recv(timeout=5))
+            assert reply["type"] == "error" and reply["message"]
+        ws.send(b"\x00\x01")
+        assert json.loads(ws.recv(timeout=5))["type"] == "error"
+    with connect(system.ws + "/ws/camera", proxy=None, additional_headers=system.auth) as cam:
+        cam.send("hello")
+        assert "binary" in json.loads(cam.recv(timeout=5))["message"]
+        cam.send(b"ISF1" + b"\0" * 40)
+        assert json.loads(cam.recv(timeout=5))["type"] == "error"
+    with connect(system.ws + "/ws/ugv/flooder", proxy=None, additional_headers=system.auth) as ws:
+        with pytest.raises(ConnectionClosed) as info:
+            for _ in range(5000):
+                ws.send('{"type": "error", "code": "x", "message": "spam"}')
+            ws.recv(timeout=5)
+        assert info.value.rcvd is None or info.value.rcvd.code in (1008, 1003)
+    assert system.http.get("/healthz").status_code == 200
+    r = system.http.post("/api/ugvs/ugv1/goal", json={"x": 0.9, "y": 0.28}, headers=system.auth)
+    assert r.status_code == 202
+    wait_until(
+        lambda: moving(system, 0.02) or system.status()["state"] == "arrived", 30, "the UGV to move"
+    )
+
+
+def test_server_killed_mid_run_ugv_stops_then_reconnects(system):
+    system.start_all()
+    system.upload()
+    r = system.http.post("/api/ugvs/ugv1/goal", json={"x": 3.7, "y": 2.0}, headers=system.auth)
+    run_id = r.json()["run_id"]
+    wait_until(lambda: moving(system), 30, "the UGV to move")
+    time.sleep(2.0)
+    system.kill("server")
+    t_kill = time.monotonic()
+    wait_until(lambda: stopped(system), 5, "the UGV to stop")
+    assert time.monotonic() - t_kill < 0.5 + 0.3 + 0.4  # cmd_timeout, deceleration, polling
+    with sqlite3.connect(system.db) as db:
+        (count,) = db.execute("SELECT COUNT(*) FROM samples WHERE run_id = ?", (run_id,)).fetchone()
+        assert db.execute("SELECT COUNT(*) FROM runs WHERE run_id = ?", (run_id,)).fetchone() == (
+            1,
+        )
+    assert count > 10
+    system.start_server()
+    system.wait_seen()
+    system.upload()
+    r = system.http.post("/api/ugvs/ugv1/goal", json={"x": 3.7, "y": 2.0}, headers=system.auth)
+    assert r.status_code == 202
+    wait_until(lambda: moving(system), 30, "the UGV to move again")
+
+
+def test_camera_killed_ugv_lost_and_stopped(system):
+    system.start_all()
+    system.upload()
+    system.http.post("/api/ugvs/ugv1/goal", json={"x": 3.7, "y": 2.0}, headers=system.auth)
+    wait_until(lambda: moving(system), 30, "the UGV to move")
+    system.kill("camera")
+    wait_until(lambda: system.status()["state"] == "ugv_lost", 5, "the server to report it lost")
+    wait_until(lambda: stopped(system), 5, "the UGV to stop")
