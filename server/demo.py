@@ -136,6 +136,9 @@ def run_demo(args: argparse.Namespace) -> int:
         auth = {"Authorization": f"Bearer {token}"}
         with httpx.Client(base_url=base, timeout=10, trust_env=False) as http:
             wait_for(lambda: http.get("/healthz").status_code == 200, 30, "the server")
+            print(
+                f"server     {base} (API docs {base}/docs, metrics {base}/metrics; logs in {work})"
+            )
             _, png = cv2.imencode(".png", Camera(scene).frame(None))
             up = http.put(
                 "/api/workspace",
@@ -179,7 +182,6 @@ def run_demo(args: argparse.Namespace) -> int:
                 time.sleep(1.0)
             run = http.get(f"/api/runs/{plan['run_id']}").json()
             report(run, time.monotonic() - t0)
-            print(f"API docs   {base}/docs\nmetrics    {base}/metrics\nlogs       {work}")
             return 0 if status.get("state") == "arrived" else 1
     finally:
         children.stop()

@@ -29,7 +29,7 @@ from shared.errors import BadImage, GoalOutOfBounds, IspaceError
 from shared.geometry import GridGeometry
 from shared.wire import AckMsg, CommandMsg, decode_frame, encode_json
 
-GOAL_LOG = 64
+SENT_LOG = 64
 FRAME_TIMEOUT_S = 0.5
 
 
@@ -232,11 +232,16 @@ class ServerRuntime:
         self.metrics.frames.inc()
         self.last_frame = time.monotonic()
         for link in self.ugvs.values():
-            await self._drive(link, image, seq, t_capture)
+            await self._drive(link, image, seq, t_capture, t_recv)
         self.metrics.processing.observe(time.perf_counter() - t_recv)
 
     async def _drive(
-        self, link: UGVLink, image: npt.NDArray[np.uint8], seq: int, t_capture: float
+        self,
+        link: UGVLink,
+        image: npt.NDArray[np.uint8],
+        seq: int,
+        t_capture: float,
+        t_recv: float,
     ) -> None:
         nav = link.navigator
         before = nav.state
@@ -253,13 +258,14 @@ class ServerRuntime:
         link.last_command = msg
         if link.sender is not None:
             link.sent[seq] = now
-            while len(link.sent) > GOAL_LOG:
+            while len(link.sent) > SENT_LOG:
                 link.sent.popitem(last=False)
             try:
                 await link.sender.send_text(encode_json(msg))
                 self.metrics.commands.inc()
             except Exception:  # the UGV vanished mid-send: its endpoint will clean up
                 link.sender = None
+        processing = time.perf_counter() - t_recv  # frame received to command sent
         if link.run_id is not None:
             pose = nav.pose
             truth = link.true_pose
@@ -280,6 +286,7 @@ class ServerRuntime:
                     "true_y": truth[1] if truth else None,
                     "true_theta": truth[2] if truth else None,
                     "state": nav.state.value,
+                    "processing_s": processing,
                 }
             )
             if nav.state in (NavState.ARRIVED, NavState.UNREACHABLE) and before != nav.state:

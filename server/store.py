@@ -33,7 +33,8 @@ CREATE TABLE IF NOT EXISTS samples (
     linear_x REAL, angular_z REAL,
     loop_delay_s REAL, rtt_s REAL, gain REAL,
     true_x REAL, true_y REAL, true_theta REAL,
-    state TEXT
+    state TEXT,
+    processing_s REAL
 );
 CREATE INDEX IF NOT EXISTS samples_run ON samples(run_id, t);
 """
@@ -41,6 +42,7 @@ CREATE INDEX IF NOT EXISTS samples_run ON samples(run_id, t);
 SAMPLE_COLUMNS = (
     "run_id", "t", "seq", "est_x", "est_y", "est_theta", "linear_x", "angular_z",
     "loop_delay_s", "rtt_s", "gain", "true_x", "true_y", "true_theta", "state",
+    "processing_s",
 )  # fmt: skip
 
 

@@ -1,0 +1,15 @@
+# One image for the three processes; docker-compose.yml picks the command.
+FROM python:3.11-slim
+ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1
+WORKDIR /app
+COPY pyproject.toml README.md ./
+COPY shared ./shared
+COPY server ./server
+COPY ugv_client ./ugv_client
+COPY camera_sim ./camera_sim
+COPY experiments ./experiments
+RUN pip install . && useradd --create-home ispace
+USER ispace
+WORKDIR /home/ispace
+EXPOSE 8000 8001
+CMD ["ispace", "server"]
