@@ -131,6 +131,16 @@ def test_bad_uploads_and_goals_get_reasons_and_keep_the_workspace(system):
     assert system.status()["state"] == "unreachable" and stopped(system)
 
 
+def next_error(ws):
+    """The next error reply, skipping the commands a UGV endpoint also receives."""
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline:
+        reply = json.loads(ws.recv(timeout=5))
+        if reply["type"] == "error":
+            return reply
+    raise AssertionError("no error reply")
+
+
 def test_hostile_websocket_messages_leave_others_unaffected(system):
     system.start_all()
     system.upload()
@@ -142,15 +152,14 @@ def test_hostile_websocket_messages_leave_others_unaffected(system):
             '{"type": "cmd"}',
         ):
             ws.send(bad)
-            reply = json.loads(ws.recv(timeout=5))
-            assert reply["type"] == "error" and reply["message"]
+            assert next_error(ws)["message"]
         ws.send(b"\x00\x01")
-        assert json.loads(ws.recv(timeout=5))["type"] == "error"
+        assert "JSON text" in next_error(ws)["message"]
     with connect(system.ws + "/ws/camera", proxy=None, additional_headers=system.auth) as cam:
         cam.send("hello")
-        assert "binary" in json.loads(cam.recv(timeout=5))["message"]
+        assert "binary" in next_error(cam)["message"]
         cam.send(b"ISF1" + b"\0" * 40)
-        assert json.loads(cam.recv(timeout=5))["type"] == "error"
+        assert next_error(cam)["message"]
     with connect(system.ws + "/ws/ugv/flooder", proxy=None, additional_headers=system.auth) as ws:
         with pytest.raises(ConnectionClosed) as info:
             for _ in range(5000):
