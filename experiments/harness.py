@@ -25,6 +25,7 @@ import numpy.typing as npt
 
 from camera_sim.camera import Camera, CameraParams
 from camera_sim.scenes import Pose, Scene, clearance_map
+from server.control.gsm import GainSchedule, GainScheduler, GsmOptions
 from server.control.quadratic import Controller, QuadraticCurveController, QuadraticParams
 from server.navigator import Navigator, NavigatorParams, NavState, PlannerFactory
 from server.planning.hpf import HarmonicPlanner
@@ -53,6 +54,8 @@ class RunConfig:
     ugv: UGVParams = field(default_factory=UGVParams)
     intake: IntakeParams = field(default_factory=IntakeParams)
     make_planner: PlannerFactory = HarmonicPlanner
+    gsm: GsmOptions | None = None  # None: no Gain Scheduler Middleware
+    gsm_schedule: GainSchedule | None = None  # None: the packaged table
     seed: int = 0
     max_time_s: float = 120.0
     settle_s: float = 3.0  # how long to watch a UGV that was told its goal is unreachable
@@ -70,6 +73,7 @@ class Sample:
     steps: int
     distance_error_m: float | None
     state: str
+    gain: float = 1.0
 
 
 @dataclass
@@ -104,8 +108,9 @@ class RunResult:
 class Kind(IntEnum):
     # Order breaks ties at equal times: commands land before the next frame is taken.
     COMMAND = 0
-    FRAME = 1
-    CAMERA = 2
+    ACK = 1
+    FRAME = 2
+    CAMERA = 3
 
 
 def distance_to_path(point: tuple[float, float], path: npt.NDArray[np.float64]) -> float:
@@ -154,6 +159,7 @@ def run(config: RunConfig, controller: Controller | None = None) -> RunResult:
     )
     camera_link = OrderedLink(DelayModel(half, config.seed * 7 + 1))
     command_link = OrderedLink(DelayModel(half, config.seed * 7 + 2))
+    ack_link = OrderedLink(DelayModel(half, config.seed * 7 + 3))  # the same link, back
     camera = Camera(scene, config.camera, seed=config.seed)
     body = DiffDrive(start, config.ugv, seed=config.seed)
     intake = CommandIntake(config.intake)
@@ -161,7 +167,11 @@ def run(config: RunConfig, controller: Controller | None = None) -> RunResult:
         scene.geometry,
         controller or QuadraticCurveController(config.controller),
         NavigatorParams(make_planner=config.make_planner),
+        gsm=GainScheduler(config.gsm_schedule, config.gsm, config.controller)
+        if config.gsm is not None
+        else None,
     )
+    sent_at: dict[int, float] = {}
     navigator.set_goal(goal)
     clearance = Clearance(scene, config.ugv.radius_m)
 
@@ -218,7 +228,9 @@ def run(config: RunConfig, controller: Controller | None = None) -> RunResult:
             push(t + frame_period, Kind.CAMERA, seq + 1)
         elif kind == Kind.FRAME:
             seq, t_capture, jpeg = payload
-            command = navigator.on_frame(decode_image(jpeg), seq, t_capture)
+            command = navigator.on_frame(decode_image(jpeg), seq, t_capture, now=t)
+            if command is None:
+                continue  # the GSM dropped a stale frame: nothing is sent
             job = navigator.next_job()
             if job is not None:
                 navigator.plan_finished(job.run())
@@ -239,8 +251,10 @@ def run(config: RunConfig, controller: Controller | None = None) -> RunResult:
                     out.steps if out is not None else 0,
                     error,
                     navigator.state.value,
+                    command.gain,
                 )
             )
+            sent_at[command.seq] = t
             push(
                 command_link.arrival(t),
                 Kind.COMMAND,
@@ -257,8 +271,13 @@ def run(config: RunConfig, controller: Controller | None = None) -> RunResult:
             if navigator.state == NavState.IDLE and navigator.last_error is not None:
                 end_time = t
                 break
-        else:
+        elif kind == Kind.COMMAND:
             intake.offer(payload, t)
+            push(ack_link.arrival(t), Kind.ACK, payload.seq)
+        else:
+            t_sent = sent_at.pop(payload, None)
+            if t_sent is not None and navigator.gsm is not None:
+                navigator.gsm.on_rtt(t - t_sent)
 
     errors = [s.distance_error_m for s in samples if s.distance_error_m is not None]
     stats = (

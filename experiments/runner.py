@@ -20,16 +20,25 @@ from typing import Any
 
 from camera_sim.scenes import Pose, scene_by_name
 from experiments.harness import RunConfig, RunResult, run
+from server.control.gsm import GainSchedule, GsmOptions
 from server.control.quadratic import Controller, ControlOutput, QuadraticParams
 from server.navigator import PlannerFactory
 from server.planning.fast_marching import FastMarchingPlanner
 from server.planning.hpf import HarmonicPlanner
 from server.planning.interfaces import Plan
 
+# name -> (schedule the gain, predict the pose)
+GSM_VARIANTS: dict[str, tuple[bool, bool]] = {
+    "gsm": (True, False),
+    "gsm+predict": (True, True),
+    "predict": (False, True),
+}
+
 PLANNERS: dict[str, PlannerFactory] = {"hpf": HarmonicPlanner, "fm": FastMarchingPlanner}
 
 COLUMNS = [
-    "experiment", "scene", "planner", "lookahead", "delta_l", "delay_s", "seed",
+    "experiment", "scene", "planner", "lookahead", "delta_l", "delay_s", "jitter_s", "gsm",
+    "fixed_gain", "mean_gain", "seed",
     "start_theta_deg", "arrived", "collided", "final_state", "time_s", "path_length_m",
     "err_mean_cm", "err_median_cm", "err_max_cm", "min_clearance_cm", "cycles",
     "work_per_cycle", "control_us_per_cycle", "wall_s",
@@ -48,7 +57,21 @@ class RunSpec:
     goal: tuple[float, float] | None = None
     max_time_s: float = 240.0
     d_max_m: float = 0.4
+    jitter_s: float = 0.0
+    gsm: str = "off"  # one of GSM_VARIANTS
+    fixed_gain: float | None = None  # with gsm="fixed": a constant gain instead of the table
     extra: dict[str, Any] = field(default_factory=dict)
+
+    def gsm_config(self) -> tuple[GsmOptions | None, GainSchedule | None]:
+        if self.gsm == "off":
+            return None, None
+        if self.gsm == "fixed":
+            assert self.fixed_gain is not None
+            return GsmOptions(schedule=True, predict=False), GainSchedule(
+                (0.0,), (self.fixed_gain,)
+            )
+        schedule, predict = GSM_VARIANTS[self.gsm]
+        return GsmOptions(schedule=schedule, predict=predict), None
 
     def controller(self) -> QuadraticParams:
         if self.lookahead == "dynamic":
@@ -84,11 +107,15 @@ def execute(spec: RunSpec) -> dict[str, Any]:
 
     scene = scene_by_name(spec.scene)
     timed = TimedController(QuadraticCurveController(spec.controller()))
+    gsm, schedule = spec.gsm_config()
     config = RunConfig(
         scene,
         start=spec.start,
         goal_xy=spec.goal,
         delay_s=spec.delay_s,
+        jitter_s=spec.jitter_s,
+        gsm=gsm,
+        gsm_schedule=schedule,
         controller=spec.controller(),
         make_planner=PLANNERS[spec.planner],
         seed=spec.seed,
@@ -110,6 +137,10 @@ def row(spec: RunSpec, result: RunResult, timed: TimedController) -> dict[str, A
         "lookahead": spec.lookahead,
         "delta_l": spec.lookahead.split(":", 1)[1] if spec.lookahead != "dynamic" else "",
         "delay_s": spec.delay_s,
+        "jitter_s": spec.jitter_s,
+        "gsm": spec.gsm,
+        "fixed_gain": spec.fixed_gain if spec.fixed_gain is not None else "",
+        "mean_gain": round(sum(s.gain for s in result.samples) / max(len(result.samples), 1), 3),
         "seed": spec.seed,
         "start_theta_deg": round(math.degrees(start[2]), 1),
         "arrived": s["arrived"],

@@ -18,6 +18,8 @@ import numpy as np
 
 from camera_sim.scenes import DEFAULT_SCENE, SCENES, Scene, scene_by_name, user_workspace
 from experiments.harness import Clearance, RunConfig, run
+from experiments.runner import GSM_VARIANTS
+from server.control.gsm import GsmOptions
 from server.control.quadratic import QuadraticParams
 from server.maps import read_bytes
 from server.vision.images import decode_image
@@ -45,6 +47,12 @@ def register(sub: Any) -> None:
     p.add_argument("--delay", type=float, default=0.1, help="total added loop delay, s")
     p.add_argument("--jitter", type=float, default=0.0, help="delay jitter, s (normal)")
     p.add_argument("--lookahead", default="dynamic", help="'dynamic' (eq. 8) or 'fixed:N'")
+    p.add_argument(
+        "--gsm",
+        choices=["off", *GSM_VARIANTS],
+        default="off",
+        help="Gain Scheduler Middleware variant (default off)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-time", type=float, default=120.0, help="give up after this, s")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -123,6 +131,7 @@ def run_command(args: argparse.Namespace) -> int:
         raise StartOccupied(
             f"the UGV at ({start[0]:.3f}, {start[1]:.3f}) m would overlap an obstacle or a wall"
         )
+    gsm = None if args.gsm == "off" else GsmOptions(*GSM_VARIANTS[args.gsm])
     result = run(
         RunConfig(
             scene,
@@ -131,6 +140,7 @@ def run_command(args: argparse.Namespace) -> int:
             delay_s=args.delay,
             jitter_s=args.jitter,
             controller=controller,
+            gsm=gsm,
             seed=args.seed,
             max_time_s=args.max_time,
         )

@@ -23,6 +23,7 @@ from enum import StrEnum
 import numpy as np
 import numpy.typing as npt
 
+from server.control.gsm import GainScheduler
 from server.control.quadratic import (
     STOP,
     Controller,
@@ -92,6 +93,7 @@ class Command:
     linear_x: float
     angular_z: float
     state: NavState
+    gain: float = 1.0
 
     @property
     def twist(self) -> Twist:
@@ -140,9 +142,11 @@ class Navigator:
         geometry: GridGeometry,
         controller: Controller | None = None,
         params: NavigatorParams | None = None,
+        gsm: GainScheduler | None = None,
     ) -> None:
         self.geometry = geometry
         self.controller = controller or QuadraticCurveController()
+        self.gsm = gsm
         self.params = params or NavigatorParams()
         self.state = NavState.IDLE
         self.obstacles: ObstacleMap | None = None
@@ -218,8 +222,23 @@ class Navigator:
         if self.state == NavState.NAVIGATING:
             self._fire(Event.UGV_LOST)
 
-    def on_frame(self, image: npt.NDArray[np.uint8], seq: int, t_capture: float) -> Command:
-        """Localize, update the state, and return the command for this frame."""
+    def on_frame(
+        self,
+        image: npt.NDArray[np.uint8],
+        seq: int,
+        t_capture: float,
+        now: float | None = None,
+    ) -> Command | None:
+        """Localize, update the state, and return the command for this frame.
+
+        ``now`` is when the frame is processed (default: its capture time). With the Gain
+        Scheduler Middleware a stale or out-of-order frame is discarded: None, send nothing.
+        """
+        now = t_capture if now is None else now
+        if self.gsm is not None:
+            if not self.gsm.preprocessor.accept(seq, t_capture):
+                return None
+            self.gsm.on_frame_latency(now - t_capture)
         hint = (self.pose.row, self.pose.col) if self.pose is not None else None
         try:
             self.pose = localize(image, self.geometry, hint=hint)
@@ -236,16 +255,24 @@ class Navigator:
             if not found:
                 self._fire(Event.UGV_LOST)
             else:
-                twist = self._drive()
-        return Command(seq, t_capture, twist.linear_x, twist.angular_z, self.state)
+                twist = self._drive(t_capture, now)
+        gain = 1.0
+        if self.gsm is not None:
+            if twist is STOP:
+                self.gsm.preprocessor.record(now, STOP)
+            gain = self.gsm.gain
+        return Command(seq, t_capture, twist.linear_x, twist.angular_z, self.state, gain)
 
-    def _drive(self) -> Twist:
+    def _drive(self, t_capture: float, now: float) -> Twist:
         assert self.pose is not None and self.plan is not None
         gx, gy = self.plan.goal_xy
         if math.hypot(self.pose.x - gx, self.pose.y - gy) <= self.params.goal_tolerance_m:
             self._fire(Event.ARRIVED)
             return STOP
-        self.last_output = self.controller.compute(
-            (self.pose.x, self.pose.y, self.pose.theta), self.plan
-        )
-        return self.last_output.twist
+        pose = (self.pose.x, self.pose.y, self.pose.theta)
+        if self.gsm is not None:
+            pose = self.gsm.prepare(pose, t_capture, now)
+        self.last_output = self.controller.compute(pose, self.plan)
+        if self.gsm is None:
+            return self.last_output.twist
+        return self.gsm.scale(self.last_output.twist, now)

@@ -18,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
+from server.control.gsm import GainScheduler, GsmOptions
 from server.navigator import Navigator, NavState
 from server.planning.hpf import HarmonicPlanner
 from server.settings import ServerSettings
@@ -153,7 +154,10 @@ class ServerRuntime:
 
     def _new_navigator(self, keep: Navigator | None = None) -> Navigator:
         assert self.geometry is not None
-        nav = Navigator(self.geometry)
+        gsm = None
+        if self.settings.gsm:
+            gsm = GainScheduler(options=GsmOptions(schedule=True, predict=self.settings.predict))
+        nav = Navigator(self.geometry, gsm=gsm)
         if self.obstacles is not None:
             nav.set_obstacle_map(self.obstacles)
             nav._planner = self.planner  # the factorization made at upload
@@ -245,15 +249,19 @@ class ServerRuntime:
     ) -> None:
         nav = link.navigator
         before = nav.state
-        command = nav.on_frame(image, seq, t_capture)
+        command = nav.on_frame(image, seq, t_capture, now=time.time())
+        if command is None:
+            return  # the GSM dropped a stale or out-of-order frame
         now = time.time()
+        link.gain = command.gain
+        self.metrics.gain.set(command.gain)
         msg = CommandMsg(
             seq=seq,
             t_capture=t_capture,
             t_sent=now,
             linear_x=command.linear_x,
             angular_z=command.angular_z,
-            gain=link.gain,
+            gain=command.gain,
         )
         link.last_command = msg
         if link.sender is not None:
@@ -306,6 +314,8 @@ class ServerRuntime:
         if sent is not None:
             link.rtt_s = now - sent
             self.metrics.rtt.set(link.rtt_s)
+            if link.navigator.gsm is not None:
+                link.navigator.gsm.on_rtt(link.rtt_s)
         if link.last_command is not None and ack.seq == link.last_command.seq:
             link.loop_delay_s = ack.t_apply - link.last_command.t_capture
         if ack.true_x is not None and ack.true_y is not None and ack.true_theta is not None:

@@ -20,6 +20,8 @@ class ServerSettings(BaseSettings):
     workspace_height_m: float = Field(3.0, gt=0)
     max_upload_bytes: int = Field(8 * 1024 * 1024, gt=0)
     flush_interval_s: float = Field(0.25, gt=0, le=1.0)
+    gsm: bool = True  # scale commands by the Gain Scheduler Middleware
+    predict: bool = True  # and predict the pose across the measured delay
 
 
 def load_settings(**overrides: object) -> ServerSettings:

@@ -1,0 +1,231 @@
+"""The Gain Scheduler Middleware (Tipsuwan and Chow 2004, the paper's ref. [11]).
+
+Three small pure parts sit around an unchanged controller:
+
+* :class:`DelayEstimator`, the network traffic estimator: a smoothed delay and its
+  variability, the way TCP keeps SRTT and RTTVAR (RFC 6298), and a conservative bound
+  ``srtt + k * rttvar`` to schedule on.
+* :class:`GainSchedule`, the gain scheduler's table: the gain beta(tau) that scales the
+  controller's output (v, omega), interpolated from a table computed offline by
+  ``ispace calibrate-gsm`` and shipped as package data.
+* :class:`FeedbackPreprocessor`: drops stale and out-of-order frames and, beyond the
+  paper, predicts the UGV's pose forward to the moment the new command takes effect,
+  from the measured delays and the commands already sent (Smith-predictor style).
+
+:class:`GainScheduler` joins them; the Navigator calls it around its controller.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import Any
+
+import numpy as np
+
+from server.control.quadratic import QuadraticParams, Twist, saturate
+
+Pose = tuple[float, float, float]
+
+
+class DelayEstimator:
+    """Smoothed delay (s) and its variability; RFC 6298's gains by default."""
+
+    def __init__(self, alpha: float = 1 / 8, beta: float = 1 / 4, k: float = 4.0) -> None:
+        self.alpha, self.beta, self.k = alpha, beta, k
+        self.srtt: float | None = None
+        self.rttvar = 0.0
+        self.samples = 0
+
+    def update(self, sample_s: float) -> None:
+        if not math.isfinite(sample_s) or sample_s < 0:
+            return
+        self.samples += 1
+        if self.srtt is None:
+            self.srtt, self.rttvar = sample_s, sample_s / 2
+            return
+        self.rttvar = (1 - self.beta) * self.rttvar + self.beta * abs(self.srtt - sample_s)
+        self.srtt = (1 - self.alpha) * self.srtt + self.alpha * sample_s
+
+    @property
+    def bound(self) -> float | None:
+        """A conservative delay to schedule on: srtt + k * rttvar."""
+        return None if self.srtt is None else self.srtt + self.k * self.rttvar
+
+
+@dataclass(frozen=True)
+class GainSchedule:
+    """beta(tau): gains at increasing loop delays, linearly interpolated, clamped."""
+
+    delays_s: tuple[float, ...]
+    gains: tuple[float, ...]
+    meta: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    def __post_init__(self) -> None:
+        if len(self.delays_s) != len(self.gains) or not self.delays_s:
+            raise ValueError("a gain schedule needs as many gains as delays, at least one")
+        if any(b <= a for a, b in zip(self.delays_s, self.delays_s[1:], strict=False)):
+            raise ValueError("schedule delays must increase")
+        if any(not (g > 0 and math.isfinite(g)) for g in self.gains):
+            raise ValueError("gains must be positive and finite")
+
+    def gain(self, delay_s: float) -> float:
+        return float(np.interp(delay_s, self.delays_s, self.gains))
+
+    @classmethod
+    def packaged(cls) -> GainSchedule:
+        """The table shipped with the package (made by ``ispace calibrate-gsm``)."""
+        text = resources.files("server.control").joinpath("gsm_table.json").read_text()
+        return cls.from_json(text)
+
+    @classmethod
+    def from_json(cls, text: str) -> GainSchedule:
+        data = json.loads(text)
+        return cls(tuple(data["delays_s"]), tuple(data["gains"]), data.get("meta", {}))
+
+    def to_json(self) -> str:
+        return json.dumps(
+            {"delays_s": list(self.delays_s), "gains": list(self.gains), "meta": self.meta},
+            indent=2,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class SentCommand:
+    t_sent: float
+    linear_x: float
+    angular_z: float
+
+
+class FeedbackPreprocessor:
+    """Frame filter and pose predictor.
+
+    ``accept`` discards frames older than the newest one seen. ``predict`` integrates the
+    unicycle model from the frame's capture time to when the next command will act,
+    replaying the commands already sent, each taking effect one command-link delay after
+    it was sent.
+    """
+
+    def __init__(self, history: int = 256) -> None:
+        self._newest_seq = -1
+        self._newest_capture = -math.inf
+        self.sent: deque[SentCommand] = deque(maxlen=history)
+        self.dropped = 0
+
+    def accept(self, seq: int, t_capture: float) -> bool:
+        if seq <= self._newest_seq or t_capture < self._newest_capture:
+            self.dropped += 1
+            return False
+        self._newest_seq, self._newest_capture = seq, t_capture
+        return True
+
+    def record(self, t_sent: float, twist: Twist) -> None:
+        self.sent.append(SentCommand(t_sent, twist.linear_x, twist.angular_z))
+
+    def predict(self, pose: Pose, t_capture: float, now: float, command_delay_s: float) -> Pose:
+        """The pose at ``now + command_delay_s``, from the pose seen at ``t_capture``."""
+        t_effect = now + command_delay_s
+        if t_effect <= t_capture:
+            return pose
+        # Piecewise-constant twist: command i acts from t_sent_i + delay to the next one.
+        starts = [c.t_sent + command_delay_s for c in self.sent]
+        x, y, th = pose
+        t = t_capture
+        v, w = 0.0, 0.0
+        for i, cmd in enumerate(self.sent):
+            if starts[i] <= t_capture:
+                v, w = cmd.linear_x, cmd.angular_z
+        for i, cmd in enumerate(self.sent):
+            if starts[i] <= t_capture:
+                continue
+            t_next = min(starts[i], t_effect)
+            x, y, th = _integrate(x, y, th, v, w, t_next - t)
+            t = t_next
+            v, w = cmd.linear_x, cmd.angular_z
+            if t >= t_effect:
+                break
+        if t < t_effect:
+            x, y, th = _integrate(x, y, th, v, w, t_effect - t)
+        return x, y, th
+
+
+def _integrate(x: float, y: float, th: float, v: float, w: float, dt: float) -> Pose:
+    if dt <= 0:
+        return x, y, th
+    if abs(w) < 1e-9:
+        return x + v * math.cos(th) * dt, y + v * math.sin(th) * dt, th
+    return (
+        x + v / w * (math.sin(th + w * dt) - math.sin(th)),
+        y - v / w * (math.cos(th + w * dt) - math.cos(th)),
+        math.atan2(math.sin(th + w * dt), math.cos(th + w * dt)),
+    )
+
+
+@dataclass
+class GsmOptions:
+    """Which parts are on: the four variants of ``ispace experiment gsm``."""
+
+    schedule: bool = True
+    predict: bool = True
+
+
+class GainScheduler:
+    """The middleware as the Navigator sees it.
+
+    Feed it round-trip times (``on_rtt``) and camera-link latencies (``on_frame_latency``);
+    around each control step call ``prepare`` (may predict the pose) and ``scale`` (applies
+    beta to the command and remembers it for prediction).
+    """
+
+    def __init__(
+        self,
+        schedule: GainSchedule | None = None,
+        options: GsmOptions | None = None,
+        limits: QuadraticParams | None = None,
+    ) -> None:
+        self.table = schedule or GainSchedule.packaged()
+        self.options = options or GsmOptions()
+        self.limits = limits or QuadraticParams()
+        self.rtt = DelayEstimator()
+        self.camera_latency = DelayEstimator()
+        self.preprocessor = FeedbackPreprocessor()
+        self.gain = 1.0
+
+    def on_rtt(self, rtt_s: float) -> None:
+        self.rtt.update(rtt_s)
+
+    def on_frame_latency(self, latency_s: float) -> None:
+        self.camera_latency.update(latency_s)
+
+    @property
+    def loop_delay_s(self) -> float | None:
+        """Estimated capture-to-applied loop delay: camera latency plus half the RTT."""
+        cam = self.camera_latency.srtt
+        rtt = self.rtt.srtt
+        if cam is None and rtt is None:
+            return None
+        return (cam or 0.0) + (rtt or 0.0) / 2
+
+    def _loop_bound(self) -> float | None:
+        cam = self.camera_latency.bound
+        rtt = self.rtt.bound
+        if cam is None and rtt is None:
+            return None
+        return (cam or 0.0) + (rtt or 0.0) / 2
+
+    def prepare(self, pose: Pose, t_capture: float, now: float) -> Pose:
+        if not self.options.predict:
+            return pose
+        command_delay = (self.rtt.srtt or 0.0) / 2
+        return self.preprocessor.predict(pose, t_capture, now, command_delay)
+
+    def scale(self, twist: Twist, now: float) -> Twist:
+        bound = self._loop_bound()
+        self.gain = self.table.gain(bound) if self.options.schedule and bound is not None else 1.0
+        # Scaling may push past the wheel limits: saturate again, keeping the curvature.
+        out = Twist(*saturate(twist.linear_x * self.gain, twist.angular_z * self.gain, self.limits))
+        self.preprocessor.record(now, out)
+        return out
