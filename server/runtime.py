@@ -62,6 +62,7 @@ class UGVLink:
     last_command: CommandMsg | None = None
     true_pose: tuple[float, float, float] | None = None
     gain: float = 1.0
+    camera_latency_s: float | None = None
 
     def status(self) -> dict[str, Any]:
         nav = self.navigator
@@ -81,6 +82,8 @@ class UGVLink:
             "rtt_s": self.rtt_s,
             "loop_delay_s": self.loop_delay_s,
             "gain": self.gain,
+            "camera_latency_s": self.camera_latency_s,
+            "estimated_loop_delay_s": (nav.gsm.loop_delay_s if nav.gsm is not None else None),
             "run_id": self.run_id,
             "error": str(nav.last_error) if nav.last_error is not None else None,
         }
@@ -104,6 +107,12 @@ class Metrics:
         )
         self.rtt = Gauge("ispace_rtt_seconds", "Round-trip time to the UGV", registry=self.registry)
         self.gain = Gauge("ispace_gain", "Current GSM gain", registry=self.registry)
+        self.loop_delay = Gauge(
+            "ispace_loop_delay_seconds", "Frame capture to command applied", registry=self.registry
+        )
+        self.camera_latency = Gauge(
+            "ispace_camera_latency_seconds", "Frame capture to received", registry=self.registry
+        )
 
 
 class ServerRuntime:
@@ -249,7 +258,10 @@ class ServerRuntime:
     ) -> None:
         nav = link.navigator
         before = nav.state
-        command = nav.on_frame(image, seq, t_capture, now=time.time())
+        received = time.time()
+        link.camera_latency_s = received - t_capture  # one host, one clock
+        self.metrics.camera_latency.set(link.camera_latency_s)
+        command = nav.on_frame(image, seq, t_capture, now=received)
         if command is None:
             return  # the GSM dropped a stale or out-of-order frame
         now = time.time()
@@ -318,5 +330,6 @@ class ServerRuntime:
                 link.navigator.gsm.on_rtt(link.rtt_s)
         if link.last_command is not None and ack.seq == link.last_command.seq:
             link.loop_delay_s = ack.t_apply - link.last_command.t_capture
+            self.metrics.loop_delay.set(link.loop_delay_s)
         if ack.true_x is not None and ack.true_y is not None and ack.true_theta is not None:
             link.true_pose = (ack.true_x, ack.true_y, ack.true_theta)
