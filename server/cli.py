@@ -10,7 +10,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from experiments import calibrate_gsm, experiment_command, simulate_command
+from experiments import calibrate_gsm, experiment_command, netem_command, simulate_command
 from server import demo, plan_command, process_commands
 from shared.errors import IspaceError
 
@@ -27,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     simulate_command.register(sub)
     experiment_command.register(sub)
     calibrate_gsm.register(sub)
+    netem_command.register(sub)
     process_commands.register(sub)
     demo.register(sub)
     return parser
