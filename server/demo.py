@@ -34,6 +34,13 @@ def register(sub: Any) -> None:
     p.add_argument("--scene", default=DEFAULT_SCENE, help=f"one of {', '.join(SCENES)}")
     p.add_argument("--goal", default=None, help="X,Y in meters (default: the scene's)")
     p.add_argument("--timeout", type=float, default=180.0, help="give up after this, s")
+    p.add_argument(
+        "--delay",
+        type=float,
+        default=0.0,
+        help="total added loop delay, s, injected by two netem proxies (half each)",
+    )
+    p.add_argument("--jitter", type=float, default=0.0, help="delay jitter, s (normal)")
     p.set_defaults(run=run_demo)
 
 
@@ -87,6 +94,39 @@ def wait_for(check: Any, timeout: float, what: str) -> Any:
     raise SolverFailed(f"timed out waiting for {what}" + (f" ({last})" if last else ""))
 
 
+def start_proxy(
+    children: Children, env: dict[str, str], log: Path, upstream: int, args: argparse.Namespace
+) -> str:
+    """Start ``ispace netem`` in front of the server; returns the WebSocket base to use."""
+    listen, control = free_port(), free_port()
+    children.start(
+        [
+            "netem",
+            "--upstream",
+            f"127.0.0.1:{upstream}",
+            "--listen",
+            f"127.0.0.1:{listen}",
+            "--control",
+            f"127.0.0.1:{control}",
+            "--delay",
+            f"{1e3 * args.delay / 2:.3f}ms",
+            "--jitter",
+            f"{1e3 * args.jitter / 2:.3f}ms",
+            "--distribution",
+            "normal",
+        ],
+        env,
+        log,
+    )
+    with httpx.Client(timeout=2, trust_env=False) as http:
+        wait_for(
+            lambda: http.get(f"http://127.0.0.1:{control}/").status_code == 200,
+            30,
+            "the netem proxy",
+        )
+    return f"ws://127.0.0.1:{listen}"
+
+
 def run_demo(args: argparse.Namespace) -> int:
     scene = scene_by_name(args.scene)
     goal = scene.goal_xy
@@ -100,22 +140,30 @@ def run_demo(args: argparse.Namespace) -> int:
     port, truth_port = free_port(), free_port()
     work = Path(tempfile.mkdtemp(prefix="ispace-demo-"))
     env = {**os.environ, "ISPACE_TOKEN": token, "ISPACE_SERVER_DB_PATH": str(work / "runs.sqlite3")}
+    if args.delay < 0 or args.jitter < 0:
+        raise InvalidParameter("--delay and --jitter must be >= 0")
     base, ws = f"http://127.0.0.1:{port}", f"ws://127.0.0.1:{port}"
     x, y, theta = scene.start
     children = Children()
     try:
         children.start(["server", "--port", str(port)], env, work / "server.log")
+        camera_ws, ugv_ws = ws, ws
+        if args.delay > 0 or args.jitter > 0:
+            # One proxy per network link, each with half the loop delay in both directions.
+            camera_ws = start_proxy(children, env, work / "netem-camera.log", port, args)
+            ugv_ws = start_proxy(children, env, work / "netem-ugv.log", port, args)
+        start = f"{x},{y},{math.degrees(theta)}"
         children.start(
             [
                 "ugv",
                 "--server",
-                ws,
+                ugv_ws,
                 "--id",
                 "ugv1",
                 "--truth-port",
                 str(truth_port),
                 "--start",
-                f"{x},{y},{math.degrees(theta)}",
+                start,
             ],
             env,
             work / "ugv.log",
@@ -124,7 +172,7 @@ def run_demo(args: argparse.Namespace) -> int:
             [
                 "camera",
                 "--server",
-                ws,
+                camera_ws,
                 "--ugv-truth",
                 f"ws://127.0.0.1:{truth_port}",
                 "--scene",
