@@ -89,14 +89,37 @@ class System:
         self.spawn("server", "server", "--port", str(self.port))
         wait_until(lambda: self.http.get("/healthz").status_code == 200, 60, "the server")
 
-    def start_ugv(self, token: str | None = None) -> None:
+    def start_proxy(self, name: str, delay_s: float, jitter_s: float = 0.0) -> tuple[str, str]:
+        """A netem proxy in front of the server; (WebSocket base, control URL)."""
+        listen, control = free_port(), free_port()
+        self.spawn(
+            name,
+            "netem",
+            "--upstream",
+            f"127.0.0.1:{self.port}",
+            "--listen",
+            f"127.0.0.1:{listen}",
+            "--control",
+            f"127.0.0.1:{control}",
+            "--delay",
+            f"{1e3 * delay_s:.3f}ms",
+            "--jitter",
+            f"{1e3 * jitter_s:.3f}ms",
+            "--distribution",
+            "normal",
+        )
+        url = f"http://127.0.0.1:{control}/"
+        wait_until(lambda: self.http.get(url).status_code == 200, 30, f"the {name} proxy")
+        return f"ws://127.0.0.1:{listen}", url
+
+    def start_ugv(self, token: str | None = None, server: str | None = None) -> None:
         x, y, theta = self.start_pose
         env = dict(self.env, ISPACE_TOKEN=token) if token is not None else None
         self.spawn(
             "ugv",
             "ugv",
             "--server",
-            self.ws,
+            server or self.ws,
             "--id",
             "ugv1",
             "--truth-port",
@@ -107,12 +130,12 @@ class System:
         )
         wait_until(lambda: self.truth() is not None, 60, "the UGV's truth endpoint")
 
-    def start_camera(self) -> None:
+    def start_camera(self, server: str | None = None) -> None:
         self.spawn(
             "camera",
             "camera",
             "--server",
-            self.ws,
+            server or self.ws,
             "--ugv-truth",
             f"ws://127.0.0.1:{self.truth_port}",
             "--scene",
