@@ -8,7 +8,8 @@ COPY server ./server
 COPY ugv_client ./ugv_client
 COPY camera_sim ./camera_sim
 COPY experiments ./experiments
-RUN pip install . && useradd --create-home ispace
+RUN apt-get update && apt-get install -y --no-install-recommends iproute2 && rm -rf /var/lib/apt/lists/* \
+    && pip install . && useradd --create-home ispace
 USER ispace
 WORKDIR /home/ispace
 EXPOSE 8000 8001
