@@ -32,6 +32,7 @@ from shared.wire import AckMsg, CommandMsg, decode_frame, encode_json
 
 SENT_LOG = 64
 FRAME_TIMEOUT_S = 0.5
+ACK_WAIT_S = 0.5  # a sample waits this long for its ack; then it is stored without truth
 
 
 class Sender(Protocol):
@@ -63,6 +64,8 @@ class UGVLink:
     true_pose: tuple[float, float, float] | None = None
     gain: float = 1.0
     camera_latency_s: float | None = None
+    # samples waiting for their command's acknowledgement, by seq
+    unacked: OrderedDict[int, dict[str, Any]] = field(default_factory=OrderedDict)
 
     def status(self) -> dict[str, Any]:
         nav = self.navigator
@@ -222,9 +225,19 @@ class ServerRuntime:
         link.navigator.cancel()
         return link.status()
 
+    def _store_unacked(self, link: UGVLink, older_than: float = math.inf) -> None:
+        """Store samples whose acknowledgement has not come in time, without truth."""
+        while link.unacked:
+            seq, sample = next(iter(link.unacked.items()))
+            if sample["t"] > older_than:
+                break
+            del link.unacked[seq]
+            self.store.add_sample(sample)
+
     def _end_run(self, link: UGVLink, state: str) -> None:
         if link.run_id is None:
             return
+        self._store_unacked(link)
         self.store.end_run(link.run_id, state, {"final": link.status()})
         link.run_id = None
 
@@ -288,27 +301,26 @@ class ServerRuntime:
         processing = time.perf_counter() - t_recv  # frame received to command sent
         if link.run_id is not None:
             pose = nav.pose
-            truth = link.true_pose
-            self.store.add_sample(
-                {
-                    "run_id": link.run_id,
-                    "t": now,
-                    "seq": seq,
-                    "est_x": pose.x if pose else None,
-                    "est_y": pose.y if pose else None,
-                    "est_theta": pose.theta if pose else None,
-                    "linear_x": command.linear_x,
-                    "angular_z": command.angular_z,
-                    "loop_delay_s": link.loop_delay_s,
-                    "rtt_s": link.rtt_s,
-                    "gain": link.gain,
-                    "true_x": truth[0] if truth else None,
-                    "true_y": truth[1] if truth else None,
-                    "true_theta": truth[2] if truth else None,
-                    "state": nav.state.value,
-                    "processing_s": processing,
-                }
-            )
+            # The sample waits (briefly) for this command's acknowledgement, which carries
+            # the simulated UGV's true pose at the moment it applied the command: scoring
+            # then compares estimate and truth at (nearly) the same instant.
+            link.unacked[seq] = {
+                "run_id": link.run_id,
+                "t": now,
+                "seq": seq,
+                "t_capture": t_capture,  # not a column: for the loop delay when acked
+                "est_x": pose.x if pose else None,
+                "est_y": pose.y if pose else None,
+                "est_theta": pose.theta if pose else None,
+                "linear_x": command.linear_x,
+                "angular_z": command.angular_z,
+                "loop_delay_s": None,
+                "rtt_s": None,
+                "gain": link.gain,
+                "state": nav.state.value,
+                "processing_s": processing,
+            }
+            self._store_unacked(link, older_than=now - ACK_WAIT_S)
             if nav.state in (NavState.ARRIVED, NavState.UNREACHABLE) and before != nav.state:
                 self._end_run(link, nav.state.value)
 
@@ -333,3 +345,13 @@ class ServerRuntime:
             self.metrics.loop_delay.set(link.loop_delay_s)
         if ack.true_x is not None and ack.true_y is not None and ack.true_theta is not None:
             link.true_pose = (ack.true_x, ack.true_y, ack.true_theta)
+        sample = link.unacked.pop(ack.seq, None)
+        if sample is not None:
+            sample.update(
+                rtt_s=None if sent is None else now - sent,
+                loop_delay_s=ack.t_apply - sample["t_capture"],
+                true_x=ack.true_x,
+                true_y=ack.true_y,
+                true_theta=ack.true_theta,
+            )
+            self.store.add_sample(sample)
