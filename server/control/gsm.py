@@ -109,7 +109,7 @@ class FeedbackPreprocessor:
     it was sent.
     """
 
-    def __init__(self, history: int = 256) -> None:
+    def __init__(self, history: int = 48) -> None:  # 3 s of commands at 15 Hz
         self._newest_seq = -1
         self._newest_capture = -math.inf
         self.sent: deque[SentCommand] = deque(maxlen=history)
