@@ -104,6 +104,40 @@ def errorbar_plot(
     plt.close(fig)
 
 
+DELAY_METRICS = (
+    ("err_max_cm", "max distance error (cm)", "max_error"),
+    ("err_mean_cm", "mean distance error (cm)", "mean_error"),
+    ("time_s", "total time (s)", "total_time"),
+)
+
+
+def delay_plots(
+    out: Path,
+    by: dict[tuple[Any, ...], list[Row]],
+    delays: list[float],
+    variants: dict[str, str],
+    title: str,
+) -> None:
+    """A plot per metric against delay, a line per variant; rows are grouped by
+    (variant, delay), whose keys are strings when they come from a CSV."""
+    for metric, ylabel, name in DELAY_METRICS:
+        series = {}
+        for variant, label in variants.items():
+            stats = [
+                mean_sd(col(by.get((variant, d), by.get((variant, str(d)), [])), metric))
+                for d in delays
+            ]
+            series[label] = ([s[0] for s in stats], [s[1] for s in stats])
+        errorbar_plot(
+            out / f"{name}.png",
+            delays,
+            series,
+            "total added loop delay (s)",
+            ylabel,
+            f"{title}: {ylabel}",
+        )
+
+
 def seeds_of(seeds: int) -> range:
     return range(max(1, seeds))
 
@@ -373,26 +407,7 @@ def compare_specs(seeds: int, reduced: bool) -> list[RunSpec]:
 def compare_report(rows: list[Row], out: Path) -> str:
     by = group(rows, "planner", "delay_s")
     delays = sorted({float(r["delay_s"]) for r in rows})
-    for metric, ylabel, name in (
-        ("err_max_cm", "max distance error (cm)", "max_error"),
-        ("err_mean_cm", "mean distance error (cm)", "mean_error"),
-        ("time_s", "total time (s)", "total_time"),
-    ):
-        series = {}
-        for planner in ("hpf", "fm"):
-            stats = [
-                mean_sd(col(by.get((planner, d), by.get((planner, str(d)), [])), metric))
-                for d in delays
-            ]
-            series[planner.upper()] = ([s[0] for s in stats], [s[1] for s in stats])
-        errorbar_plot(
-            out / f"{name}.png",
-            delays,
-            series,
-            "total added loop delay (s)",
-            ylabel,
-            f"HPF against fast marching: {ylabel}",
-        )
+    delay_plots(out, by, delays, {"hpf": "HPF", "fm": "FM"}, "HPF against fast marching")
     lines = [
         "| delay (s) | planner | max error (cm) | mean error (cm) | time (s) | "
         "min clearance (cm) | arrived |",
@@ -629,23 +644,7 @@ def gsm_specs(seeds: int, reduced: bool) -> list[RunSpec]:
 def gsm_report(rows: list[Row], out: Path) -> str:
     by = group(rows, "gsm", "delay_s")
     delays = sorted({float(r["delay_s"]) for r in rows})
-    for metric, ylabel, name in (
-        ("err_max_cm", "max distance error (cm)", "max_error"),
-        ("err_mean_cm", "mean distance error (cm)", "mean_error"),
-        ("time_s", "total time (s)", "total_time"),
-    ):
-        series = {}
-        for variant, label in GSM_NAMES.items():
-            stats = [mean_sd(col(by.get((variant, d), []), metric)) for d in delays]
-            series[label] = ([s[0] for s in stats], [s[1] for s in stats])
-        errorbar_plot(
-            out / f"{name}.png",
-            delays,
-            series,
-            "total added loop delay (s)",
-            ylabel,
-            f"Gain Scheduler Middleware: {ylabel}",
-        )
+    delay_plots(out, by, delays, GSM_NAMES, "Gain Scheduler Middleware")
     lines = [
         "| delay (s) | variant | mean error (cm) | max error (cm) | time (s) | mean gain | "
         "collisions | arrived |",

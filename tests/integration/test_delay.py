@@ -6,18 +6,9 @@ import time
 import pytest
 
 from server.control.gsm import GainSchedule
-from tests.integration.system import System, wait_until
+from tests.integration.system import wait_until
 
 pytestmark = pytest.mark.integration
-
-
-@pytest.fixture
-def system(tmp_path):
-    s = System(tmp_path)
-    try:
-        yield s
-    finally:
-        s.close()
 
 
 def test_injected_delay_is_measured_and_the_gain_follows_it(system):

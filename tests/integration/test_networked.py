@@ -11,18 +11,9 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from tests.integration.system import System, wait_until
+from tests.integration.system import wait_until
 
 pytestmark = pytest.mark.integration
-
-
-@pytest.fixture
-def system(tmp_path):
-    s = System(tmp_path)
-    try:
-        yield s
-    finally:
-        s.close()
 
 
 def moving(system, threshold=0.05):

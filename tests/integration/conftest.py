@@ -1,0 +1,13 @@
+import pytest
+
+from tests.integration.system import System
+
+
+@pytest.fixture
+def system(tmp_path):
+    """Server, UGV and camera processes (started by each test), always cleaned up."""
+    s = System(tmp_path)
+    try:
+        yield s
+    finally:
+        s.close()
