@@ -31,6 +31,11 @@ def register(sub: Any) -> None:
     p.add_argument("--seeds", type=int, default=5, help="seeds per point (default 5)")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--reduced", action="store_true", help="a 2-point grid, for quick checks")
+    p.add_argument(
+        "--networked",
+        action="store_true",
+        help="with 'delay': rerun 0.1, 0.6 and 1.2 s over real processes and proxies",
+    )
     p.set_defaults(run=run_command)
 
 
@@ -41,6 +46,14 @@ def run_command(args: argparse.Namespace) -> int:
         )
     if args.seeds < 1 or args.workers < 1:
         raise InvalidParameter("--seeds and --workers must be at least 1")
+    if args.networked:
+        if args.name != "delay":
+            raise InvalidParameter("--networked goes with the 'delay' experiment")
+        from experiments.networked import run_networked
+
+        run_networked(args.out)
+        print(f"wrote {args.out / 'delay-networked' / 'summary.md'}")
+        return 0
     chosen = list(EXPERIMENTS.values()) if args.name == "all" else [EXPERIMENTS[args.name]]
     summaries = run_experiments(chosen, args.out, args.seeds, args.workers, args.reduced)
     if args.name == "all":

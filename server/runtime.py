@@ -33,6 +33,7 @@ from shared.wire import AckMsg, CommandMsg, decode_frame, encode_json
 SENT_LOG = 64
 FRAME_TIMEOUT_S = 0.5
 ACK_WAIT_S = 0.5  # a sample waits this long for its ack; then it is stored without truth
+ACK_WAIT_MAX_S = 2.0
 
 
 class Sender(Protocol):
@@ -320,7 +321,10 @@ class ServerRuntime:
                 "state": nav.state.value,
                 "processing_s": processing,
             }
-            self._store_unacked(link, older_than=now - ACK_WAIT_S)
+            # Wait a little longer than a round trip, so that under injected delay the
+            # samples still get their truth; never so long that a kill loses much.
+            wait = min(ACK_WAIT_MAX_S, max(ACK_WAIT_S, 1.5 * (link.rtt_s or 0.0)))
+            self._store_unacked(link, older_than=now - wait)
             if nav.state in (NavState.ARRIVED, NavState.UNREACHABLE) and before != nav.state:
                 self._end_run(link, nav.state.value)
 

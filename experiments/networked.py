@@ -1,0 +1,185 @@
+"""``ispace experiment delay --networked``: real processes and proxies beside virtual time.
+
+For a few delays it runs the whole networked system (server, UGV, camera, and a netem
+proxy on each link) to the default goal, scores the true trajectory from the run store
+against the same ideal path, and sets it beside the virtual-time harness at the same
+delay (both with the server's default: GSM with prediction). Tolerance: both arrive, and
+the mean distance error and the total time agree within 1 cm or 50 %, and 25 %.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import secrets
+import tempfile
+import time
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import cv2
+import httpx
+import numpy as np
+
+from camera_sim.camera import Camera
+from camera_sim.scenes import scene_by_name
+from experiments.catalog import MAIN_SCENE
+from experiments.harness import RunConfig, distance_to_path, run
+from server.control.gsm import GsmOptions
+from server.demo import Children, free_port, start_proxy, wait_for
+from server.maps import image_map
+from server.planning.hpf import HarmonicPlanner
+
+DELAYS = (0.1, 0.6, 1.2)
+JITTER_FRACTION = 0.05
+
+
+def networked_run(delay_s: float, timeout_s: float = 180.0) -> dict[str, Any]:
+    scene = scene_by_name(MAIN_SCENE)
+    token = secrets.token_urlsafe(16)
+    port, truth_port = free_port(), free_port()
+    work = Path(tempfile.mkdtemp(prefix="ispace-networked-"))
+    env = {**os.environ, "ISPACE_TOKEN": token, "ISPACE_SERVER_DB_PATH": str(work / "runs.db")}
+    knobs = SimpleNamespace(delay=delay_s, jitter=JITTER_FRACTION * delay_s)
+    children = Children()
+    x, y, theta = scene.start
+    try:
+        children.start(["server", "--port", str(port)], env, work / "server.log")
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10, trust_env=False) as http:
+            wait_for(lambda: http.get("/healthz").status_code == 200, 30, "the server")
+            camera_ws = start_proxy(children, env, work / "netem-camera.log", port, knobs)  # type: ignore[arg-type]
+            ugv_ws = start_proxy(children, env, work / "netem-ugv.log", port, knobs)  # type: ignore[arg-type]
+            children.start(
+                [
+                    "ugv",
+                    "--server",
+                    ugv_ws,
+                    "--truth-port",
+                    str(truth_port),
+                    "--start",
+                    f"{x},{y},{math.degrees(theta)}",
+                ],
+                env,
+                work / "ugv.log",
+            )
+            children.start(
+                [
+                    "camera",
+                    "--server",
+                    camera_ws,
+                    "--ugv-truth",
+                    f"ws://127.0.0.1:{truth_port}",
+                    "--scene",
+                    scene.name,
+                ],
+                env,
+                work / "camera.log",
+            )
+            auth = {"Authorization": f"Bearer {token}"}
+            image = Camera(scene).frame(None)
+            _, png = cv2.imencode(".png", image)
+            http.put(
+                "/api/workspace",
+                content=png.tobytes(),
+                headers={**auth, "Content-Type": "image/png"},
+            ).raise_for_status()
+            wait_for(
+                lambda: (
+                    http.get("/api/ugvs/ugv1").status_code == 200
+                    and http.get("/api/ugvs/ugv1").json()["pose"] is not None
+                ),
+                60,
+                "the UGV",
+            )
+            goal = http.post(
+                "/api/ugvs/ugv1/goal",
+                json={"x": scene.goal_xy[0], "y": scene.goal_xy[1]},
+                headers=auth,
+            )
+            goal.raise_for_status()
+            t0 = time.monotonic()
+            state = "navigating"
+            while time.monotonic() - t0 < timeout_s and state in (
+                "navigating",
+                "ugv_lost",
+                "planning",
+            ):
+                time.sleep(0.5)
+                state = http.get("/api/ugvs/ugv1").json()["state"]
+            samples = http.get(f"/api/runs/{goal.json()['run_id']}").json()["samples"]
+    finally:
+        children.stop()
+    truth = np.array([(s["true_x"], s["true_y"]) for s in samples if s["true_x"] is not None])
+    loaded = image_map(image, scene.geometry.size_m)
+    assert loaded.geometry is not None
+    first = next(s for s in samples if s["est_x"] is not None)
+    plan = HarmonicPlanner(loaded.free, loaded.geometry).plan(
+        (first["est_x"], first["est_y"]), scene.goal_xy
+    )
+    ref = plan.reference_path()
+    errors = [distance_to_path((float(p[0]), float(p[1])), ref) for p in truth]
+    rtts = [s["rtt_s"] for s in samples if s["rtt_s"] is not None]
+    return {
+        "arrived": state == "arrived",
+        "time_s": samples[-1]["t"] - samples[0]["t"] if samples else math.nan,
+        "err_mean_cm": 100 * float(np.mean(errors)) if errors else math.nan,
+        "err_max_cm": 100 * float(np.max(errors)) if errors else math.nan,
+        "rtt_s": float(np.median(rtts)) if rtts else math.nan,
+    }
+
+
+def virtual_run(delay_s: float) -> dict[str, Any]:
+    s = run(
+        RunConfig(
+            scene_by_name(MAIN_SCENE),
+            delay_s=delay_s,
+            jitter_s=JITTER_FRACTION * delay_s,
+            gsm=GsmOptions(True, True),
+        )
+    ).summary()
+    return {
+        "arrived": s["arrived"],
+        "time_s": s["time_s"],
+        "err_mean_cm": s["distance_error_cm"]["mean"],
+        "err_max_cm": s["distance_error_cm"]["max"],
+    }
+
+
+def agree(real: dict[str, Any], virtual: dict[str, Any]) -> bool:
+    mean_ok = abs(real["err_mean_cm"] - virtual["err_mean_cm"]) <= max(
+        1.0, 0.5 * virtual["err_mean_cm"]
+    )
+    time_ok = abs(real["time_s"] - virtual["time_s"]) <= 0.25 * virtual["time_s"]
+    return bool(real["arrived"] and virtual["arrived"] and mean_ok and time_ok)
+
+
+def run_networked(out: Path, delays: tuple[float, ...] = DELAYS) -> str:
+    lines = [
+        "| delay (s) | runtime | arrived | time (s) | mean error (cm) | max error (cm) | "
+        "measured RTT (s) | agree |",
+        "|---:|---|---|---:|---:|---:|---:|---|",
+    ]
+    for d in delays:
+        real, virtual = networked_run(d), virtual_run(d)
+        ok = agree(real, virtual)
+        lines.append(
+            f"| {d} | processes + netem | {real['arrived']} | {real['time_s']:.1f} | "
+            f"{real['err_mean_cm']:.2f} | {real['err_max_cm']:.2f} | "
+            f"{real['rtt_s']:.3f} | {'yes' if ok else 'NO'} |"
+        )
+        lines.append(
+            f"| {d} | virtual time | {virtual['arrived']} | {virtual['time_s']:.1f} | "
+            f"{virtual['err_mean_cm']:.2f} | {virtual['err_max_cm']:.2f} | - | |"
+        )
+        print(lines[-2] + "\n" + lines[-1], flush=True)
+    text = (
+        "## delay --networked: real processes and proxies against virtual time\n\n"
+        "Made by `ispace experiment delay --networked`; GSM with prediction, jitter 5 % "
+        "of the delay. Agreement: both arrive, mean error within max(1 cm, 50 %), time "
+        "within 25 %.\n\n" + "\n".join(lines) + "\n"
+    )
+    folder = out / "delay-networked"
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "summary.md").write_text(text)
+    return text
