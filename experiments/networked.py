@@ -10,16 +10,10 @@ the mean distance error and the total time agree within 1 cm or 50 %, and 25 %.
 from __future__ import annotations
 
 import math
-import os
-import secrets
-import tempfile
 import time
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
-import cv2
-import httpx
 import numpy as np
 
 from camera_sim.camera import Camera
@@ -27,7 +21,7 @@ from camera_sim.scenes import scene_by_name
 from experiments.catalog import MAIN_SCENE
 from experiments.harness import RunConfig, distance_to_path, run
 from server.control.gsm import GsmOptions
-from server.demo import Children, free_port, start_proxy, wait_for
+from server.demo import ACTIVE_STATES, LocalSystem
 from server.maps import image_map
 from server.planning.hpf import HarmonicPlanner
 
@@ -37,79 +31,25 @@ JITTER_FRACTION = 0.05
 
 def networked_run(delay_s: float, timeout_s: float = 180.0) -> dict[str, Any]:
     scene = scene_by_name(MAIN_SCENE)
-    token = secrets.token_urlsafe(16)
-    port, truth_port = free_port(), free_port()
-    work = Path(tempfile.mkdtemp(prefix="ispace-networked-"))
-    env = {**os.environ, "ISPACE_TOKEN": token, "ISPACE_SERVER_DB_PATH": str(work / "runs.db")}
-    knobs = SimpleNamespace(delay=delay_s, jitter=JITTER_FRACTION * delay_s)
-    children = Children()
-    x, y, theta = scene.start
+    system = LocalSystem(scene, delay_s, JITTER_FRACTION * delay_s, prefix="ispace-networked-")
     try:
-        children.start(["server", "--port", str(port)], env, work / "server.log")
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10, trust_env=False) as http:
-            wait_for(lambda: http.get("/healthz").status_code == 200, 30, "the server")
-            camera_ws = start_proxy(children, env, work / "netem-camera.log", port, knobs)  # type: ignore[arg-type]
-            ugv_ws = start_proxy(children, env, work / "netem-ugv.log", port, knobs)  # type: ignore[arg-type]
-            children.start(
-                [
-                    "ugv",
-                    "--server",
-                    ugv_ws,
-                    "--truth-port",
-                    str(truth_port),
-                    "--start",
-                    f"{x},{y},{math.degrees(theta)}",
-                ],
-                env,
-                work / "ugv.log",
-            )
-            children.start(
-                [
-                    "camera",
-                    "--server",
-                    camera_ws,
-                    "--ugv-truth",
-                    f"ws://127.0.0.1:{truth_port}",
-                    "--scene",
-                    scene.name,
-                ],
-                env,
-                work / "camera.log",
-            )
-            auth = {"Authorization": f"Bearer {token}"}
-            image = Camera(scene).frame(None)
-            _, png = cv2.imencode(".png", image)
-            http.put(
-                "/api/workspace",
-                content=png.tobytes(),
-                headers={**auth, "Content-Type": "image/png"},
-            ).raise_for_status()
-            wait_for(
-                lambda: (
-                    http.get("/api/ugvs/ugv1").status_code == 200
-                    and http.get("/api/ugvs/ugv1").json()["pose"] is not None
-                ),
-                60,
-                "the UGV",
-            )
+        with system.client() as http:
+            system.prepare(http)
             goal = http.post(
                 "/api/ugvs/ugv1/goal",
                 json={"x": scene.goal_xy[0], "y": scene.goal_xy[1]},
-                headers=auth,
+                headers=system.auth,
             )
             goal.raise_for_status()
             t0 = time.monotonic()
             state = "navigating"
-            while time.monotonic() - t0 < timeout_s and state in (
-                "navigating",
-                "ugv_lost",
-                "planning",
-            ):
+            while time.monotonic() - t0 < timeout_s and state in ACTIVE_STATES:
                 time.sleep(0.5)
                 state = http.get("/api/ugvs/ugv1").json()["state"]
             samples = http.get(f"/api/runs/{goal.json()['run_id']}").json()["samples"]
     finally:
-        children.stop()
+        system.stop()
+    image = Camera(scene).frame(None)
     truth = np.array([(s["true_x"], s["true_y"]) for s in samples if s["true_x"] is not None])
     loaded = image_map(image, scene.geometry.size_m)
     assert loaded.geometry is not None

@@ -25,7 +25,7 @@ import cv2
 import httpx
 
 from camera_sim.camera import Camera
-from camera_sim.scenes import DEFAULT_SCENE, SCENES, scene_by_name
+from camera_sim.scenes import DEFAULT_SCENE, SCENES, Scene, scene_by_name
 from shared.errors import InvalidParameter, SolverFailed
 
 
@@ -42,6 +42,9 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--jitter", type=float, default=0.0, help="delay jitter, s (normal)")
     p.set_defaults(run=run_demo)
+
+
+ACTIVE_STATES = ("planning", "navigating", "ugv_lost")  # a run is still going
 
 
 def free_port() -> int:
@@ -95,9 +98,15 @@ def wait_for(check: Any, timeout: float, what: str) -> Any:
 
 
 def start_proxy(
-    children: Children, env: dict[str, str], log: Path, upstream: int, args: argparse.Namespace
+    children: Children,
+    env: dict[str, str],
+    log: Path,
+    upstream: int,
+    delay_s: float,
+    jitter_s: float,
 ) -> str:
-    """Start ``ispace netem`` in front of the server; returns the WebSocket base to use."""
+    """Start ``ispace netem`` in front of the server with ``delay_s`` (and ``jitter_s``)
+    each way; returns the WebSocket base to connect through."""
     listen, control = free_port(), free_port()
     children.start(
         [
@@ -109,9 +118,9 @@ def start_proxy(
             "--control",
             f"127.0.0.1:{control}",
             "--delay",
-            f"{1e3 * args.delay / 2:.3f}ms",
+            f"{1e3 * delay_s:.3f}ms",
             "--jitter",
-            f"{1e3 * args.jitter / 2:.3f}ms",
+            f"{1e3 * jitter_s:.3f}ms",
             "--distribution",
             "normal",
         ],
@@ -127,6 +136,110 @@ def start_proxy(
     return f"ws://127.0.0.1:{listen}"
 
 
+class LocalSystem:
+    """Server, UGV and camera (and a netem proxy per link when there is delay) started
+    as child processes on free loopback ports with a random token; ``stop`` ends them."""
+
+    def __init__(
+        self,
+        scene: Scene,
+        delay_s: float = 0.0,
+        jitter_s: float = 0.0,
+        prefix: str = "ispace-demo-",
+    ) -> None:
+        if delay_s < 0 or jitter_s < 0:
+            raise InvalidParameter("--delay and --jitter must be >= 0")
+        self.scene = scene
+        self.token = secrets.token_urlsafe(24)
+        self.port, truth_port = free_port(), free_port()
+        self.work = Path(tempfile.mkdtemp(prefix=prefix))
+        self.base = f"http://127.0.0.1:{self.port}"
+        self.children = Children()
+        env = {
+            **os.environ,
+            "ISPACE_TOKEN": self.token,
+            "ISPACE_SERVER_DB_PATH": str(self.work / "runs.sqlite3"),
+        }
+        ws = f"ws://127.0.0.1:{self.port}"
+        x, y, theta = scene.start
+        try:
+            self.children.start(["server", "--port", str(self.port)], env, self.work / "server.log")
+            camera_ws, ugv_ws = ws, ws
+            if delay_s > 0 or jitter_s > 0:
+                # One proxy per network link, half the loop delay each, both directions.
+                camera_ws, ugv_ws = (
+                    start_proxy(
+                        self.children,
+                        env,
+                        self.work / f"netem-{name}.log",
+                        self.port,
+                        delay_s / 2,
+                        jitter_s / 2,
+                    )
+                    for name in ("camera", "ugv")
+                )
+            self.children.start(
+                [
+                    "ugv",
+                    "--server",
+                    ugv_ws,
+                    "--id",
+                    "ugv1",
+                    "--truth-port",
+                    str(truth_port),
+                    "--start",
+                    f"{x},{y},{math.degrees(theta)}",
+                ],
+                env,
+                self.work / "ugv.log",
+            )
+            self.children.start(
+                [
+                    "camera",
+                    "--server",
+                    camera_ws,
+                    "--ugv-truth",
+                    f"ws://127.0.0.1:{truth_port}",
+                    "--scene",
+                    scene.name,
+                ],
+                env,
+                self.work / "camera.log",
+            )
+        except BaseException:
+            self.children.stop()
+            raise
+
+    @property
+    def auth(self) -> dict[str, str]:
+        return {"Authorization": f"Bearer {self.token}"}
+
+    def client(self) -> httpx.Client:
+        return httpx.Client(base_url=self.base, timeout=10, trust_env=False)
+
+    def prepare(self, http: httpx.Client) -> dict[str, Any]:
+        """Wait for the server, upload the empty workspace, wait until the UGV is seen."""
+        wait_for(lambda: http.get("/healthz").status_code == 200, 30, "the server")
+        _, png = cv2.imencode(".png", Camera(self.scene).frame(None))
+        up = http.put(
+            "/api/workspace",
+            content=png.tobytes(),
+            headers={**self.auth, "Content-Type": "image/png"},
+        )
+        up.raise_for_status()
+
+        def seen() -> bool:
+            r = http.get("/api/ugvs/ugv1")
+            return r.status_code == 200 and r.json()["pose"] is not None
+
+        wait_for(seen, 60, "the camera to see the UGV")
+        summary: dict[str, Any] = up.json()
+        return summary
+
+    def stop(self) -> None:
+        self.children.stop()
+
+
 def run_demo(args: argparse.Namespace) -> int:
     scene = scene_by_name(args.scene)
     goal = scene.goal_xy
@@ -136,74 +249,22 @@ def run_demo(args: argparse.Namespace) -> int:
         except ValueError:
             raise InvalidParameter(f"--goal must be X,Y, got {args.goal!r}") from None
         goal = (gx, gy)
-    token = secrets.token_urlsafe(24)
-    port, truth_port = free_port(), free_port()
-    work = Path(tempfile.mkdtemp(prefix="ispace-demo-"))
-    env = {**os.environ, "ISPACE_TOKEN": token, "ISPACE_SERVER_DB_PATH": str(work / "runs.sqlite3")}
-    if args.delay < 0 or args.jitter < 0:
-        raise InvalidParameter("--delay and --jitter must be >= 0")
-    base, ws = f"http://127.0.0.1:{port}", f"ws://127.0.0.1:{port}"
-    x, y, theta = scene.start
-    children = Children()
+    system = LocalSystem(scene, args.delay, args.jitter)
+    base = system.base
     try:
-        children.start(["server", "--port", str(port)], env, work / "server.log")
-        camera_ws, ugv_ws = ws, ws
-        if args.delay > 0 or args.jitter > 0:
-            # One proxy per network link, each with half the loop delay in both directions.
-            camera_ws = start_proxy(children, env, work / "netem-camera.log", port, args)
-            ugv_ws = start_proxy(children, env, work / "netem-ugv.log", port, args)
-        start = f"{x},{y},{math.degrees(theta)}"
-        children.start(
-            [
-                "ugv",
-                "--server",
-                ugv_ws,
-                "--id",
-                "ugv1",
-                "--truth-port",
-                str(truth_port),
-                "--start",
-                start,
-            ],
-            env,
-            work / "ugv.log",
-        )
-        children.start(
-            [
-                "camera",
-                "--server",
-                camera_ws,
-                "--ugv-truth",
-                f"ws://127.0.0.1:{truth_port}",
-                "--scene",
-                scene.name,
-            ],
-            env,
-            work / "camera.log",
-        )
-        auth = {"Authorization": f"Bearer {token}"}
-        with httpx.Client(base_url=base, timeout=10, trust_env=False) as http:
+        with system.client() as http:
             wait_for(lambda: http.get("/healthz").status_code == 200, 30, "the server")
             print(
-                f"server     {base} (API docs {base}/docs, metrics {base}/metrics; logs in {work})"
+                f"server     {base} (API docs {base}/docs, metrics {base}/metrics; "
+                f"logs in {system.work})"
             )
-            _, png = cv2.imencode(".png", Camera(scene).frame(None))
-            up = http.put(
-                "/api/workspace",
-                content=png.tobytes(),
-                headers={**auth, "Content-Type": "image/png"},
-            )
-            up.raise_for_status()
+            workspace = system.prepare(http)
             print(
-                f"workspace  {scene.name}: {100 * up.json()['obstacle_fraction']:.1f} % obstacles"
+                f"workspace  {scene.name}: {100 * workspace['obstacle_fraction']:.1f} % obstacles"
             )
-
-            def seen() -> bool:
-                r = http.get("/api/ugvs/ugv1")
-                return r.status_code == 200 and r.json()["pose"] is not None
-
-            wait_for(seen, 30, "the camera to see the UGV")
-            r = http.post("/api/ugvs/ugv1/goal", json={"x": goal[0], "y": goal[1]}, headers=auth)
+            r = http.post(
+                "/api/ugvs/ugv1/goal", json={"x": goal[0], "y": goal[1]}, headers=system.auth
+            )
             if r.status_code != 202:
                 print(f"goal refused ({r.status_code}): {r.json().get('detail')}", file=sys.stderr)
                 return 2
@@ -225,14 +286,14 @@ def run_demo(args: argparse.Namespace) -> int:
                     f"gain {status['gain']:.2f}",
                     flush=True,
                 )
-                if status["state"] not in ("planning", "navigating", "ugv_lost"):
+                if status["state"] not in ACTIVE_STATES:
                     break
                 time.sleep(1.0)
             run = http.get(f"/api/runs/{plan['run_id']}").json()
             report(run, time.monotonic() - t0)
             return 0 if status.get("state") == "arrived" else 1
     finally:
-        children.stop()
+        system.stop()
 
 
 def report(run: dict[str, Any], elapsed: float) -> None:
@@ -249,7 +310,7 @@ def report(run: dict[str, Any], elapsed: float) -> None:
     )
     if samples:
         print(
-            f"path       {path:.2f} m driven; localization error mean "
+            f"path       {path:.2f} m driven; estimate vs truth when applied: mean "
             f"{100 * sum(errors) / len(errors):.2f} cm, max {100 * max(errors):.2f} cm"
         )
     if rtts:
