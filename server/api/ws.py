@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Awaitable, Callable, Mapping
+from typing import Any
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
@@ -44,6 +46,38 @@ async def _error(ws: WebSocket, err: IspaceError | str, code: str = "bad_message
     await ws.send_text(encode_json(ErrorMsg(code=getattr(err, "code", code), message=message)))
 
 
+class BadMessage(Exception):
+    """A message refused with a reason sent back to the client (connection kept)."""
+
+
+Handler = Callable[[Mapping[str, Any]], Awaitable[None]]
+
+
+async def _serve(ws: WebSocket, handle: Handler, flood: Flood, what: str) -> None:
+    """Receive until the client leaves; ``handle`` each message. A bad message gets an
+    error reply; a flood, or too many bad messages in a row, closes the connection."""
+    bad = 0
+    try:
+        while True:
+            msg = await ws.receive()
+            if msg["type"] == "websocket.disconnect":
+                return
+            if flood.hit():
+                await ws.close(code=POLICY_VIOLATION, reason=f"too many {what} per second")
+                return
+            try:
+                await handle(msg)
+                bad = 0
+            except (BadMessage, IspaceError) as err:
+                bad += 1
+                await _error(ws, err if isinstance(err, IspaceError) else str(err))
+            if bad >= MAX_BAD_IN_A_ROW:
+                await ws.close(code=UNSUPPORTED, reason=f"{bad} bad {what} in a row")
+                return
+    except WebSocketDisconnect:
+        return
+
+
 @router.websocket("/ws/camera")
 async def camera(ws: WebSocket) -> None:
     if not websocket_token_ok(ws):
@@ -51,32 +85,18 @@ async def camera(ws: WebSocket) -> None:
         return
     runtime: ServerRuntime = ws.app.state.runtime
     await ws.accept()
-    bad, flood = 0, Flood(rate=120.0)
-    try:
-        while True:
-            msg = await ws.receive()
-            if msg["type"] == "websocket.disconnect":
-                return
-            if flood.hit():
-                await ws.close(code=POLICY_VIOLATION, reason="too many frames per second")
-                return
-            data = msg.get("bytes")
-            if data is None:
-                bad += 1
-                await _error(ws, "camera frames are binary; got a text message")
-            else:
-                try:
-                    await runtime.on_frame(data)
-                    bad = 0
-                except IspaceError as err:
-                    runtime.metrics.bad_frames.inc()
-                    bad += 1
-                    await _error(ws, err)
-            if bad >= MAX_BAD_IN_A_ROW:
-                await ws.close(code=UNSUPPORTED, reason=f"{bad} bad frames in a row")
-                return
-    except WebSocketDisconnect:
-        return
+
+    async def frame(msg: Mapping[str, Any]) -> None:
+        data = msg.get("bytes")
+        if data is None:
+            raise BadMessage("camera frames are binary; got a text message")
+        try:
+            await runtime.on_frame(data)
+        except IspaceError:
+            runtime.metrics.bad_frames.inc()
+            raise
+
+    await _serve(ws, frame, Flood(rate=120.0), "frames")
 
 
 @router.websocket("/ws/ugv/{ugv_id}")
@@ -91,36 +111,19 @@ async def ugv(ws: WebSocket, ugv_id: str) -> None:
     await ws.accept()
     link = runtime.link(ugv_id, create=True)
     link.sender = ws
-    bad, flood = 0, Flood()
+
+    async def message(msg: Mapping[str, Any]) -> None:
+        text = msg.get("text")
+        if text is None:
+            raise BadMessage("UGV messages are JSON text; got binary")
+        parsed = decode_json(text)
+        if isinstance(parsed, AckMsg):
+            runtime.on_ack(link, parsed)
+        elif not isinstance(parsed, ErrorMsg):
+            raise BadMessage(f"a UGV sends acknowledgements, not {parsed.type!r}")
+
     try:
-        while True:
-            msg = await ws.receive()
-            if msg["type"] == "websocket.disconnect":
-                return
-            if flood.hit():
-                await ws.close(code=POLICY_VIOLATION, reason="too many messages per second")
-                return
-            text = msg.get("text")
-            if text is None:
-                bad += 1
-                await _error(ws, "UGV messages are JSON text; got binary")
-            else:
-                try:
-                    parsed = decode_json(text)
-                    if isinstance(parsed, AckMsg):
-                        runtime.on_ack(link, parsed)
-                        bad = 0
-                    elif not isinstance(parsed, ErrorMsg):
-                        bad += 1
-                        await _error(ws, f"a UGV sends acknowledgements, not {parsed.type!r}")
-                except IspaceError as err:
-                    bad += 1
-                    await _error(ws, err)
-            if bad >= MAX_BAD_IN_A_ROW:
-                await ws.close(code=UNSUPPORTED, reason=f"{bad} bad messages in a row")
-                return
-    except WebSocketDisconnect:
-        return
+        await _serve(ws, message, Flood(), "messages")
     finally:
         if link.sender is ws:
             link.sender = None
