@@ -21,7 +21,7 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from camera_sim.camera import Camera
 from camera_sim.scenes import DEFAULT_SCENE, Pose, Scene, scene_by_name, user_workspace
 from shared.errors import IspaceError
-from shared.wire import PoseMsg, decode_json, encode_frame
+from shared.wire import PoseMsg, SyncMsg, decode_json, encode_frame, encode_json
 
 log = logging.getLogger("ispace.camera")
 
@@ -36,6 +36,9 @@ class CameraSettings(BaseSettings):
     workspace: Path | None = None
     fps: float = Field(15.0, gt=0, le=60)
     seed: int = 0
+    clock_offset_s: float = Field(
+        0.0, description="simulate a camera clock this far ahead of the server's (s)"
+    )
 
 
 def load_scene(settings: CameraSettings) -> Scene:
@@ -121,7 +124,7 @@ class CameraProcess:
                     continue
                 if in_flight is not None:
                     in_flight.result()
-                t_capture = time.time()
+                t_capture = self.clock()
                 jpeg = self.camera.jpeg(self.pose)
                 seq += 1
                 in_flight = asyncio.create_task(ws.send(encode_frame(seq, t_capture, jpeg)))
@@ -129,9 +132,23 @@ class CameraProcess:
         finally:
             drain.cancel()
 
+    def clock(self) -> float:
+        """The camera's own clock, which need not agree with the server's."""
+        return time.time() + self.settings.clock_offset_s
+
     async def _drain(self, ws: ClientConnection) -> None:
-        async for raw in ws:  # the server answers only with error messages
-            log.warning("server: %s", raw if isinstance(raw, str) else "<binary>")
+        """Answer the server's clock-sync requests; log its error messages."""
+        async for raw in ws:
+            t2 = self.clock()
+            try:
+                msg = decode_json(raw)
+            except IspaceError:
+                log.warning("server sent an unreadable message")
+                continue
+            if isinstance(msg, SyncMsg) and msg.t2 is None:
+                await ws.send(encode_json(SyncMsg(t1=msg.t1, t2=t2, t3=self.clock())))
+            else:
+                log.warning("server: %s", raw if isinstance(raw, str) else "<binary>")
 
     async def run(self) -> None:
         await asyncio.gather(self.follow_truth(), self.stream())

@@ -31,6 +31,12 @@ def register(sub: Any) -> None:
     c.add_argument("--scene", default=None)
     c.add_argument("--workspace", type=Path, default=None)
     c.add_argument("--seed", type=int, default=None)
+    c.add_argument(
+        "--clock-offset",
+        type=float,
+        default=None,
+        help="run the camera's clock this many seconds ahead of the host's (tests clock sync)",
+    )
     c.set_defaults(run=run_camera)
 
 
@@ -88,6 +94,7 @@ def run_camera(args: argparse.Namespace) -> int:
             scene="scene",
             workspace="workspace",
             seed="seed",
+            clock_offset_s="clock_offset",
         )
     )
     load_scene(settings)  # a bad scene or image fails here, with its reason

@@ -26,9 +26,10 @@ from server.store import RunStore
 from server.vision.edges import detect_edges
 from server.vision.images import decode_image
 from server.vision.obstacles import ObstacleMap, build_obstacle_map
+from shared.clock import ClockSync
 from shared.errors import BadImage, GoalOutOfBounds, IspaceError
 from shared.geometry import GridGeometry
-from shared.wire import AckMsg, CommandMsg, decode_frame, encode_json
+from shared.wire import AckMsg, CommandMsg, SyncMsg, WireError, decode_frame, encode_json
 
 SENT_LOG = 64
 FRAME_TIMEOUT_S = 0.5
@@ -64,7 +65,10 @@ class UGVLink:
     last_command: CommandMsg | None = None
     true_pose: tuple[float, float, float] | None = None
     gain: float = 1.0
+    rejected: int = 0  # commands the UGV refused (stale or out of order)
     camera_latency_s: float | None = None
+    # the UGV's clock, from each command and its acknowledgement (an NTP exchange)
+    clock: ClockSync = field(default_factory=ClockSync)
     # samples waiting for their command's acknowledgement, by seq
     unacked: OrderedDict[int, dict[str, Any]] = field(default_factory=OrderedDict)
 
@@ -86,7 +90,9 @@ class UGVLink:
             "rtt_s": self.rtt_s,
             "loop_delay_s": self.loop_delay_s,
             "gain": self.gain,
+            "commands_rejected": self.rejected,
             "camera_latency_s": self.camera_latency_s,
+            "ugv_clock_offset_s": self.clock.offset_s,
             "estimated_loop_delay_s": (nav.gsm.loop_delay_s if nav.gsm is not None else None),
             "run_id": self.run_id,
             "error": str(nav.last_error) if nav.last_error is not None else None,
@@ -117,6 +123,16 @@ class Metrics:
         self.camera_latency = Gauge(
             "ispace_camera_latency_seconds", "Frame capture to received", registry=self.registry
         )
+        self.camera_clock_offset = Gauge(
+            "ispace_camera_clock_offset_seconds",
+            "Camera clock minus the server's (NTP-style estimate)",
+            registry=self.registry,
+        )
+        self.rejected = Counter(
+            "ispace_commands_rejected_total",
+            "Commands the UGV refused as stale or out of order",
+            registry=self.registry,
+        )
 
 
 class ServerRuntime:
@@ -129,6 +145,8 @@ class ServerRuntime:
         self.planner: HarmonicPlanner | None = None
         self.ugvs: dict[str, UGVLink] = {}
         self.last_frame = -math.inf  # time.monotonic() of the last good frame
+        # Capture times come on the camera's clock; this puts them on ours.
+        self.camera_clock = ClockSync()
 
     def close(self) -> None:
         for link in self.ugvs.values():
@@ -245,7 +263,8 @@ class ServerRuntime:
     # -- the camera stream ---------------------------------------------------------
     async def on_frame(self, data: bytes) -> None:
         t_recv = time.perf_counter()
-        seq, t_capture, jpeg = decode_frame(data)
+        seq, t_camera, jpeg = decode_frame(data)
+        t_capture = self.camera_clock.to_local(t_camera)
         image = decode_image(jpeg)
         if self.geometry is None or image.shape[:2] != (self.geometry.height, self.geometry.width):
             if self.obstacles is not None:
@@ -273,7 +292,7 @@ class ServerRuntime:
         nav = link.navigator
         before = nav.state
         received = time.time()
-        link.camera_latency_s = received - t_capture  # one host, one clock
+        link.camera_latency_s = received - t_capture
         self.metrics.camera_latency.set(link.camera_latency_s)
         command = nav.on_frame(image, seq, t_capture, now=received)
         if command is None:
@@ -320,6 +339,7 @@ class ServerRuntime:
                 "gain": link.gain,
                 "state": nav.state.value,
                 "processing_s": processing,
+                "camera_latency_s": link.camera_latency_s,
             }
             # Wait a little longer than a round trip, so that under injected delay the
             # samples still get their truth; never so long that a kill loses much.
@@ -336,16 +356,35 @@ class ServerRuntime:
                 for link in self.ugvs.values():
                     link.navigator.on_frames_stopped()
 
+    # -- clocks ---------------------------------------------------------------------
+    def camera_connected(self) -> None:
+        self.camera_clock.reset()  # a new camera (or a restarted one): a new clock
+
+    def sync_request(self) -> SyncMsg:
+        return SyncMsg(t1=time.time())
+
+    def on_sync(self, reply: SyncMsg) -> None:
+        if reply.t2 is None or reply.t3 is None:
+            raise WireError("a clock-sync reply needs t2 and t3 (the camera's receive and send)")
+        self.camera_clock.add(reply.t1, reply.t2, reply.t3, time.time())
+        offset = self.camera_clock.offset_s
+        if offset is not None:
+            self.metrics.camera_clock_offset.set(offset)
+
     def on_ack(self, link: UGVLink, ack: AckMsg) -> None:
         now = time.time()
         sent = link.sent.pop(ack.seq, None)
+        if not ack.accepted:
+            self.metrics.rejected.inc()
+            link.rejected += 1
         if sent is not None:
+            link.clock.add(sent, ack.t_recv, ack.t_apply, now)
             link.rtt_s = now - sent
             self.metrics.rtt.set(link.rtt_s)
             if link.navigator.gsm is not None:
                 link.navigator.gsm.on_rtt(link.rtt_s)
         if link.last_command is not None and ack.seq == link.last_command.seq:
-            link.loop_delay_s = ack.t_apply - link.last_command.t_capture
+            link.loop_delay_s = link.clock.to_local(ack.t_apply) - link.last_command.t_capture
             self.metrics.loop_delay.set(link.loop_delay_s)
         if ack.true_x is not None and ack.true_y is not None and ack.true_theta is not None:
             link.true_pose = (ack.true_x, ack.true_y, ack.true_theta)
@@ -353,7 +392,7 @@ class ServerRuntime:
         if sample is not None:
             sample.update(
                 rtt_s=None if sent is None else now - sent,
-                loop_delay_s=ack.t_apply - sample["t_capture"],
+                loop_delay_s=link.clock.to_local(ack.t_apply) - sample["t_capture"],
                 true_x=ack.true_x,
                 true_y=ack.true_y,
                 true_theta=ack.true_theta,

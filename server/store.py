@@ -34,7 +34,8 @@ CREATE TABLE IF NOT EXISTS samples (
     loop_delay_s REAL, rtt_s REAL, gain REAL,
     true_x REAL, true_y REAL, true_theta REAL,
     state TEXT,
-    processing_s REAL
+    processing_s REAL,
+    camera_latency_s REAL
 );
 CREATE INDEX IF NOT EXISTS samples_run ON samples(run_id, t);
 """
@@ -42,8 +43,10 @@ CREATE INDEX IF NOT EXISTS samples_run ON samples(run_id, t);
 SAMPLE_COLUMNS = (
     "run_id", "t", "seq", "est_x", "est_y", "est_theta", "linear_x", "angular_z",
     "loop_delay_s", "rtt_s", "gain", "true_x", "true_y", "true_theta", "state",
-    "processing_s",
+    "processing_s", "camera_latency_s",
 )  # fmt: skip
+# Columns added after the first release: a store written by an older server gains them.
+ADDED_COLUMNS = {"processing_s": "REAL", "camera_latency_s": "REAL"}
 
 
 class RunStore:
@@ -53,6 +56,10 @@ class RunStore:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=NORMAL")
         self._db.executescript(SCHEMA)
+        have = {row[1] for row in self._db.execute("PRAGMA table_info(samples)")}
+        for name, kind in ADDED_COLUMNS.items():
+            if name not in have:
+                self._db.execute(f"ALTER TABLE samples ADD COLUMN {name} {kind}")
         self._lock = threading.Lock()
         self._pending: list[tuple[Any, ...]] = []
         self._stop = threading.Event()

@@ -5,6 +5,8 @@
 * Server <-> UGV, JSON text: velocity commands one way, acknowledgements the other, and
   error messages either way. Every message is validated with pydantic: unknown fields,
   wrong types, NaN and infinity are refused with a :class:`WireError` that says why.
+* Server <-> camera, JSON text: clock-sync exchanges (:class:`SyncMsg`), so that the
+  server can put capture times on its own clock.
 """
 
 from __future__ import annotations
@@ -101,11 +103,22 @@ class PoseMsg(_Message):
     angular_z: Finite = 0.0
 
 
-Message = Annotated[CommandMsg | AckMsg | ErrorMsg | PoseMsg, Field(discriminator="type")]
-_ADAPTER: TypeAdapter[CommandMsg | AckMsg | ErrorMsg | PoseMsg] = TypeAdapter(Message)
+class SyncMsg(_Message):
+    """A clock-sync exchange (RFC 5905 on-wire): the server sends ``t1``; the peer
+    answers with ``t1`` echoed and its receive and send times ``t2``, ``t3``."""
+
+    type: Literal["sync"] = "sync"
+    t1: Finite
+    t2: Finite | None = None
+    t3: Finite | None = None
 
 
-def decode_json(text: str | bytes) -> CommandMsg | AckMsg | ErrorMsg | PoseMsg:
+AnyMessage = CommandMsg | AckMsg | ErrorMsg | PoseMsg | SyncMsg
+Message = Annotated[AnyMessage, Field(discriminator="type")]
+_ADAPTER: TypeAdapter[AnyMessage] = TypeAdapter(Message)
+
+
+def decode_json(text: str | bytes) -> AnyMessage:
     """Parse and validate one JSON message; WireError with the reason otherwise."""
     if len(text) > MAX_JSON_BYTES:
         raise WireError(f"message of {len(text)} bytes exceeds the {MAX_JSON_BYTES}-byte limit")

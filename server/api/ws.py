@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import itertools
 import time
 from collections.abc import Awaitable, Callable, Mapping
 from typing import Any
@@ -11,13 +14,17 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from server.api.deps import websocket_token_ok
 from server.runtime import ServerRuntime
 from shared.errors import IspaceError
-from shared.wire import AckMsg, ErrorMsg, decode_json, encode_json
+from shared.wire import AckMsg, ErrorMsg, SyncMsg, decode_json, encode_json
 
 router = APIRouter()
 POLICY_VIOLATION = 1008
 UNSUPPORTED = 1003
 MAX_BAD_IN_A_ROW = 20
 MAX_MESSAGES_PER_S = 200.0
+# Clock sync with the camera: a burst at connect for a quick first estimate, then steady.
+SYNC_BURST = 4
+SYNC_BURST_PERIOD_S = 0.1
+SYNC_PERIOD_S = 1.0
 
 
 class Flood:
@@ -85,18 +92,35 @@ async def camera(ws: WebSocket) -> None:
         return
     runtime: ServerRuntime = ws.app.state.runtime
     await ws.accept()
+    runtime.camera_connected()
 
     async def frame(msg: Mapping[str, Any]) -> None:
         data = msg.get("bytes")
         if data is None:
-            raise BadMessage("camera frames are binary; got a text message")
+            text = msg.get("text")
+            parsed = decode_json(text) if text is not None else None
+            if isinstance(parsed, SyncMsg):
+                runtime.on_sync(parsed)
+                return
+            raise BadMessage("camera frames are binary; text is for clock-sync replies only")
         try:
             await runtime.on_frame(data)
         except IspaceError:
             runtime.metrics.bad_frames.inc()
             raise
 
-    await _serve(ws, frame, Flood(rate=120.0), "frames")
+    async def sync() -> None:
+        for i in itertools.count():
+            await ws.send_text(encode_json(runtime.sync_request()))
+            await asyncio.sleep(SYNC_BURST_PERIOD_S if i < SYNC_BURST else SYNC_PERIOD_S)
+
+    syncing = asyncio.create_task(sync())
+    try:
+        await _serve(ws, frame, Flood(rate=120.0), "frames")
+    finally:
+        syncing.cancel()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await syncing
 
 
 @router.websocket("/ws/ugv/{ugv_id}")

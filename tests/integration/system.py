@@ -130,7 +130,7 @@ class System:
         )
         wait_until(lambda: self.truth() is not None, 60, "the UGV's truth endpoint")
 
-    def start_camera(self, server: str | None = None) -> None:
+    def start_camera(self, server: str | None = None, clock_offset_s: float = 0.0) -> None:
         self.spawn(
             "camera",
             "camera",
@@ -140,6 +140,8 @@ class System:
             f"ws://127.0.0.1:{self.truth_port}",
             "--scene",
             self.scene.name,
+            "--clock-offset",
+            str(clock_offset_s),
         )
 
     def start_all(self) -> None:
@@ -162,6 +164,19 @@ class System:
             content=png.tobytes(),
             headers={**self.auth, "Content-Type": "image/png"},
         )
+
+    def set_goal(self, xy: tuple[float, float] | None = None) -> dict:
+        x, y = xy or self.scene.goal_xy
+        r = self.http.post("/api/ugvs/ugv1/goal", json={"x": x, "y": y}, headers=self.auth)
+        assert r.status_code == 202, r.text
+        return r.json()
+
+    def metric(self, name: str) -> float:
+        """One unlabelled value from the server's Prometheus /metrics."""
+        for line in self.http.get("/metrics").text.splitlines():
+            if line.startswith(name + " "):
+                return float(line.split()[1])
+        raise KeyError(name)
 
     def status(self) -> dict:
         return self.http.get("/api/ugvs/ugv1").json()

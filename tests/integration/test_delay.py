@@ -5,10 +5,78 @@ import time
 
 import pytest
 
+from experiments.harness import Clearance
 from server.control.gsm import GainSchedule
-from tests.integration.system import wait_until
+from tests.integration.system import System, wait_until
 
 pytestmark = pytest.mark.integration
+UGV_RADIUS_M = 0.10
+CAMERA_CLOCK_AHEAD_S = 30.0  # the camera's clock is not the server's
+
+
+def start_delayed(system: System, loop_delay_s: float, jitter_s: float = 0.0):
+    """Server, UGV and camera with a netem proxy on both links, each carrying half the
+    loop delay in both directions (as ``ispace demo --delay`` does); the control URLs."""
+    system.start_server()
+    camera_ws, camera_ctl = system.start_proxy("netem-camera", loop_delay_s / 2, jitter_s / 2)
+    ugv_ws, ugv_ctl = system.start_proxy("netem-ugv", loop_delay_s / 2, jitter_s / 2)
+    system.start_ugv(server=ugv_ws)
+    system.start_camera(server=camera_ws, clock_offset_s=CAMERA_CLOCK_AHEAD_S)
+    system.wait_seen()
+    assert system.upload().status_code == 200
+    return camera_ctl, ugv_ctl
+
+
+@pytest.mark.parametrize("loop_delay_s", [0.1, 0.6, 1.2])
+def test_goal_reached_without_collision_under_injected_delay(system, loop_delay_s):
+    start_delayed(system, loop_delay_s, jitter_s=0.05 * loop_delay_s)
+    run_id = system.set_goal()["run_id"]
+    wait_until(
+        lambda: system.status()["state"] not in ("planning", "navigating"),
+        150,
+        "the run to end",
+        interval=0.5,
+    )
+    status = system.status()
+    assert status["state"] == "arrived", status
+    samples = system.http.get(f"/api/runs/{run_id}").json()["samples"]
+    truth = [(s["true_x"], s["true_y"]) for s in samples if s["true_x"] is not None]
+    assert len(truth) > 0.8 * len(samples) > 50
+    clearance = Clearance(system.scene, UGV_RADIUS_M)
+    assert min(clearance(x, y) for x, y in truth) > 0, "the UGV touched an obstacle"
+    # The round trip of the UGV link is half the loop delay each way: the whole delay.
+    rtt = statistics.median(s["rtt_s"] for s in samples if s["rtt_s"] is not None)
+    assert rtt == pytest.approx(loop_delay_s, rel=0.1)
+    # The camera's clock runs 30 s ahead; the NTP-style estimate takes it out, so the
+    # measured camera latency is the injected half of the loop delay (plus encoding).
+    latency = statistics.median(
+        s["camera_latency_s"] for s in samples if s["camera_latency_s"] is not None
+    )
+    assert latency == pytest.approx(loop_delay_s / 2, rel=0.1, abs=0.01)
+    offset = system.metric("ispace_camera_clock_offset_seconds")
+    assert offset == pytest.approx(CAMERA_CLOCK_AHEAD_S, abs=0.02)
+
+
+def test_stale_commands_are_rejected_by_the_ugv_and_it_stops(system):
+    _, ugv_ctl = start_delayed(system, 0.1)
+    system.set_goal()
+    wait_until(lambda: abs(system.truth()["linear_x"]) > 0.05, 30, "the UGV to move")
+    assert system.status()["commands_rejected"] == 0
+
+    def server_to_ugv(delay_s):
+        # The UGV is the proxy's client: server-to-UGV bytes go upstream-to-client.
+        body = {"upstream_to_client": {"delay": {"delay_s": delay_s}}}
+        assert system.http.post(ugv_ctl, json=body).status_code == 200
+
+    # Commands now arrive 1.5 s later than the link's usual 0.05 s: the UGV refuses them
+    # (its limit is 1 s over the usual), says so in each acknowledgement, and its watchdog
+    # stops it although commands keep coming.
+    server_to_ugv(1.55)
+    wait_until(lambda: system.status()["commands_rejected"] > 5, 15, "stale commands")
+    wait_until(lambda: abs(system.truth()["linear_x"]) < 0.005, 5, "the UGV to stop")
+    assert system.metric("ispace_commands_rejected_total") > 5
+    server_to_ugv(0.05)
+    wait_until(lambda: abs(system.truth()["linear_x"]) > 0.05, 20, "the UGV to go on")
 
 
 def test_injected_delay_is_measured_and_the_gain_follows_it(system):
@@ -52,8 +120,6 @@ def test_injected_delay_is_measured_and_the_gain_follows_it(system):
 
 
 def test_delay_spike_stops_the_ugv_safely_and_it_recovers(system):
-    from experiments.harness import Clearance
-
     system.start_server()
     camera_ws, camera_ctl = system.start_proxy("netem-camera", 0.05)
     ugv_ws, ugv_ctl = system.start_proxy("netem-ugv", 0.05)

@@ -7,6 +7,7 @@ from shared.wire import (
     AckMsg,
     CommandMsg,
     PoseMsg,
+    SyncMsg,
     WireError,
     decode_frame,
     decode_json,
@@ -40,6 +41,9 @@ def test_json_round_trip():
     ack = AckMsg(seq=3, t_recv=1.02, t_apply=1.03, true_x=1.0, true_y=2.0, true_theta=0.5)
     assert decode_json(encode_json(ack)) == ack
     assert isinstance(decode_json(encode_json(PoseMsg(t=1, x=1, y=2, theta=3))), PoseMsg)
+    sync = SyncMsg(t1=1.0, t2=6.0, t3=6.001)
+    assert decode_json(encode_json(sync)) == sync
+    assert decode_json('{"type": "sync", "t1": 1}') == SyncMsg(t1=1.0)
 
 
 @pytest.mark.parametrize(
@@ -58,6 +62,7 @@ def test_json_round_trip():
             "seq",
         ),
         ("[1, 2]", "invalid"),
+        ('{"type": "sync", "t1": 1, "t2": NaN}', "t2"),
         (json.dumps({"type": "error", "code": "x", "message": "y" * MAX_JSON_BYTES}), "limit"),
     ],
 )
