@@ -29,6 +29,7 @@ from server.control.gsm import GainSchedule, GainScheduler, GsmOptions
 from server.control.quadratic import Controller, QuadraticCurveController, QuadraticParams
 from server.navigator import Navigator, NavigatorParams, NavState, PlannerFactory
 from server.planning.hpf import HarmonicPlanner
+from server.planning.path_error import distance_to_path
 from server.vision.images import decode_image
 from shared.delay import DelayModel, DelaySpec, Distribution, OrderedLink
 from ugv_client.intake import CommandIntake, IntakeParams, VelocityCommand
@@ -111,19 +112,6 @@ class Kind(IntEnum):
     ACK = 1
     FRAME = 2
     CAMERA = 3
-
-
-def distance_to_path(point: tuple[float, float], path: npt.NDArray[np.float64]) -> float:
-    """Distance from a point to a polyline (the paper's distance error)."""
-    if len(path) == 1:
-        return float(np.hypot(*(path[0] - point)))
-    a, b = path[:-1], path[1:]
-    ab = b - a
-    ap = np.asarray(point) - a
-    denom = np.maximum((ab**2).sum(axis=1), 1e-18)
-    t = np.clip((ap * ab).sum(axis=1) / denom, 0.0, 1.0)
-    nearest = a + ab * t[:, None]
-    return float(np.min(np.hypot(*(nearest - point).T)))
 
 
 class Clearance:

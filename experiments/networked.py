@@ -19,11 +19,12 @@ import numpy as np
 from camera_sim.camera import Camera
 from camera_sim.scenes import scene_by_name
 from experiments.catalog import MAIN_SCENE
-from experiments.harness import RunConfig, distance_to_path, run
+from experiments.harness import RunConfig, run
 from server.control.gsm import GsmOptions
 from server.demo import ACTIVE_STATES, LocalSystem
 from server.maps import image_map
 from server.planning.hpf import HarmonicPlanner
+from server.planning.path_error import distance_to_path
 
 DELAYS = (0.1, 0.6, 1.2)
 JITTER_FRACTION = 0.05

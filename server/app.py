@@ -8,7 +8,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 
-from server.api import errors, health, runs, ugvs, workspace, ws
+from server.api import dashboard, errors, health, runs, ugvs, workspace, ws
 from server.runtime import ServerRuntime
 from server.settings import ServerSettings
 
@@ -32,6 +32,7 @@ def create_app(settings: ServerSettings) -> FastAPI:
         lifespan=lifespan,
     )
     errors.install(app)
-    for module in (health, workspace, ugvs, runs, ws):
+    for module in (health, workspace, ugvs, runs, ws, dashboard):
         app.include_router(module.router)
+    app.mount("/static", dashboard.static_files(), name="static")
     return app

@@ -41,6 +41,11 @@ def register(sub: Any) -> None:
         help="total added loop delay, s, injected by two netem proxies (half each)",
     )
     p.add_argument("--jitter", type=float, default=0.0, help="delay jitter, s (normal)")
+    p.add_argument(
+        "--stay",
+        action="store_true",
+        help="keep everything running after the run, to go on in the dashboard",
+    )
     p.set_defaults(run=run_demo)
 
 
@@ -254,6 +259,7 @@ def run_demo(args: argparse.Namespace) -> int:
     try:
         with system.client() as http:
             wait_for(lambda: http.get("/healthz").status_code == 200, 30, "the server")
+            print(f"dashboard  {base}/#token={system.token}")
             print(
                 f"server     {base} (API docs {base}/docs, metrics {base}/metrics; "
                 f"logs in {system.work})"
@@ -291,6 +297,11 @@ def run_demo(args: argparse.Namespace) -> int:
                 time.sleep(1.0)
             run = http.get(f"/api/runs/{plan['run_id']}").json()
             report(run, time.monotonic() - t0)
+            if args.stay:
+                print(f"staying up: the dashboard is {base}/#token={system.token} (Ctrl-C ends)")
+                with contextlib.suppress(KeyboardInterrupt):
+                    while True:
+                        time.sleep(1.0)
             return 0 if status.get("state") == "arrived" else 1
     finally:
         system.stop()
@@ -304,6 +315,7 @@ def report(run: dict[str, Any], elapsed: float) -> None:
         for a, b in itertools.pairwise(samples)
     )
     rtts = sorted(s["rtt_s"] for s in run["samples"] if s["rtt_s"] is not None)
+    metrics = run.get("metrics") or {}
     print(
         f"result     {run['end_state'] or 'running'} after {elapsed:.1f} s; "
         f"{len(run['samples'])} control steps stored"
@@ -312,6 +324,11 @@ def report(run: dict[str, Any], elapsed: float) -> None:
         print(
             f"path       {path:.2f} m driven; estimate vs truth when applied: mean "
             f"{100 * sum(errors) / len(errors):.2f} cm, max {100 * max(errors):.2f} cm"
+        )
+    if metrics.get("err_max_cm") is not None:
+        print(
+            f"tracking   distance to the ideal path ({metrics['scored_on']}): mean "
+            f"{metrics['err_mean_cm']:.2f} cm, max {metrics['err_max_cm']:.2f} cm"
         )
     if rtts:
         print(

@@ -8,6 +8,7 @@ goes to a worker thread so frames and commands keep flowing.
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import time
 from collections import OrderedDict
@@ -21,8 +22,12 @@ from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 from server.control.gsm import GainScheduler, GsmOptions
 from server.navigator import Navigator, NavState
 from server.planning.hpf import HarmonicPlanner
+from server.planning.interfaces import Plan
+from server.planning.path_error import distance_to_path
+from server.run_summary import summarize
 from server.settings import ServerSettings
 from server.store import RunStore
+from server.telemetry import TelemetryHub
 from server.vision.edges import detect_edges
 from server.vision.images import decode_image
 from server.vision.obstacles import ObstacleMap, build_obstacle_map
@@ -31,10 +36,12 @@ from shared.errors import BadImage, GoalOutOfBounds, IspaceError
 from shared.geometry import GridGeometry
 from shared.wire import AckMsg, CommandMsg, SyncMsg, WireError, decode_frame, encode_json
 
+log = logging.getLogger("ispace.server")
 SENT_LOG = 64
 FRAME_TIMEOUT_S = 0.5
 ACK_WAIT_S = 0.5  # a sample waits this long for its ack; then it is stored without truth
 ACK_WAIT_MAX_S = 2.0
+SPEED_SMOOTHING_S = 0.3
 
 
 class Sender(Protocol):
@@ -71,6 +78,45 @@ class UGVLink:
     clock: ClockSync = field(default_factory=ClockSync)
     # samples waiting for their command's acknowledgement, by seq
     unacked: OrderedDict[int, dict[str, Any]] = field(default_factory=OrderedDict)
+    speed_mps: float | None = None  # from successive pose estimates, smoothed
+    _last_seen: tuple[float, float, float] | None = None  # (t_capture, x, y)
+    _plan_cache: tuple[Plan, npt.NDArray[np.float64]] | None = None
+    plan_version: int = 0
+
+    def observe_pose(self, t_capture: float) -> None:
+        """Update the speed estimate from the newest pose (an EMA over ~0.3 s)."""
+        pose = self.navigator.pose
+        if pose is None:
+            self._last_seen = None
+            return
+        if self._last_seen is not None:
+            t0, x0, y0 = self._last_seen
+            dt = t_capture - t0
+            if dt > 1e-3:
+                speed = math.hypot(pose.x - x0, pose.y - y0) / dt
+                a = min(1.0, dt / SPEED_SMOOTHING_S)
+                self.speed_mps = (
+                    speed
+                    if self.speed_mps is None
+                    else (self.speed_mps + a * (speed - self.speed_mps))
+                )
+        self._last_seen = (t_capture, pose.x, pose.y)
+
+    def reference_path(self) -> npt.NDArray[np.float64] | None:
+        """The current plan's ideal path (computed once per plan)."""
+        plan = self.navigator.plan
+        if plan is None:
+            return None
+        if self._plan_cache is None or self._plan_cache[0] is not plan:
+            self._plan_cache = (plan, plan.reference_path())
+            self.plan_version += 1
+        return self._plan_cache[1]
+
+    def distance_error_m(self) -> float | None:
+        path, pose = self.reference_path(), self.navigator.pose
+        if path is None or pose is None or len(path) == 0:
+            return None
+        return distance_to_path((pose.x, pose.y), path)
 
     def status(self) -> dict[str, Any]:
         nav = self.navigator
@@ -96,6 +142,26 @@ class UGVLink:
             "estimated_loop_delay_s": (nav.gsm.loop_delay_s if nav.gsm is not None else None),
             "run_id": self.run_id,
             "error": str(nav.last_error) if nav.last_error is not None else None,
+            "speed_mps": self.speed_mps,
+            "distance_error_m": self.distance_error_m(),
+            "plan_version": self.plan_version if self.reference_path() is not None else None,
+            "reference": self._reference(),
+            "true_pose": None
+            if self.true_pose is None
+            else dict(zip(("x", "y", "theta"), self.true_pose, strict=True)),
+        }
+
+    def _reference(self) -> dict[str, Any] | None:
+        """Where the controller is steering: the reference point and its look-ahead."""
+        out = self.navigator.last_output
+        if out is None or self.navigator.state != NavState.NAVIGATING:
+            return None
+        return {
+            "x": out.reference_xy[0],
+            "y": out.reference_xy[1],
+            "steps": out.steps,
+            "lookahead_m": out.lookahead_m,
+            "curvature": out.curvature,
         }
 
 
@@ -147,6 +213,8 @@ class ServerRuntime:
         self.last_frame = -math.inf  # time.monotonic() of the last good frame
         # Capture times come on the camera's clock; this puts them on ours.
         self.camera_clock = ClockSync()
+        self.telemetry = TelemetryHub(settings.telemetry_status_hz, settings.telemetry_frame_hz)
+        self.workspace_version = 0  # bumped whenever the obstacle map changes
 
     def close(self) -> None:
         for link in self.ugvs.values():
@@ -173,6 +241,7 @@ class ServerRuntime:
 
         geometry, obstacles, planner = await asyncio.to_thread(work)
         self.geometry, self.obstacles, self.planner = geometry, obstacles, planner
+        self.workspace_version += 1
         for link in self.ugvs.values():
             link.navigator = self._new_navigator(keep=link.navigator)
         return {
@@ -228,7 +297,8 @@ class ServerRuntime:
             raise result.error
         start = (nav.pose.x, nav.pose.y, nav.pose.theta)
         link.run_id = self.store.start_run(ugv_id, goal, start)
-        path = nav.plan.reference_path() if nav.plan is not None else np.zeros((0, 2))
+        ref = link.reference_path()
+        path = ref if ref is not None else np.zeros((0, 2))
         length = float(np.sum(np.hypot(*np.diff(path, axis=0).T))) if len(path) > 1 else 0.0
         return {
             "run_id": link.run_id,
@@ -257,8 +327,42 @@ class ServerRuntime:
         if link.run_id is None:
             return
         self._store_unacked(link)
-        self.store.end_run(link.run_id, state, {"final": link.status()})
+        metrics = summarize(self.store.samples(link.run_id), link.reference_path())
+        self.store.end_run(link.run_id, state, {**metrics, "final": link.status()})
         link.run_id = None
+
+    # -- telemetry ------------------------------------------------------------------
+    def workspace_info(self) -> dict[str, Any] | None:
+        geo = self.geometry
+        if geo is None:
+            return None
+        obstacles = self.obstacles or next(
+            (lk.navigator.obstacles for lk in self.ugvs.values() if lk.navigator.obstacles), None
+        )
+        return {
+            "version": self.workspace_version,
+            "width_px": geo.width,
+            "height_px": geo.height,
+            "resolution_m": geo.resolution_m,
+            "size_m": list(geo.size_m),
+            "uploaded": self.obstacles is not None,
+            "has_map": obstacles is not None,
+        }
+
+    def telemetry_status(self) -> dict[str, Any]:
+        return {
+            "type": "status",
+            "t": time.time(),
+            "workspace": self.workspace_info(),
+            "camera_connected": time.monotonic() - self.last_frame < FRAME_TIMEOUT_S,
+            "ugvs": [link.status() for link in self.ugvs.values()],
+        }
+
+    def publish_telemetry(self, jpeg: bytes | None = None) -> None:
+        try:
+            self.telemetry.publish(time.monotonic(), self.telemetry_status, jpeg)
+        except ValueError:  # a non-finite number in the status: skip this tick, never the loop
+            log.exception("telemetry status could not be encoded")
 
     # -- the camera stream ---------------------------------------------------------
     async def on_frame(self, data: bytes) -> None:
@@ -280,6 +384,7 @@ class ServerRuntime:
         for link in self.ugvs.values():
             await self._drive(link, image, seq, t_capture, t_recv)
         self.metrics.processing.observe(time.perf_counter() - t_recv)
+        self.publish_telemetry(jpeg)  # after the command went out: never delays it
 
     async def _drive(
         self,
@@ -297,6 +402,7 @@ class ServerRuntime:
         command = nav.on_frame(image, seq, t_capture, now=received)
         if command is None:
             return  # the GSM dropped a stale or out-of-order frame
+        link.observe_pose(t_capture)
         now = time.time()
         link.gain = command.gain
         self.metrics.gain.set(command.gain)
@@ -355,6 +461,7 @@ class ServerRuntime:
             if time.monotonic() - self.last_frame > timeout_s:
                 for link in self.ugvs.values():
                     link.navigator.on_frames_stopped()
+                self.publish_telemetry()  # dashboards still learn the state without frames
 
     # -- clocks ---------------------------------------------------------------------
     def camera_connected(self) -> None:

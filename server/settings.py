@@ -22,6 +22,8 @@ class ServerSettings(BaseSettings):
     flush_interval_s: float = Field(0.25, gt=0, le=1.0)
     gsm: bool = True  # scale commands by the Gain Scheduler Middleware
     predict: bool = True  # and predict the pose across the measured delay
+    telemetry_status_hz: float = Field(10.0, gt=0, le=60)
+    telemetry_frame_hz: float = Field(5.0, gt=0, le=30)
 
 
 def load_settings(**overrides: object) -> ServerSettings:

@@ -2,7 +2,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Path
+from fastapi import APIRouter, HTTPException, Path, Query
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.api.deps import AuthDep, RuntimeDep
@@ -35,3 +35,39 @@ def stop(ugv_id: UGVId, runtime: RuntimeDep) -> dict[str, Any]:
 @router.get("/{ugv_id}")
 def status(ugv_id: UGVId, runtime: RuntimeDep) -> dict[str, Any]:
     return runtime.link(ugv_id).status()
+
+
+@router.get("/{ugv_id}/plan")
+def plan(
+    ugv_id: UGVId,
+    runtime: RuntimeDep,
+    step: Annotated[int, Query(ge=4, le=64, description="arrow spacing, px")] = 12,
+) -> dict[str, Any]:
+    """The current plan: its ideal path (meters) and, for a harmonic field, the guidance
+    direction at every ``step``-th cell (the paper's Fig. 5 arrows) as (x, y, dx, dy)."""
+    link = runtime.link(ugv_id)
+    path = link.reference_path()
+    plan_ = link.navigator.plan
+    if path is None or plan_ is None or runtime.geometry is None:
+        raise HTTPException(404, f"UGV {ugv_id!r} has no plan: set a goal first")
+    arrows: list[list[float]] = []
+    field = getattr(plan_, "field", None)
+    if field is not None:
+        geo = runtime.geometry
+        directions = field.directions
+        for r in range(step // 2, geo.height, step):
+            for c in range(step // 2, geo.width, step):
+                dr, dc = directions[r, c]
+                if dr or dc:
+                    x, y = geo.pixel_to_world(r, c)
+                    arrows.append(
+                        [round(x, 3), round(y, 3), round(float(dc), 3), round(float(-dr), 3)]
+                    )
+    gx, gy = plan_.goal_xy
+    return {
+        "version": link.plan_version,
+        "planner": type(plan_).__name__,
+        "goal": {"x": gx, "y": gy},
+        "path": [[round(float(x), 4), round(float(y), 4)] for x, y in path],
+        "arrows": arrows,
+    }

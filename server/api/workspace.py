@@ -1,6 +1,6 @@
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -37,6 +37,40 @@ def _png(image: np.ndarray) -> Response:
     if not ok:
         raise BadImage("could not encode the image")
     return Response(data.tobytes(), media_type="image/png")
+
+
+@router.get("")
+def info(runtime: RuntimeDep) -> dict[str, Any]:
+    """The workspace's geometry (to map pixels to meters) and its version, which changes
+    whenever a new workspace is uploaded."""
+    found = runtime.workspace_info()
+    if found is None:
+        raise HTTPException(404, "no workspace yet: upload one or connect the camera")
+    return found
+
+
+OVERLAY_COLOURS = {
+    # BGRA: edges bright cyan; obstacles dark red, the robot-radius growth lighter
+    "edges": ((255, 255, 0, 255), None),
+    "obstacles": ((30, 30, 200, 170), (80, 80, 255, 90)),
+}
+
+
+@router.get("/overlay/{layer}.png")
+def overlay(layer: Literal["edges", "obstacles"], runtime: RuntimeDep) -> Response:
+    """A transparent PNG to draw over the camera frame: the edge map or the obstacle map
+    (true obstacles opaque, the growth by the robot's radius translucent)."""
+    obstacles = _obstacles(runtime)
+    h, w = obstacles.free.shape
+    image = np.zeros((h, w, 4), np.uint8)
+    solid, grown = OVERLAY_COLOURS[layer]
+    if layer == "edges":
+        image[obstacles.edges] = solid
+    else:
+        assert grown is not None
+        image[~obstacles.free] = grown
+        image[obstacles.obstacles] = solid
+    return _png(image)
 
 
 @router.get("/edges.png")

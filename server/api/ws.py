@@ -1,4 +1,5 @@
-"""WebSocket endpoints: camera frames in, UGV commands out and acknowledgements in."""
+"""WebSocket endpoints: camera frames in, UGV commands out and acknowledgements in,
+telemetry out to dashboards."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from server.api.deps import websocket_token_ok
 from server.runtime import ServerRuntime
+from server.telemetry import TelemetryClient
 from shared.errors import IspaceError
 from shared.wire import AckMsg, ErrorMsg, SyncMsg, decode_json, encode_json
 
@@ -151,3 +153,33 @@ async def ugv(ws: WebSocket, ugv_id: str) -> None:
     finally:
         if link.sender is ws:
             link.sender = None
+
+
+@router.websocket("/ws/telemetry")
+async def telemetry(ws: WebSocket) -> None:
+    """Status as JSON text (at most ``telemetry_status_hz``) and the newest camera frame
+    as binary JPEG (at most ``telemetry_frame_hz``). A slow client gets fewer updates, never
+    late ones, and never slows the control loop. The stream is one-way."""
+    if not websocket_token_ok(ws):
+        await _refuse(ws, "a valid token is required (?token=...)")
+        return
+    runtime: ServerRuntime = ws.app.state.runtime
+    await ws.accept()
+    client = TelemetryClient(ws)
+    runtime.telemetry.add(client)
+
+    async def message(msg: Mapping[str, Any]) -> None:
+        raise BadMessage("the telemetry stream is one-way: send nothing")
+
+    pump = asyncio.create_task(client.pump())
+    serve = asyncio.create_task(_serve(ws, message, Flood(rate=20.0), "messages"))
+    try:
+        # Whichever ends first: the client leaves (serve) or a send fails (pump).
+        await asyncio.wait({pump, serve}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        runtime.telemetry.remove(client)
+        for task in (pump, serve):
+            task.cancel()
+        for task in (pump, serve):
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task

@@ -2,14 +2,7 @@ import numpy as np
 import pytest
 
 from camera_sim.scenes import SCENES, scene_by_name
-from experiments.harness import RunConfig, distance_to_path, run
-
-
-def test_distance_to_polyline():
-    path = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]])
-    assert distance_to_path((0.5, 0.2), path) == pytest.approx(0.2)
-    assert distance_to_path((1.3, 0.5), path) == pytest.approx(0.3)
-    assert distance_to_path((-1.0, 0.0), path) == pytest.approx(1.0)
+from experiments.harness import RunConfig, run
 
 
 def test_deterministic_for_a_seed():

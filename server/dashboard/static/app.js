@@ -1,0 +1,356 @@
+// The dashboard: wires the telemetry stream, the workspace view, the charts and the
+// controls together. Plain ES modules, no build step, nothing from a CDN.
+
+import { Api, ApiError, Telemetry, forgetToken, saveToken, takeToken } from "./api.js";
+import { RollingChart } from "./chart.js";
+import { WorkspaceView } from "./view.js";
+
+const $ = (sel) => document.querySelector(sel);
+const ACTIVE = new Set(["planning", "navigating", "ugv_lost"]);
+
+const view = new WorkspaceView($("#workspace"));
+const charts = {
+  error: new RollingChart($("#chart-error"), {
+    title: "distance error", unit: "cm", series: [{ label: "error", color: "#ff3b3b" }],
+  }),
+  delay: new RollingChart($("#chart-delay"), {
+    title: "delay", unit: "s",
+    series: [
+      { label: "round trip", color: "#4aa3ff" },
+      { label: "loop", color: "#f0b43c" },
+      { label: "camera", color: "#98a2ae" },
+    ],
+  }),
+  gain: new RollingChart($("#chart-gain"), {
+    title: "GSM gain", unit: "×", series: [{ label: "gain", color: "#3ccf7a" }],
+  }),
+};
+
+const state = {
+  api: null,
+  telemetry: null,
+  selected: null, // UGV id
+  runId: undefined,
+  planVersion: null,
+  framesShown: 0,
+  lastState: null,
+  serverClockOffset: 0, // server time minus ours, for the charts' time axis
+};
+
+// -- messages ---------------------------------------------------------------------
+function say(text, kind = "ok") {
+  const el = $("#message");
+  el.textContent = text;
+  el.className = `message ${kind}`;
+}
+
+// -- token ------------------------------------------------------------------------
+function askToken(reason) {
+  const dialog = $("#token-dialog");
+  $("#token-error").textContent = reason || "";
+  if (!dialog.open) dialog.showModal();
+}
+
+$("#token-form").addEventListener("submit", () => {
+  const token = $("#token-input").value.trim();
+  if (!token) return;
+  saveToken(token);
+  start(token);
+});
+
+function start(token) {
+  if (state.telemetry) state.telemetry.close();
+  state.api = new Api(token);
+  state.telemetry = new Telemetry(token, {
+    onOpen: () => setConnection(true),
+    onClose: () => setConnection(false),
+    onRefused: (reason) => {
+      forgetToken();
+      askToken(`The server refused the token: ${reason}`);
+    },
+    onStatus,
+    onFrame,
+  });
+  loadRuns();
+}
+
+function setConnection(on) {
+  const el = $("#connection");
+  el.textContent = on ? "live" : "offline";
+  el.className = `badge ${on ? "on" : "off"}`;
+}
+
+// -- telemetry --------------------------------------------------------------------
+async function onFrame(blob) {
+  let bitmap;
+  try {
+    bitmap = await createImageBitmap(blob);
+  } catch {
+    return; // a frame the browser cannot decode: wait for the next one
+  }
+  if (view.frame && view.frame.close) view.frame.close();
+  view.frame = bitmap;
+  view.invalidate();
+  state.framesShown += 1;
+  const frames = $("#frames");
+  frames.textContent = String(state.framesShown);
+  $("#workspace").dataset.frames = String(state.framesShown);
+}
+
+function onStatus(msg) {
+  if (msg.type !== "status") return;
+  state.serverClockOffset = msg.t - Date.now() / 1000;
+  if (msg.workspace) view.setWorkspace(msg.workspace);
+  $("#hint").textContent = !msg.camera_connected
+    ? "No camera frames: is the camera running?"
+    : msg.workspace && !msg.workspace.uploaded
+      ? "Obstacles from the camera's first frame (upload an empty-workspace image to replace them)"
+      : "";
+  updateUgvList(msg.ugvs);
+  const ugv = msg.ugvs.find((u) => u.id === state.selected) || null;
+  view.ugv = ugv;
+  if (!ugv) {
+    $("#state").textContent = "no UGV";
+    $("#state").className = "badge";
+    view.invalidate();
+    return;
+  }
+  if (ugv.run_id !== state.runId) onRunChanged(ugv.run_id);
+  if (ugv.plan_version !== state.planVersion) loadPlan(ugv.plan_version);
+  if (state.lastState && ACTIVE.has(state.lastState) && !ACTIVE.has(ugv.state)) loadRuns();
+  state.lastState = ugv.state;
+  if (ugv.state === "navigating") view.addPose(ugv);
+  showStatus(ugv);
+  const t = msg.t;
+  charts.error.push(t, [ugv.distance_error_m === null ? null : 100 * ugv.distance_error_m]);
+  charts.delay.push(t, [ugv.rtt_s, ugv.loop_delay_s, ugv.camera_latency_s]);
+  charts.gain.push(t, [ugv.gain]);
+  for (const chart of Object.values(charts)) chart.draw(t);
+  view.invalidate();
+}
+
+function updateUgvList(ugvs) {
+  const select = $("#ugv");
+  const ids = ugvs.map((u) => u.id);
+  const have = [...select.options].map((o) => o.value);
+  if (ids.join() !== have.join()) {
+    select.replaceChildren(...ids.map((id) => new Option(id, id)));
+  }
+  if (!ids.includes(state.selected)) state.selected = ids[0] || null;
+  if (state.selected) select.value = state.selected;
+}
+
+$("#ugv").addEventListener("change", (e) => {
+  state.selected = e.target.value;
+  state.runId = undefined;
+  state.planVersion = null;
+  for (const chart of Object.values(charts)) chart.clear();
+});
+
+const fmt = (v, digits, unit) => (v === null || v === undefined ? "–" : `${v.toFixed(digits)} ${unit}`);
+
+function showStatus(ugv) {
+  const badge = $("#state");
+  badge.textContent = ugv.state;
+  badge.className = `badge ${ugv.state}`;
+  const set = (field, text) => {
+    document.querySelector(`[data-field="${field}"]`).textContent = text;
+  };
+  set("state", ugv.error && !ACTIVE.has(ugv.state) ? `${ugv.state} (${ugv.error})` : ugv.state);
+  set("pose", ugv.pose
+    ? `x ${ugv.pose.x.toFixed(3)} m, y ${ugv.pose.y.toFixed(3)} m, θ ${(ugv.pose.theta * 180 / Math.PI).toFixed(1)}°`
+    : "not seen");
+  set("speed", fmt(ugv.speed_mps, 3, "m/s"));
+  set("to_goal", fmt(ugv.distance_to_goal_m, 3, "m"));
+  set("error", ugv.distance_error_m === null ? "–" : `${(100 * ugv.distance_error_m).toFixed(1)} cm`);
+  set("rtt", fmt(ugv.rtt_s, 3, "s"));
+  set("loop", fmt(ugv.loop_delay_s, 3, "s"));
+  set("camera", fmt(ugv.camera_latency_s, 3, "s"));
+  set("gain", ugv.gain === null ? "–" : ugv.gain.toFixed(2));
+  set("lookahead", ugv.reference
+    ? `δL ${ugv.reference.steps} (${ugv.reference.lookahead_m.toFixed(2)} m)` : "–");
+  set("rejected", String(ugv.commands_rejected ?? 0));
+}
+
+function onRunChanged(runId) {
+  const previous = state.runId;
+  state.runId = runId;
+  if (runId === null || runId === undefined) return;
+  view.resetTrajectories();
+  for (const chart of Object.values(charts)) chart.clear();
+  // Joining a run already under way: draw what it has driven so far.
+  if (previous === undefined) {
+    state.api.get(`/api/runs/${runId}`).then((run) => {
+      for (const s of run.samples) {
+        view.addPose({
+          pose: s.est_x === null ? null : { x: s.est_x, y: s.est_y },
+          true_pose: s.true_x === null ? null : { x: s.true_x, y: s.true_y },
+        });
+      }
+    }).catch(() => {});
+  }
+}
+
+async function loadPlan(version) {
+  state.planVersion = version;
+  if (version === null || version === undefined) {
+    view.plan = null;
+    view.invalidate();
+    return;
+  }
+  try {
+    view.plan = await state.api.get(`/api/ugvs/${encodeURIComponent(state.selected)}/plan`);
+  } catch {
+    view.plan = null;
+    state.planVersion = null; // retry on the next status
+  }
+  view.invalidate();
+}
+
+// -- controls ---------------------------------------------------------------------
+$("#workspace").addEventListener("click", async (event) => {
+  if (!state.api) return;
+  if (!state.selected) {
+    say("No UGV is connected to the server yet.", "error");
+    return;
+  }
+  const p = view.worldAt(event.clientX, event.clientY);
+  if (!p) return;
+  say(`Planning to (${p.x.toFixed(2)}, ${p.y.toFixed(2)}) m…`);
+  try {
+    const r = await state.api.setGoal(state.selected, p.x, p.y);
+    say(`Goal (${p.x.toFixed(2)}, ${p.y.toFixed(2)}) m: ${r.state}, path ${r.path_length_m.toFixed(2)} m (run ${r.run_id}).`);
+  } catch (err) {
+    say(`Goal refused: ${err.message}`, "error");
+    if (err instanceof ApiError && err.status === 401) askToken("The token was refused.");
+  }
+});
+
+$("#stop").addEventListener("click", async () => {
+  if (!state.api || !state.selected) return;
+  try {
+    await state.api.stop(state.selected);
+    say("Stopped: the UGV holds still.");
+  } catch (err) {
+    say(`Stop failed: ${err.message}`, "error");
+  }
+});
+
+$("#upload-form").addEventListener("submit", async (event) => {
+  event.preventDefault();
+  const file = $("#upload").files[0];
+  if (!file) {
+    say("Choose a PNG or JPEG image of the empty workspace first.", "error");
+    return;
+  }
+  say(`Uploading ${file.name}…`);
+  try {
+    const r = await state.api.upload(file);
+    say(`Workspace ${r.width_px}×${r.height_px} px, ${(100 * r.obstacle_fraction).toFixed(1)} % obstacles.`);
+  } catch (err) {
+    say(`Upload refused: ${err.message}`, "error");
+  }
+});
+
+for (const box of document.querySelectorAll("[data-layer]")) {
+  box.addEventListener("change", () => view.setLayer(box.dataset.layer, box.checked));
+  view.setLayer(box.dataset.layer, box.checked);
+}
+
+// -- runs -------------------------------------------------------------------------
+async function loadRuns() {
+  if (!state.api) return;
+  let runs;
+  try {
+    runs = await state.api.get("/api/runs");
+  } catch (err) {
+    say(`Cannot list runs: ${err.message}`, "error");
+    return;
+  }
+  const body = $("#runs tbody");
+  body.replaceChildren(...runs.map(runRow));
+}
+
+function runRow(run) {
+  const m = run.metrics || {};
+  const cell = (text) => {
+    const td = document.createElement("td");
+    td.textContent = text;
+    return td;
+  };
+  const num = (v, d) => (v === null || v === undefined ? "–" : v.toFixed(d));
+  const tr = document.createElement("tr");
+  tr.dataset.run = String(run.run_id);
+  tr.append(
+    cell(String(run.run_id)),
+    cell(run.ugv_id),
+    cell(run.goal_x === null ? "–" : `${run.goal_x.toFixed(2)}, ${run.goal_y.toFixed(2)}`),
+    cell(run.end_state || "running"),
+    cell(num(m.duration_s, 1)),
+    cell(num(m.driven_m, 2)),
+    cell(m.err_mean_cm === undefined || m.err_mean_cm === null
+      ? "–" : `${m.err_mean_cm.toFixed(2)} / ${m.err_max_cm.toFixed(2)}`),
+    cell(num(m.rtt_median_s, 3)),
+  );
+  const td = document.createElement("td");
+  const button = document.createElement("button");
+  button.type = "button";
+  button.className = "small-button";
+  button.textContent = "Replay";
+  button.addEventListener("click", () => replay(run.run_id, tr));
+  td.append(button);
+  tr.append(td);
+  return tr;
+}
+
+let replayTimer = null;
+
+async function replay(runId, row) {
+  endReplay();
+  let run;
+  try {
+    run = await state.api.get(`/api/runs/${runId}`);
+  } catch (err) {
+    say(`Cannot load run ${runId}: ${err.message}`, "error");
+    return;
+  }
+  if (!run.samples.length) {
+    say(`Run ${runId} has no samples to replay.`, "error");
+    return;
+  }
+  row.classList.add("replaying");
+  $("#replay-stop").hidden = false;
+  say(`Replaying run ${runId} (${run.samples.length} samples) at 4× speed.`);
+  const samples = run.samples;
+  const t0 = samples[0].t;
+  const started = performance.now();
+  view.replay = { samples, index: 0 };
+  replayTimer = setInterval(() => {
+    const t = t0 + (4 * (performance.now() - started)) / 1000;
+    let i = view.replay.index;
+    while (i + 1 < samples.length && samples[i + 1].t <= t) i += 1;
+    view.replay.index = i;
+    view.invalidate();
+    if (i + 1 >= samples.length) {
+      clearInterval(replayTimer);
+      replayTimer = null;
+    }
+  }, 50);
+}
+
+function endReplay() {
+  if (replayTimer) clearInterval(replayTimer);
+  replayTimer = null;
+  view.replay = null;
+  view.invalidate();
+  $("#replay-stop").hidden = true;
+  for (const row of document.querySelectorAll("tr.replaying")) row.classList.remove("replaying");
+}
+
+$("#runs-refresh").addEventListener("click", loadRuns);
+$("#replay-stop").addEventListener("click", endReplay);
+
+// -- go ---------------------------------------------------------------------------
+const token = takeToken();
+if (token) start(token);
+else askToken();
