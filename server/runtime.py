@@ -211,8 +211,6 @@ class ServerRuntime:
         self.planner: HarmonicPlanner | None = None
         self.ugvs: dict[str, UGVLink] = {}
         self.last_frame = -math.inf  # time.monotonic() of the last good frame
-        # Capture times come on the camera's clock; this puts them on ours.
-        self.camera_clock = ClockSync()
         self.telemetry = TelemetryHub(settings.telemetry_status_hz, settings.telemetry_frame_hz)
         self.workspace_version = 0  # bumped whenever the obstacle map changes
 
@@ -365,10 +363,12 @@ class ServerRuntime:
             log.exception("telemetry status could not be encoded")
 
     # -- the camera stream ---------------------------------------------------------
-    async def on_frame(self, data: bytes) -> None:
+    async def on_frame(self, data: bytes, clock: ClockSync | None = None) -> None:
+        """One camera frame; ``clock`` is its connection's estimate of the camera's clock,
+        which puts the capture time on ours."""
         t_recv = time.perf_counter()
         seq, t_camera, jpeg = decode_frame(data)
-        t_capture = self.camera_clock.to_local(t_camera)
+        t_capture = clock.to_local(t_camera) if clock is not None else t_camera
         image = decode_image(jpeg)
         if self.geometry is None or image.shape[:2] != (self.geometry.height, self.geometry.width):
             if self.obstacles is not None:
@@ -464,19 +464,16 @@ class ServerRuntime:
                 self.publish_telemetry()  # dashboards still learn the state without frames
 
     # -- clocks ---------------------------------------------------------------------
-    def camera_connected(self) -> None:
-        self.camera_clock.reset()  # a new camera (or a restarted one): a new clock
-
     def sync_request(self) -> SyncMsg:
         return SyncMsg(t1=time.time())
 
-    def on_sync(self, reply: SyncMsg) -> None:
+    def on_sync(self, reply: SyncMsg, clock: ClockSync) -> None:
+        """A camera's answer to :meth:`sync_request`, into its connection's ``clock``."""
         if reply.t2 is None or reply.t3 is None:
             raise WireError("a clock-sync reply needs t2 and t3 (the camera's receive and send)")
-        self.camera_clock.add(reply.t1, reply.t2, reply.t3, time.time())
-        offset = self.camera_clock.offset_s
-        if offset is not None:
-            self.metrics.camera_clock_offset.set(offset)
+        clock.add(reply.t1, reply.t2, reply.t3, time.time())
+        if clock.offset_s is not None:
+            self.metrics.camera_clock_offset.set(clock.offset_s)
 
     def on_ack(self, link: UGVLink, ack: AckMsg) -> None:
         now = time.time()

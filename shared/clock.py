@@ -54,7 +54,3 @@ class ClockSync:
     def to_local(self, t_peer: float) -> float:
         """A peer timestamp on our clock (unchanged until the first exchange)."""
         return t_peer if self.best is None else t_peer - self.best.offset_s
-
-    def reset(self) -> None:
-        self._samples.clear()
-        self.best = None

@@ -15,8 +15,9 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from server.api.deps import websocket_token_ok
 from server.runtime import ServerRuntime
 from server.telemetry import TelemetryClient
+from shared.clock import ClockSync
 from shared.errors import IspaceError
-from shared.wire import AckMsg, ErrorMsg, SyncMsg, decode_json, encode_json
+from shared.wire import AckMsg, ErrorMsg, SyncMsg, WireError, decode_json, encode_json
 
 router = APIRouter()
 POLICY_VIOLATION = 1008
@@ -94,19 +95,26 @@ async def camera(ws: WebSocket) -> None:
         return
     runtime: ServerRuntime = ws.app.state.runtime
     await ws.accept()
-    runtime.camera_connected()
+    clock = ClockSync()  # this camera's clock: each connection has its own
 
     async def frame(msg: Mapping[str, Any]) -> None:
         data = msg.get("bytes")
         if data is None:
-            text = msg.get("text")
-            parsed = decode_json(text) if text is not None else None
-            if isinstance(parsed, SyncMsg):
-                runtime.on_sync(parsed)
-                return
-            raise BadMessage("camera frames are binary; text is for clock-sync replies only")
+            text = msg.get("text") or ""
+            try:
+                parsed = decode_json(text)
+            except WireError as err:
+                raise BadMessage(
+                    f"camera frames are binary; text is for clock-sync replies only ({err})"
+                ) from None
+            if not isinstance(parsed, SyncMsg):
+                raise BadMessage(
+                    f"a camera sends binary frames and sync replies, not {parsed.type!r}"
+                )
+            runtime.on_sync(parsed, clock)
+            return
         try:
-            await runtime.on_frame(data)
+            await runtime.on_frame(data, clock)
         except IspaceError:
             runtime.metrics.bad_frames.inc()
             raise

@@ -198,3 +198,40 @@ def test_camera_killed_ugv_lost_and_stopped(system):
     system.kill("camera")
     wait_until(lambda: system.status()["state"] == "ugv_lost", 5, "the server to report it lost")
     wait_until(lambda: stopped(system), 5, "the UGV to stop")
+
+
+def test_telemetry_streams_status_and_frames_and_a_stalled_client_costs_nothing(system):
+    system.start_all()
+    system.upload()
+    with (
+        pytest.raises(ConnectionClosed) as refused,
+        connect(system.ws + "/ws/telemetry?token=wrong", proxy=None) as ws,
+    ):
+        ws.recv(timeout=5)
+    assert refused.value.rcvd is not None and refused.value.rcvd.code == 1008
+    url = f"{system.ws}/ws/telemetry?token={system.token}"
+    with connect(url, proxy=None, max_size=2**21) as watcher:
+        statuses, frames = [], []
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 2.0:
+            msg = watcher.recv(timeout=5)
+            if isinstance(msg, str):
+                statuses.append(json.loads(msg))
+            else:
+                frames.append(msg)
+        # Rate-limited: status at 10 Hz and frames at 5 Hz (the camera sends 15).
+        assert 12 <= len(statuses) <= 24 and 6 <= len(frames) <= 12
+        assert frames[-1][:2] == b"\xff\xd8"  # plain JPEG, as the camera took it
+        last = statuses[-1]
+        assert last["type"] == "status" and last["workspace"]["width_px"] == 320
+        assert last["ugvs"][0]["id"] == "ugv1" and last["ugvs"][0]["pose"] is not None
+        # This client now stops reading: its socket fills, its updates are dropped, and
+        # the control loop goes on at the camera's rate.
+        before = system.metric("ispace_frames_total")
+        r = system.http.post("/api/ugvs/ugv1/goal", json={"x": 3.7, "y": 2.0}, headers=system.auth)
+        assert r.status_code == 202
+        time.sleep(4.0)
+        assert system.metric("ispace_frames_total") - before > 40  # ~15 fps
+        assert moving(system)
+        with connect(url, proxy=None, max_size=2**21) as second:  # others still served
+            assert json.loads(second.recv(timeout=5))["type"] == "status"

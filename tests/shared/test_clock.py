@@ -45,14 +45,12 @@ def test_old_samples_leave_the_window():
     assert sync.offset_s == pytest.approx(4.0)
 
 
-def test_nonsense_exchanges_are_ignored_and_reset_forgets():
+def test_nonsense_exchanges_are_ignored():
     sync = ClockSync()
     assert sync.to_local(7.0) == 7.0  # no estimate yet: same clock assumed
     assert sync.add(5.0, 5.0, 5.0, 4.0) is None  # answered before it was asked
     assert sync.add(0.0, 10.0, 9.0, 0.1) is None  # the peer sent before it received
     sync.add(*exchange(0.0, 1.0, 0.01, 0.01))
     assert sync.offset_s == pytest.approx(1.0)
-    sync.reset()
-    assert sync.offset_s is None
     with pytest.raises(ValueError):
         ClockSync(window=0)
