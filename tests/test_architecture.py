@@ -12,6 +12,7 @@ CORE = [
     "server/planning",
     "server/control",
     "server/navigator.py",
+    "server/run_summary.py",
     "camera_sim/scenes.py",
     "camera_sim/camera.py",
     "ugv_client/kinematics.py",
