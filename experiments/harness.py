@@ -25,7 +25,7 @@ import numpy.typing as npt
 
 from camera_sim.camera import Camera, CameraParams
 from camera_sim.scenes import Pose, Scene, clearance_map
-from server.control.gsm import GainSchedule, GainScheduler, GsmOptions
+from server.control.gsm import DriveModel, GainSchedule, GainScheduler, GsmOptions
 from server.control.quadratic import Controller, QuadraticCurveController, QuadraticParams
 from server.navigator import Navigator, NavigatorParams, NavState, PlannerFactory
 from server.planning.hpf import HarmonicPlanner
@@ -142,6 +142,17 @@ class Clearance:
         return float(self.dist[r, c]) - self.radius_m
 
 
+def drive_model(ugv: UGVParams) -> DriveModel:
+    """The predictor's model of this UGV's drive: its nominal parameters, as a server
+    would be configured with them; never its state or its noise."""
+    return DriveModel(
+        track_m=ugv.track_m,
+        max_wheel_speed=ugv.max_wheel_speed,
+        max_wheel_accel=ugv.max_wheel_accel,
+        motor_lag_s=ugv.motor_lag_s,
+    )
+
+
 def run(config: RunConfig, controller: Controller | None = None) -> RunResult:
     """Simulate one run to arrival, collision, an unreachable verdict or the time limit.
 
@@ -167,7 +178,9 @@ def run(config: RunConfig, controller: Controller | None = None) -> RunResult:
         scene.geometry,
         controller or QuadraticCurveController(config.controller),
         NavigatorParams(make_planner=config.make_planner),
-        gsm=GainScheduler(config.gsm_schedule, config.gsm, config.controller)
+        gsm=GainScheduler(
+            config.gsm_schedule, config.gsm, config.controller, drive_model(config.ugv)
+        )
         if config.gsm is not None
         else None,
     )

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from server.control.quadratic import QuadraticParams, Twist, saturate
+from ugv_client.kinematics import wheel_speeds
 
 Pose = tuple[float, float, float]
 
@@ -100,19 +101,71 @@ class SentCommand:
     angular_z: float
 
 
+@dataclass(frozen=True, slots=True)
+class DriveModel:
+    """The UGV's drive as the predictor models it (the plant model of a Smith predictor).
+
+    Each wheel follows its commanded speed through a first-order lag, capped in speed and
+    in acceleration: the drive of the reference UGV (``ugv_client.kinematics``), with its
+    nominal values. The commanded twist is therefore not the executed one: after a step
+    in the command the wheels need about ``motor_lag_s`` (more when the acceleration cap
+    binds) to follow, so a predictor that assumed an instant response would run ahead of
+    the UGV by roughly ``v * motor_lag_s`` and mistime every turn by as much.
+    """
+
+    track_m: float = 0.20
+    max_wheel_speed: float = 0.5  # m/s
+    max_wheel_accel: float = 1.0  # m/s^2
+    motor_lag_s: float = 0.1
+    step_s: float = 0.01  # integration step, as fine as the UGV's own
+
+    def __post_init__(self) -> None:
+        if min(self.track_m, self.max_wheel_speed, self.max_wheel_accel, self.step_s) <= 0:
+            raise ValueError("track, wheel speed and acceleration caps and step must be > 0")
+        if self.motor_lag_s < 0:
+            raise ValueError("the motor lag cannot be negative")
+
+    @property
+    def settle_s(self) -> float:
+        """Time after which the wheels have forgotten their state: five lags plus a full
+        reversal at the acceleration cap. Simulating this far back from the frame's
+        capture makes the unknown initial wheel speeds irrelevant."""
+        return 5 * self.motor_lag_s + 2 * self.max_wheel_speed / self.max_wheel_accel
+
+    def targets(self, linear: float, angular: float) -> tuple[float, float]:
+        """Left and right wheel set-points for a twist, clamped to the wheel speed cap."""
+        cap = self.max_wheel_speed
+        left, right = wheel_speeds(linear, angular, self.track_m)
+        return max(-cap, min(cap, left)), max(-cap, min(cap, right))
+
+    def wheels(
+        self, left: float, right: float, target: tuple[float, float], dt: float
+    ) -> tuple[float, float]:
+        """Both wheels after ``dt``: the first-order lag solved exactly, then the accel cap."""
+        gain = 1.0 - math.exp(-dt / self.motor_lag_s) if self.motor_lag_s > 0 else 1.0
+        limit = self.max_wheel_accel * dt
+        return (
+            left + max(-limit, min(limit, (target[0] - left) * gain)),
+            right + max(-limit, min(limit, (target[1] - right) * gain)),
+        )
+
+
 class FeedbackPreprocessor:
     """Frame filter and pose predictor.
 
     ``accept`` discards frames older than the newest one seen. ``predict`` integrates the
-    unicycle model from the frame's capture time to when the next command will act,
+    UGV's motion from the frame's capture time to when the next command will act,
     replaying the commands already sent, each taking effect one command-link delay after
-    it was sent.
+    it was sent, through the drive model's wheel dynamics (or, with ``drive=None``, as an
+    ideal unicycle that executes each command the instant it arrives).
     """
 
-    def __init__(self, history: int = 48) -> None:  # 3 s of commands at 15 Hz
+    def __init__(self, history: int = 96, drive: DriveModel | None = None) -> None:
+        # 96 commands: over 6 s at 15 Hz, enough for the longest delays plus settle_s.
         self._newest_seq = -1
         self._newest_capture = -math.inf
         self.sent: deque[SentCommand] = deque(maxlen=history)
+        self.drive = drive
         self.dropped = 0
 
     def accept(self, seq: int, t_capture: float) -> bool:
@@ -130,6 +183,8 @@ class FeedbackPreprocessor:
         t_effect = now + command_delay_s
         if t_effect <= t_capture:
             return pose
+        if self.drive is not None:
+            return self._predict_driven(pose, t_capture, t_effect, command_delay_s, self.drive)
         # Piecewise-constant twist: command i acts from t_sent_i + delay to the next one.
         starts = [c.t_sent + command_delay_s for c in self.sent]
         x, y, th = pose
@@ -151,8 +206,52 @@ class FeedbackPreprocessor:
             x, y, th = _integrate(x, y, th, v, w, t_effect - t)
         return x, y, th
 
+    def _predict_driven(
+        self, pose: Pose, t_capture: float, t_effect: float, delay_s: float, drive: DriveModel
+    ) -> Pose:
+        """``predict`` through the wheel dynamics.
+
+        The wheel speeds at capture time are not measured, so they are reconstructed: the
+        wheels are run through the same commands from ``settle_s`` before the capture,
+        starting settled at the command then acting (its initial error has decayed by the
+        capture). From the capture on, the body integrates the executed twist, an arc per
+        step, as the UGV does.
+        """
+        t0 = t_capture - drive.settle_s
+        # Command switches as (time it acts, left and right wheel set-points).
+        switches = [(c.t_sent + delay_s, drive.targets(c.linear_x, c.angular_z)) for c in self.sent]
+        # The set-point acting at t0: the last one switched on by then; before the first
+        # command we know of, the UGV was at rest unless the history has overflowed.
+        target = (0.0, 0.0)
+        if switches and self.sent.maxlen is not None and len(self.sent) == self.sent.maxlen:
+            target = switches[0][1]
+        later: list[tuple[float, tuple[float, float]]] = []
+        for t_on, wheels in switches:
+            if t_on <= t0:
+                target = wheels
+            elif t_on < t_effect:
+                later.append((t_on, wheels))
+        left, right = target
+        x, y, th = pose
+        t = t0
+        # Boundaries of the piecewise-constant set-point, plus the capture (where the body
+        # starts moving from the seen pose) and the end of the horizon.
+        edges = sorted([*later, (t_capture, None), (t_effect, None)], key=lambda e: e[0])
+        for t_edge, switch_to in edges:
+            while t < t_edge - 1e-12:
+                dt = min(drive.step_s, t_edge - t)
+                left, right = drive.wheels(left, right, target, dt)
+                if t >= t_capture - 1e-12:
+                    v, w = (left + right) / 2, (right - left) / drive.track_m
+                    x, y, th = _integrate(x, y, th, v, w, dt)
+                t += dt
+            if switch_to is not None:
+                target = switch_to
+        return x, y, th
+
 
 def _integrate(x: float, y: float, th: float, v: float, w: float, dt: float) -> Pose:
+    """The unicycle over ``dt`` under a constant twist: an exact arc."""
     if dt <= 0:
         return x, y, th
     if abs(w) < 1e-9:
@@ -185,13 +284,14 @@ class GainScheduler:
         schedule: GainSchedule | None = None,
         options: GsmOptions | None = None,
         limits: QuadraticParams | None = None,
+        drive: DriveModel | None = None,
     ) -> None:
         self.table = schedule or GainSchedule.packaged()
         self.options = options or GsmOptions()
         self.limits = limits or QuadraticParams()
         self.rtt = DelayEstimator()
         self.camera_latency = DelayEstimator()
-        self.preprocessor = FeedbackPreprocessor()
+        self.preprocessor = FeedbackPreprocessor(drive=drive or DriveModel())
         self.gain = 1.0
 
     def on_rtt(self, rtt_s: float) -> None:

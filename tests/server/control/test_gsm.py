@@ -4,12 +4,14 @@ import pytest
 
 from server.control.gsm import (
     DelayEstimator,
+    DriveModel,
     FeedbackPreprocessor,
     GainSchedule,
     GainScheduler,
     GsmOptions,
 )
 from server.control.quadratic import QuadraticParams, Twist
+from ugv_client.kinematics import DiffDrive, UGVParams
 
 
 def test_estimator_follows_rfc6298():
@@ -81,3 +83,95 @@ def test_gain_scheduler_scales_and_saturates():
     fast.on_frame_latency(0.0)
     out = fast.scale(Twist(0.25, 0.5), 0.0)
     assert out.linear_x == pytest.approx(0.3) and math.isclose(out.angular_z / out.linear_x, 2.0)
+
+
+def test_driven_prediction_follows_the_first_order_lag():
+    # A cap so high it never binds: the wheels are a pure first-order lag, so from rest a
+    # step to v covers v * (t - lag * (1 - exp(-t / lag))), not v * t.
+    drive = DriveModel(max_wheel_accel=1e6, motor_lag_s=0.1, step_s=0.001)
+    pre = FeedbackPreprocessor(drive=drive)
+    pre.record(0.0, Twist(0.2, 0.0))
+    x, y, th = pre.predict((0.0, 0.0, 0.0), t_capture=0.0, now=0.5, command_delay_s=0.0)
+    expected = 0.2 * (0.5 - 0.1 * (1 - math.exp(-5.0)))
+    assert x == pytest.approx(expected, abs=2e-4) and y == 0.0 and th == 0.0
+    ideal = FeedbackPreprocessor()
+    ideal.record(0.0, Twist(0.2, 0.0))
+    ideal_x = ideal.predict((0.0, 0.0, 0.0), 0.0, 0.5, 0.0)[0]
+    assert ideal_x > x + 0.019  # the ideal unicycle runs ahead by about v * lag
+
+
+def test_driven_prediction_respects_the_acceleration_cap():
+    # No lag, 0.5 m/s^2: from rest to 0.2 m/s takes 0.4 s, covering a t^2 / 2 = 4 cm.
+    drive = DriveModel(max_wheel_accel=0.5, motor_lag_s=0.0)
+    pre = FeedbackPreprocessor(drive=drive)
+    pre.record(1.0, Twist(0.2, 0.0))
+    # Within one step's worth (a * 0.4 s * dt / 2 = 1 mm): each step moves at the speed
+    # reached at its end, as the UGV's own integration does.
+    x, _, _ = pre.predict((0.0, 0.0, 0.0), t_capture=1.1, now=1.4, command_delay_s=0.1)
+    assert x == pytest.approx(0.5 * 0.5 * 0.4**2, abs=1.1e-3)
+    x2, _, _ = pre.predict((0.0, 0.0, 0.0), t_capture=1.1, now=1.9, command_delay_s=0.1)
+    assert x2 - x == pytest.approx(0.2 * 0.5, abs=1e-9)  # then at full speed
+
+
+def test_driven_prediction_starts_from_the_wheels_at_capture():
+    # Captured mid-run: the wheels are already up to speed, reconstructed from the
+    # commands before the capture; at steady state the lag changes nothing.
+    drive = DriveModel()
+    pre = FeedbackPreprocessor(drive=drive)
+    for k in range(40):
+        pre.record(k / 15, Twist(0.2, 0.5))
+    ideal = FeedbackPreprocessor()
+    ideal.sent.extend(pre.sent)
+    got = pre.predict((1.0, 1.0, 0.3), t_capture=2.0, now=2.4, command_delay_s=0.3)
+    assert got == pytest.approx(ideal.predict((1.0, 1.0, 0.3), 2.0, 2.4, 0.3), abs=1e-6)
+
+    # A stop in flight: the UGV coasts on, over a little more than a lag (the cap binds
+    # at first), where the ideal unicycle would halt at once.
+    pre, ideal = FeedbackPreprocessor(drive=drive), FeedbackPreprocessor()
+    for k in range(40):
+        pre.record(k / 15, Twist(0.2, 0.0))
+        ideal.record(k / 15, Twist(0.2, 0.0))
+    pre.record(2.7, Twist(0.0, 0.0))
+    ideal.record(2.7, Twist(0.0, 0.0))
+    got = pre.predict((0.0, 0.0, 0.0), t_capture=2.0, now=3.5, command_delay_s=0.3)
+    want = ideal.predict((0.0, 0.0, 0.0), 2.0, 3.5, 0.3)
+    assert want[0] == pytest.approx(0.2 * 1.0)
+    assert 0.2 * 0.1 < got[0] - want[0] < 0.2 * 0.15
+
+
+def test_drive_model_validates():
+    with pytest.raises(ValueError):
+        DriveModel(max_wheel_accel=0.0)
+    with pytest.raises(ValueError):
+        DriveModel(motor_lag_s=-0.1)
+
+
+def test_driven_prediction_matches_the_noise_free_ugv():
+    # The UGV's own simulator, noise off, executes varying commands, each acting 0.3 s
+    # after it was sent; seen mid-manoeuvre at 2.0 s (wheels far from settled), the
+    # prediction to 3.2 s lands where the UGV does. The ideal unicycle misses by cm.
+    delay, period = 0.3, 1 / 15
+    commands = [Twist(0.25 * math.sin(k / 3) + 0.05, 1.5 * math.cos(k / 2)) for k in range(48)]
+    body = DiffDrive((0.0, 0.0, 0.0), UGVParams(wheel_noise=0.0))
+    seen: tuple[float, float, float] | None = None
+    t = 0.0
+    for k in range(-1, len(commands)):
+        t_next = min((k + 1) * period + delay, 3.2)
+        for t_edge in sorted({t_next, 2.0} if t < 2.0 < t_next else {t_next}):
+            cmd = commands[k] if k >= 0 else Twist(0.0, 0.0)
+            body.advance(t_edge - t, cmd.linear_x, cmd.angular_z)
+            t = t_edge
+            if t == 2.0:
+                seen = body.state.pose
+        if t >= 3.2:
+            break
+    assert seen is not None
+    driven, ideal = FeedbackPreprocessor(drive=DriveModel()), FeedbackPreprocessor()
+    for k, cmd in enumerate(commands):
+        if k * period < 2.9:  # sent by now = 2.9 s
+            driven.record(k * period, cmd)
+            ideal.record(k * period, cmd)
+    got = driven.predict(seen, t_capture=2.0, now=2.9, command_delay_s=delay)
+    assert math.dist(got[:2], body.state.pose[:2]) < 5e-4
+    miss = ideal.predict(seen, 2.0, 2.9, delay)
+    assert math.dist(miss[:2], body.state.pose[:2]) > 1e-2
