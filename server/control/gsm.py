@@ -319,8 +319,20 @@ class GainScheduler:
     def prepare(self, pose: Pose, t_capture: float, now: float) -> Pose:
         if not self.options.predict:
             return pose
-        command_delay = (self.rtt.srtt or 0.0) / 2
-        return self.preprocessor.predict(pose, t_capture, now, command_delay)
+        return self.preprocessor.predict(pose, t_capture, now, self.command_delay_s)
+
+    @property
+    def command_delay_s(self) -> float:
+        """The command link's one-way delay: half the smoothed RTT.
+
+        Until the first acknowledgement there is no RTT (one whole round trip, over a
+        second at the longest delays, in which the UGV already moves). Taking the command
+        link as slow as the camera link meanwhile is a guess, but a far better one than
+        no delay at all, which would cut the prediction horizon short by a whole link.
+        """
+        if self.rtt.srtt is not None:
+            return self.rtt.srtt / 2
+        return self.camera_latency.srtt or 0.0
 
     def scale(self, twist: Twist, now: float) -> Twist:
         bound = self._loop_bound()

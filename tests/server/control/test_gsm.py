@@ -146,6 +146,22 @@ def test_drive_model_validates():
         DriveModel(motor_lag_s=-0.1)
 
 
+def test_horizon_uses_the_camera_link_until_the_first_round_trip():
+    gsm = GainScheduler(GainSchedule((0.0,), (1.0,)), GsmOptions(schedule=False))
+    assert gsm.command_delay_s == 0.0
+    gsm.on_frame_latency(0.6)
+    assert gsm.command_delay_s == pytest.approx(0.6)  # no RTT yet: as slow as the camera
+    gsm.on_rtt(0.8)
+    assert gsm.command_delay_s == pytest.approx(0.4)  # then half the measured RTT
+    # prepare() predicts over that horizon, through the default (reference UGV) drive.
+    gsm.scale(Twist(0.2, 0.0), 0.0)
+    x, _, _ = gsm.prepare((0.0, 0.0, 0.0), t_capture=0.0, now=1.0)
+    want = FeedbackPreprocessor(drive=DriveModel())
+    want.record(0.0, Twist(0.2, 0.0))
+    assert x == pytest.approx(want.predict((0.0, 0.0, 0.0), 0.0, 1.0, 0.4)[0])
+    assert 0.2 * 1.0 - 0.03 < x < 0.2 * 1.0 - 0.015  # started at 0.4 s, lagging ~0.1 s
+
+
 def test_driven_prediction_matches_the_noise_free_ugv():
     # The UGV's own simulator, noise off, executes varying commands, each acting 0.3 s
     # after it was sent; seen mid-manoeuvre at 2.0 s (wheels far from settled), the
