@@ -59,6 +59,16 @@ def main() -> None:
             f"| {name} | {p50:.2f} | {p99:.2f} | {1e3 * values.max():.2f} | {target:.0f} | "
             f"{1e3 / 15:.1f} |"
         )
+    # Where the worst steps fall in the run: a stall at one moment, or noise throughout.
+    timed = [s for s in samples if s["loop_delay_s"] is not None]
+    worst = sorted(timed, key=lambda s: s["loop_delay_s"], reverse=True)[:3]
+    print("\nworst end-to-end steps:")
+    for s in worst:
+        print(
+            f"  {s['t'] - samples[0]['t']:6.2f} s into the run (step {s['seq']}): "
+            f"{1e3 * s['loop_delay_s']:.1f} ms end to end, "
+            f"{1e3 * (s['processing_s'] or 0):.2f} ms processing"
+        )
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 from pathlib import Path
 from typing import Any
@@ -40,6 +41,16 @@ def register(sub: Any) -> None:
     c.set_defaults(run=run_camera)
 
 
+def freeze_startup_heap() -> None:
+    """Move everything allocated so far (modules, compiled code, tables) out of the
+    garbage collector's sight. Without this a full collection walks that whole heap, and
+    on this machine such a pause was measured at 40-70 ms in the server and the UGV: long
+    enough to show as a stall of the control loop. Call it once the process has loaded
+    what it needs, before it starts serving."""
+    gc.collect()
+    gc.freeze()
+
+
 def _given(args: argparse.Namespace, **names: str) -> dict[str, Any]:
     return {
         key: getattr(args, attr) for key, attr in names.items() if getattr(args, attr) is not None
@@ -56,8 +67,10 @@ def run_server(args: argparse.Namespace) -> int:
     settings = load_settings(**_given(args, host="host", port="port", db_path="db"))
     if not settings.token:
         raise InvalidParameter("set ISPACE_TOKEN: the server refuses to run without a token")
+    app = create_app(settings)
+    freeze_startup_heap()
     uvicorn.run(
-        create_app(settings),
+        app,
         host=settings.host,
         port=settings.port,
         ws_max_size=MAX_FRAME_BYTES + 64,
@@ -79,7 +92,9 @@ def run_ugv(args: argparse.Namespace) -> int:
         if not all(math.isfinite(v) for v in (x, y, theta)):
             raise InvalidParameter("--start values must be finite")
         extra.update(start_x=x, start_y=y, start_theta_deg=theta)
-    main(UGVSettings(**extra))
+    settings = UGVSettings(**extra)
+    freeze_startup_heap()
+    main(settings)
     return 0
 
 
@@ -98,5 +113,6 @@ def run_camera(args: argparse.Namespace) -> int:
         )
     )
     load_scene(settings)  # a bad scene or image fails here, with its reason
+    freeze_startup_heap()
     main(settings)
     return 0

@@ -20,7 +20,7 @@ import numpy.typing as npt
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
 from server.control.gsm import GainScheduler, GsmOptions
-from server.navigator import Navigator, NavState
+from server.navigator import Navigator, NavState, PlanResult
 from server.planning.hpf import HarmonicPlanner
 from server.planning.interfaces import Plan
 from server.planning.path_error import distance_to_path
@@ -102,14 +102,18 @@ class UGVLink:
                 )
         self._last_seen = (t_capture, pose.x, pose.y)
 
+    def cache_reference(self, plan: Plan, path: npt.NDArray[np.float64]) -> None:
+        self._plan_cache = (plan, path)
+        self.plan_version += 1
+
     def reference_path(self) -> npt.NDArray[np.float64] | None:
         """The current plan's ideal path (computed once per plan)."""
         plan = self.navigator.plan
         if plan is None:
             return None
         if self._plan_cache is None or self._plan_cache[0] is not plan:
-            self._plan_cache = (plan, plan.reference_path())
-            self.plan_version += 1
+            self.cache_reference(plan, plan.reference_path())
+        assert self._plan_cache is not None
         return self._plan_cache[1]
 
     def distance_error_m(self) -> float | None:
@@ -289,10 +293,18 @@ class ServerRuntime:
         nav.set_goal(goal)
         job = nav.next_job()
         assert job is not None
-        result = await asyncio.to_thread(job.run)
+
+        def plan() -> tuple[PlanResult, npt.NDArray[np.float64] | None]:
+            # The ideal path is a streamline trace: tens of ms, so off the event loop too.
+            result = job.run()
+            return result, None if result.plan is None else result.plan.reference_path()
+
+        result, ideal = await asyncio.to_thread(plan)
         nav.plan_finished(result)
         if result.error is not None:
             raise result.error
+        if result.plan is not None and ideal is not None:
+            link.cache_reference(result.plan, ideal)
         start = (nav.pose.x, nav.pose.y, nav.pose.theta)
         link.run_id = self.store.start_run(ugv_id, goal, start)
         ref = link.reference_path()
