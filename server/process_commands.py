@@ -43,10 +43,9 @@ def register(sub: Any) -> None:
 
 def freeze_startup_heap() -> None:
     """Move everything allocated so far (modules, compiled code, tables) out of the
-    garbage collector's sight. Without this a full collection walks that whole heap, and
-    on this machine such a pause was measured at 40-70 ms in the server and the UGV: long
-    enough to show as a stall of the control loop. Call it once the process has loaded
-    what it needs, before it starts serving."""
+    garbage collector's sight, so that a full collection walks only what the process
+    allocates while it serves. Full collections over the start-up heap took 40-80 ms
+    here (server, UGV and camera alike): a stall, were one to fall inside a run."""
     gc.collect()
     gc.freeze()
 

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any
 
+import numba
 import numpy as np
 
 from server.control.quadratic import QuadraticParams, Twist, saturate
@@ -142,12 +143,10 @@ class DriveModel:
         self, left: float, right: float, target: tuple[float, float], dt: float
     ) -> tuple[float, float]:
         """Both wheels after ``dt``: the first-order lag solved exactly, then the accel cap."""
-        gain = 1.0 - math.exp(-dt / self.motor_lag_s) if self.motor_lag_s > 0 else 1.0
-        limit = self.max_wheel_accel * dt
-        return (
-            left + max(-limit, min(limit, (target[0] - left) * gain)),
-            right + max(-limit, min(limit, (target[1] - right) * gain)),
+        out: tuple[float, float] = _wheel_step(
+            left, right, target[0], target[1], dt, self.motor_lag_s, self.max_wheel_accel
         )
+        return out
 
 
 class FeedbackPreprocessor:
@@ -231,25 +230,20 @@ class FeedbackPreprocessor:
                 target = wheels
             elif t_on < t_effect:
                 later.append((t_on, wheels))
-        left, right = target
-        x, y, th = pose
-        t = t0
         # Boundaries of the piecewise-constant set-point, plus the capture (where the body
         # starts moving from the seen pose) and the end of the horizon.
         edges = sorted([*later, (t_capture, None), (t_effect, None)], key=lambda e: e[0])
-        for t_edge, switch_to in edges:
-            while t < t_edge - 1e-12:
-                dt = min(drive.step_s, t_edge - t)
-                left, right = drive.wheels(left, right, target, dt)
-                if t >= t_capture - 1e-12:
-                    v, w = (left + right) / 2, (right - left) / drive.track_m
-                    x, y, th = _integrate(x, y, th, v, w, dt)
-                t += dt
-            if switch_to is not None:
-                target = switch_to
-        return x, y, th
+        times = np.array([e[0] for e in edges])
+        switch = np.array([e[1] is not None for e in edges])
+        targets = np.array([e[1] if e[1] is not None else (0.0, 0.0) for e in edges])
+        out: Pose = _roll_out(
+            times, switch, targets, t0, t_capture, target[0], target[1], *pose,
+            drive.motor_lag_s, drive.max_wheel_accel, drive.track_m, drive.step_s,
+        )  # fmt: skip
+        return out
 
 
+@numba.njit(cache=True)
 def _integrate(x: float, y: float, th: float, v: float, w: float, dt: float) -> Pose:
     """The unicycle over ``dt`` under a constant twist: an exact arc."""
     if dt <= 0:
@@ -261,6 +255,44 @@ def _integrate(x: float, y: float, th: float, v: float, w: float, dt: float) -> 
         y - v / w * (math.cos(th + w * dt) - math.cos(th)),
         math.atan2(math.sin(th + w * dt), math.cos(th + w * dt)),
     )
+
+
+@numba.njit(cache=True)
+def _wheel_step(
+    left: float, right: float, target_l: float, target_r: float, dt: float, lag: float,
+    accel: float,
+) -> tuple[float, float]:  # fmt: skip
+    """Both wheels after ``dt`` towards their set-points: the first-order lag solved
+    exactly, then capped at ``accel`` (the reference UGV's drive, ``ugv_client``)."""
+    gain = 1.0 - math.exp(-dt / lag) if lag > 0 else 1.0
+    limit = accel * dt
+    return (
+        left + max(-limit, min(limit, (target_l - left) * gain)),
+        right + max(-limit, min(limit, (target_r - right) * gain)),
+    )
+
+
+@numba.njit(cache=True)
+def _roll_out(
+    times: np.ndarray, switch: np.ndarray, targets: np.ndarray, t0: float, t_capture: float,
+    left: float, right: float, x: float, y: float, th: float, lag: float, accel: float,
+    track: float, step: float,
+) -> Pose:  # fmt: skip
+    """Run the wheels from ``t0`` (settled at their set-point) through the set-point
+    switches at ``times``; from ``t_capture`` on, move the body from (x, y, th) with the
+    executed twist. Compiled: it is ~150 small steps per frame on the control path."""
+    target_l, target_r = left, right
+    t = t0
+    for i in range(times.size):
+        while t < times[i] - 1e-12:
+            dt = min(step, times[i] - t)
+            left, right = _wheel_step(left, right, target_l, target_r, dt, lag, accel)
+            if t >= t_capture - 1e-12:
+                x, y, th = _integrate(x, y, th, (left + right) / 2, (right - left) / track, dt)
+            t += dt
+        if switch[i]:
+            target_l, target_r = targets[i, 0], targets[i, 1]
+    return x, y, th
 
 
 @dataclass
