@@ -86,5 +86,5 @@ function formatTick(v) {
   if (v === 0) return "0";
   if (v >= 10) return v.toFixed(0);
   if (v >= 1) return v.toFixed(1);
-  return v.toPrecision(2);
+  return String(Number(v.toPrecision(2)));
 }
