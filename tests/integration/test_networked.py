@@ -235,3 +235,33 @@ def test_telemetry_streams_status_and_frames_and_a_stalled_client_costs_nothing(
         assert moving(system)
         with connect(url, proxy=None, max_size=2**21) as second:  # others still served
             assert json.loads(second.recv(timeout=5))["type"] == "status"
+
+
+def test_dashboard_endpoints_explain_what_is_missing_or_wrong(system):
+    system.start_server()
+    page = system.http.get("/")
+    assert page.status_code == 200 and "ispace-nav" in page.text
+    assert system.http.get("/static/app.js").status_code == 200
+    for url in ("/api/workspace", "/api/workspace/overlay/edges.png"):
+        r = system.http.get(url)
+        assert r.status_code == 404 and "upload one" in r.json()["detail"]
+    assert system.http.get("/api/workspace/overlay/secrets.png").status_code == 422
+    assert system.http.get("/static/../server/settings.py").status_code == 404
+    system.start_ugv()
+    system.start_camera()
+    system.wait_seen()
+    info = system.http.get("/api/workspace").json()
+    assert info["width_px"] == 320 and info["uploaded"] is False and info["has_map"]
+    overlay = system.http.get("/api/workspace/overlay/obstacles.png")
+    assert overlay.status_code == 200 and overlay.content[:4] == b"\x89PNG"
+    r = system.http.get("/api/ugvs/ugv1/plan")
+    assert r.status_code == 404 and "set a goal" in r.json()["detail"]
+    assert system.http.get("/api/ugvs/ugv1/plan?step=1").status_code == 422
+    assert system.upload().json()["width_px"] == 320
+    assert system.http.get("/api/workspace").json()["version"] == info["version"] + 1
+    system.set_goal()
+    plan = system.http.get("/api/ugvs/ugv1/plan?step=16").json()
+    assert plan["planner"] == "HarmonicPlan" and len(plan["path"]) > 50
+    assert 100 < len(plan["arrows"]) <= 20 * 15
+    _, _, dx, dy = plan["arrows"][0]
+    assert math.hypot(dx, dy) == pytest.approx(1.0, abs=0.05)  # unit directions
