@@ -62,7 +62,11 @@ def test_page_loads_without_errors_and_the_live_frame_updates(tab, live, shots):
     first = tab.frames()
     wait_until(lambda: tab.frames() >= first + 5, 15, "the live frame to update")
     assert page.locator("#state").inner_text() == "idle"
-    assert "x 0.3" in tab.field("pose")  # the UGV's estimated start pose, in meters
+    shown = re.match(r"x (-?\d+\.\d+) m, y (-?\d+\.\d+) m", tab.field("pose"))
+    assert shown, tab.field("pose")
+    start_x, start_y, _ = live.start_pose  # the UGV's estimated start pose, in meters
+    assert float(shown[1]) == pytest.approx(start_x, abs=0.02)
+    assert float(shown[2]) == pytest.approx(start_y, abs=0.02)
     assert "/#token" not in page.url and "token" not in page.url  # kept out of the bar
     for layer in ("edges", "obstacles", "arrows"):
         page.check(f'[data-layer="{layer}"]')
