@@ -100,6 +100,7 @@ class SentCommand:
     t_sent: float
     linear_x: float
     angular_z: float
+    wheels: tuple[float, float] = (0.0, 0.0)  # the drive model's set-points, if any
 
 
 @dataclass(frozen=True, slots=True)
@@ -175,7 +176,9 @@ class FeedbackPreprocessor:
         return True
 
     def record(self, t_sent: float, twist: Twist) -> None:
-        self.sent.append(SentCommand(t_sent, twist.linear_x, twist.angular_z))
+        # The wheel set-points once per command, not once per command per frame.
+        wheels = self.drive.targets(twist.linear_x, twist.angular_z) if self.drive else (0.0, 0.0)
+        self.sent.append(SentCommand(t_sent, twist.linear_x, twist.angular_z, wheels))
 
     def predict(self, pose: Pose, t_capture: float, now: float, command_delay_s: float) -> Pose:
         """The pose at ``now + command_delay_s``, from the pose seen at ``t_capture``."""
@@ -218,7 +221,7 @@ class FeedbackPreprocessor:
         """
         t0 = t_capture - drive.settle_s
         # Command switches as (time it acts, left and right wheel set-points).
-        switches = [(c.t_sent + delay_s, drive.targets(c.linear_x, c.angular_z)) for c in self.sent]
+        switches = [(c.t_sent + delay_s, c.wheels) for c in self.sent]
         # The set-point acting at t0: the last one switched on by then; before the first
         # command we know of, the UGV was at rest unless the history has overflowed.
         target = (0.0, 0.0)
