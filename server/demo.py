@@ -102,6 +102,27 @@ def wait_for(check: Any, timeout: float, what: str) -> Any:
     raise SolverFailed(f"timed out waiting for {what}" + (f" ({last})" if last else ""))
 
 
+def netem_args(
+    upstream: int, listen: int, control: int, delay_s: float, jitter_s: float
+) -> list[str]:
+    """``ispace netem`` on loopback: ``delay_s`` and normal ``jitter_s`` each way."""
+    return [
+        "netem",
+        "--upstream",
+        f"127.0.0.1:{upstream}",
+        "--listen",
+        f"127.0.0.1:{listen}",
+        "--control",
+        f"127.0.0.1:{control}",
+        "--delay",
+        f"{1e3 * delay_s:.3f}ms",
+        "--jitter",
+        f"{1e3 * jitter_s:.3f}ms",
+        "--distribution",
+        "normal",
+    ]
+
+
 def start_proxy(
     children: Children,
     env: dict[str, str],
@@ -113,25 +134,7 @@ def start_proxy(
     """Start ``ispace netem`` in front of the server with ``delay_s`` (and ``jitter_s``)
     each way; returns the WebSocket base to connect through."""
     listen, control = free_port(), free_port()
-    children.start(
-        [
-            "netem",
-            "--upstream",
-            f"127.0.0.1:{upstream}",
-            "--listen",
-            f"127.0.0.1:{listen}",
-            "--control",
-            f"127.0.0.1:{control}",
-            "--delay",
-            f"{1e3 * delay_s:.3f}ms",
-            "--jitter",
-            f"{1e3 * jitter_s:.3f}ms",
-            "--distribution",
-            "normal",
-        ],
-        env,
-        log,
-    )
+    children.start(netem_args(upstream, listen, control, delay_s, jitter_s), env, log)
     with httpx.Client(timeout=2, trust_env=False) as http:
         wait_for(
             lambda: http.get(f"http://127.0.0.1:{control}/").status_code == 200,

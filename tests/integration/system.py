@@ -20,6 +20,7 @@ from websockets.sync.client import connect
 
 from camera_sim.camera import Camera
 from camera_sim.scenes import scene_by_name
+from server.demo import netem_args
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -92,22 +93,7 @@ class System:
     def start_proxy(self, name: str, delay_s: float, jitter_s: float = 0.0) -> tuple[str, str]:
         """A netem proxy in front of the server; (WebSocket base, control URL)."""
         listen, control = free_port(), free_port()
-        self.spawn(
-            name,
-            "netem",
-            "--upstream",
-            f"127.0.0.1:{self.port}",
-            "--listen",
-            f"127.0.0.1:{listen}",
-            "--control",
-            f"127.0.0.1:{control}",
-            "--delay",
-            f"{1e3 * delay_s:.3f}ms",
-            "--jitter",
-            f"{1e3 * jitter_s:.3f}ms",
-            "--distribution",
-            "normal",
-        )
+        self.spawn(name, *netem_args(self.port, listen, control, delay_s, jitter_s))
         url = f"http://127.0.0.1:{control}/"
         wait_until(lambda: self.http.get(url).status_code == 200, 30, f"the {name} proxy")
         return f"ws://127.0.0.1:{listen}", url
