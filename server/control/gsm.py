@@ -298,6 +298,13 @@ def _roll_out(
     return x, y, th
 
 
+def _loop(camera_s: float | None, rtt_s: float | None) -> float | None:
+    """Camera link one way plus half the command link's round trip (None: nothing yet)."""
+    if camera_s is None and rtt_s is None:
+        return None
+    return (camera_s or 0.0) + (rtt_s or 0.0) / 2
+
+
 @dataclass
 class GsmOptions:
     """Which parts are on: the four variants of ``ispace experiment gsm``."""
@@ -338,18 +345,11 @@ class GainScheduler:
     @property
     def loop_delay_s(self) -> float | None:
         """Estimated capture-to-applied loop delay: camera latency plus half the RTT."""
-        cam = self.camera_latency.srtt
-        rtt = self.rtt.srtt
-        if cam is None and rtt is None:
-            return None
-        return (cam or 0.0) + (rtt or 0.0) / 2
+        return _loop(self.camera_latency.srtt, self.rtt.srtt)
 
     def _loop_bound(self) -> float | None:
-        cam = self.camera_latency.bound
-        rtt = self.rtt.bound
-        if cam is None and rtt is None:
-            return None
-        return (cam or 0.0) + (rtt or 0.0) / 2
+        """The same, from each estimator's conservative bound: what the gain is scheduled on."""
+        return _loop(self.camera_latency.bound, self.rtt.bound)
 
     def prepare(self, pose: Pose, t_capture: float, now: float) -> Pose:
         if not self.options.predict:
