@@ -147,6 +147,13 @@ def test_the_page_fits_a_narrow_screen(browser, live, shots):
         assert width <= 390, f"the page is {width} px wide on a 390 px screen"
         box = page.locator("#workspace").bounding_box()
         assert box["width"] <= 390 and box["width"] > 300
+        # Opened after the run ended, it shows that run's trajectory rather than nothing.
+        canvas = page.locator("#workspace")
+        wait_until(
+            lambda: int(canvas.get_attribute("data-estimate-points") or 0) > 20,
+            10,
+            "the last run's trajectory",
+        )
         page.screenshot(path=shots / "narrow.png", full_page=True)
         assert tab.unexpected_errors() == []
     finally:

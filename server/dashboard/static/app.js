@@ -175,19 +175,41 @@ function showStatus(ugv) {
 function onRunChanged(runId) {
   const previous = state.runId;
   state.runId = runId;
+  if (previous === undefined) {
+    // Joining a run under way: draw what it has driven so far. Joining after one ended:
+    // draw this UGV's latest run, so the page does not open on an empty workspace.
+    if (runId !== null && runId !== undefined) drawSoFar(runId);
+    else drawLatestRun();
+    return;
+  }
   if (runId === null || runId === undefined) return;
   view.resetTrajectories();
   for (const chart of Object.values(charts)) chart.clear();
-  // Joining a run already under way: draw what it has driven so far.
-  if (previous === undefined) {
-    state.api.get(`/api/runs/${runId}`).then((run) => {
-      for (const s of run.samples) {
-        view.addPose({
-          pose: s.est_x === null ? null : { x: s.est_x, y: s.est_y },
-          true_pose: s.true_x === null ? null : { x: s.true_x, y: s.true_y },
-        });
-      }
-    }).catch(() => {});
+}
+
+function drawSamples(samples) {
+  for (const s of samples) {
+    view.addPose({
+      pose: s.est_x === null ? null : { x: s.est_x, y: s.est_y },
+      true_pose: s.true_x === null ? null : { x: s.true_x, y: s.true_y },
+    });
+  }
+}
+
+function drawSoFar(runId) {
+  view.resetTrajectories();
+  state.api.get(`/api/runs/${runId}`).then((run) => drawSamples(run.samples)).catch(() => {});
+}
+
+async function drawLatestRun() {
+  try {
+    const runs = await state.api.get("/api/runs");
+    const latest = runs.find((r) => r.ugv_id === state.selected);
+    if (!latest || state.runId) return; // none yet, or a new run began meanwhile
+    const run = await state.api.get(`/api/runs/${latest.run_id}`);
+    if (!state.runId) drawSamples(run.samples);
+  } catch {
+    // Only a convenience: the live view goes on without it.
   }
 }
 
