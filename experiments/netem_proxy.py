@@ -29,7 +29,7 @@ import math
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Literal, TypeVar
+from typing import Any, Literal, Self, TypeVar
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -309,7 +309,67 @@ class _Pump:
 # --------------------------------------------------------------------------- I/O: proxy
 
 
-class NetemProxy:
+class _TcpService:
+    """A listening socket whose connection tasks are tracked, so that ``stop`` can end
+    them; subclasses say what to do with each connection."""
+
+    def __init__(self, host: str, port: int, what: str) -> None:
+        self._host = host
+        self._port = port
+        self._what = what
+        self._server: asyncio.Server | None = None
+        self._connections: set[asyncio.Task[None]] = set()
+
+    async def __aenter__(self) -> Self:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.stop()
+
+    async def start(self) -> None:
+        """Bind the listening socket; ``InvalidParameter`` if the address is unusable."""
+        try:
+            self._server = await asyncio.start_server(self._track, self._host, self._port)
+        except OSError as err:
+            where = f"{self._host}:{self._port}"
+            raise InvalidParameter(f"cannot listen on {where}: {err.strerror or err}") from None
+
+    async def stop(self) -> None:
+        """Stop listening and close every open connection."""
+        if self._server is None:
+            return
+        self._server.close()
+        for task in list(self._connections):
+            task.cancel()
+        await asyncio.gather(*self._connections, return_exceptions=True)
+        await self._server.wait_closed()
+        self._server = None
+
+    def bound_port(self) -> int:
+        """The bound port (the one the OS picked when 0 was asked for)."""
+        if self._server is None:
+            raise RuntimeError(f"the {self._what} is not started")
+        return int(self._server.sockets[0].getsockname()[1])
+
+    async def _track(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        task = asyncio.current_task()
+        assert task is not None
+        self._connections.add(task)
+        try:
+            await self._connection(reader, writer)
+        except asyncio.CancelledError:
+            # Only stop() cancels this task, and asyncio's stream server would log a
+            # cancelled callback task as an error; the connection is closed by now.
+            pass
+        finally:
+            self._connections.discard(task)
+
+    async def _connection(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        raise NotImplementedError
+
+
+class NetemProxy(_TcpService):
     """Listens for clients and forwards each one to the upstream through two delayed
     directions. ``config`` can be replaced at runtime (``update``) without dropping
     connections: every new chunk reads the current settings."""
@@ -324,54 +384,21 @@ class NetemProxy:
     ) -> None:
         if seed < 0:
             raise InvalidParameter(f"the seed must not be negative, got {seed}")
+        super().__init__(listen_host, listen_port, "proxy")
         self._config = config
-        self._listen_host = listen_host
-        self._listen_port = listen_port
         self._seed = seed
-        self._server: asyncio.Server | None = None
-        self._connections: set[asyncio.Task[None]] = set()
         self._numbers = itertools.count()
         self._tallies = {d: _Tally() for d in DIRECTIONS}
         self._total = 0
 
-    async def __aenter__(self) -> NetemProxy:
-        await self.start()
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        await self.stop()
-
-    async def start(self) -> None:
-        """Bind the listening socket; ``InvalidParameter`` if the address is unusable."""
-        try:
-            self._server = await asyncio.start_server(
-                self._accept, self._listen_host, self._listen_port
-            )
-        except OSError as err:
-            where = f"{self._listen_host}:{self._listen_port}"
-            raise InvalidParameter(f"cannot listen on {where}: {err.strerror or err}") from None
-
-    async def stop(self) -> None:
-        """Stop listening and close every open connection."""
-        if self._server is None:
-            return
-        self._server.close()
-        for task in list(self._connections):
-            task.cancel()
-        await asyncio.gather(*self._connections, return_exceptions=True)
-        await self._server.wait_closed()
-        self._server = None
-
     @property
     def listen_host(self) -> str:
-        return self._listen_host
+        return self._host
 
     @property
     def listen_port(self) -> int:
         """The bound port (the one the OS picked when 0 was asked for)."""
-        if self._server is None:
-            raise RuntimeError("the proxy is not started")
-        return int(self._server.sockets[0].getsockname()[1])
+        return self.bound_port()
 
     @property
     def config(self) -> ProxyConfig:
@@ -402,19 +429,9 @@ class NetemProxy:
             return self._config.client_to_upstream
         return self._config.upstream_to_client
 
-    async def _accept(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        task = asyncio.current_task()
-        assert task is not None
-        self._connections.add(task)
+    async def _connection(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         self._total += 1
-        try:
-            await self._serve(next(self._numbers), reader, writer)
-        except asyncio.CancelledError:
-            # Only stop() cancels this task, and asyncio's stream server would log a
-            # cancelled callback task as an error; the connection is closed by now.
-            pass
-        finally:
-            self._connections.discard(task)
+        await self._serve(next(self._numbers), reader, writer)
 
     async def _serve(
         self, number: int, client_r: asyncio.StreamReader, client_w: asyncio.StreamWriter
@@ -549,39 +566,13 @@ def decode_json_body(body: bytes) -> object:
         raise HttpError(400, f"malformed JSON: {err}") from None
 
 
-class ControlServer:
+class ControlServer(_TcpService):
     """``GET /`` shows a proxy's settings and counters; ``POST /`` or ``PUT /`` with a
     (partial) JSON object of the same shape changes them. One request per connection."""
 
     def __init__(self, proxy: NetemProxy, host: str = "127.0.0.1", port: int = 0) -> None:
+        super().__init__(host, port, "control server")
         self._proxy = proxy
-        self._host = host
-        self._port = port
-        self._server: asyncio.Server | None = None
-        self._handlers: set[asyncio.Task[None]] = set()
-
-    async def __aenter__(self) -> ControlServer:
-        await self.start()
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        await self.stop()
-
-    async def start(self) -> None:
-        try:
-            self._server = await asyncio.start_server(self._handle, self._host, self._port)
-        except OSError as err:
-            where = f"{self._host}:{self._port}"
-            raise InvalidParameter(f"cannot listen on {where}: {err.strerror or err}") from None
-
-    async def stop(self) -> None:
-        if self._server is not None:
-            self._server.close()
-            for task in list(self._handlers):
-                task.cancel()
-            await asyncio.gather(*self._handlers, return_exceptions=True)
-            await self._server.wait_closed()
-            self._server = None
 
     @property
     def host(self) -> str:
@@ -589,26 +580,20 @@ class ControlServer:
 
     @property
     def port(self) -> int:
-        if self._server is None:
-            raise RuntimeError("the control server is not started")
-        return int(self._server.sockets[0].getsockname()[1])
+        return self.bound_port()
 
     @property
     def url(self) -> str:
         host = f"[{self._host}]" if ":" in self._host else self._host
         return f"http://{host}:{self.port}/"
 
-    async def _handle(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        task = asyncio.current_task()
-        assert task is not None
-        self._handlers.add(task)
+    async def _connection(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         try:
             writer.write(await self._respond(reader))
             await writer.drain()
-        except (OSError, asyncio.CancelledError):
-            pass  # the client went away, or stop() is closing: nobody to answer
+        except OSError:
+            pass  # the client went away: nobody to answer
         finally:
-            self._handlers.discard(task)
             writer.close()
 
     async def _respond(self, reader: asyncio.StreamReader) -> bytes:
