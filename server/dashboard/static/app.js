@@ -34,7 +34,6 @@ const state = {
   planVersion: null,
   framesShown: 0,
   lastState: null,
-  serverClockOffset: 0, // server time minus ours, for the charts' time axis
 };
 
 // -- messages ---------------------------------------------------------------------
@@ -99,7 +98,6 @@ async function onFrame(blob) {
 
 function onStatus(msg) {
   if (msg.type !== "status") return;
-  state.serverClockOffset = msg.t - Date.now() / 1000;
   if (msg.workspace) view.setWorkspace(msg.workspace);
   $("#hint").textContent = !msg.camera_connected
     ? "No camera frames: is the camera running?"
