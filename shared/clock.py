@@ -6,14 +6,24 @@ receives at ``t2`` and answers at ``t3`` (its clock), we receive at ``t4`` (ours
     offset = ((t2 - t1) + (t3 - t4)) / 2      (peer clock minus ours)
     delay  = (t4 - t1) - (t3 - t2)            (the round trip, less the peer's hold time)
 
-Each sample's offset is wrong by at most ``delay / 2`` (by half the asymmetry of the two
-directions), so, like NTP's clock filter, we trust the sample with the smallest delay in
-a sliding window. A link whose two directions differ in delay biases the offset by half
-the difference: no two-way exchange can tell that apart from a clock offset.
+Each sample's offset is wrong by half the asymmetry of its two directions (at most
+``delay / 2``). NTP's clock filter trusts the one sample with the smallest delay, which
+is right for queueing delay (the quiet exchange has no asymmetry) but no help for
+symmetric jitter, where a sample's asymmetry is independent of its total delay: with
+normal jitter of sigma per direction the minimum-delay sample is still off by
+sigma / sqrt(2). So we keep both ideas: of a sliding window, the half with the smallest
+delays is trusted, and its median offset is the estimate. Over seeded netem links
+(``tests/shared/test_clock.py``) this halves the error for normal and pareto-normal
+jitter, and stays close to NTP's choice for uniform and pareto jitter, where the
+quietest exchange is nearly symmetric anyway.
+
+A link whose two directions differ in delay on average biases the offset by half the
+difference: no two-way exchange can tell that apart from a clock offset.
 """
 
 from __future__ import annotations
 
+import statistics
 from collections import deque
 from dataclasses import dataclass
 
@@ -30,27 +40,30 @@ def sync_sample(t1: float, t2: float, t3: float, t4: float) -> SyncSample:
 
 
 class ClockSync:
-    """The offset of a peer's clock, from the minimum-delay sample of the last ``window``."""
+    """The offset of a peer's clock: the median offset of the lower-delay half of the
+    last ``window`` exchanges."""
 
-    def __init__(self, window: int = 8) -> None:
+    def __init__(self, window: int = 16) -> None:
         if window < 1:
             raise ValueError("window must be >= 1")
         self._samples: deque[SyncSample] = deque(maxlen=window)
-        self.best: SyncSample | None = None
+        self.offset_s: float | None = None
 
-    def add(self, t1: float, t2: float, t3: float, t4: float) -> SyncSample | None:
-        """Take one exchange; returns the sample now trusted (None if it was refused)."""
+    def add(self, t1: float, t2: float, t3: float, t4: float) -> float | None:
+        """Take one exchange; returns the offset now estimated (None if there is none).
+
+        A nonsense exchange (answered before it was asked, or sent by the peer before
+        it arrived) is dropped and leaves the estimate as it was.
+        """
         sample = sync_sample(t1, t2, t3, t4)
         if not sample.delay_s >= 0.0 or t4 < t1 or t3 < t2:
-            return self.best  # a reply to a request we never sent, or clocks gone wrong
+            return self.offset_s
         self._samples.append(sample)
-        self.best = min(self._samples, key=lambda s: s.delay_s)
-        return self.best
-
-    @property
-    def offset_s(self) -> float | None:
-        return None if self.best is None else self.best.offset_s
+        by_delay = sorted(self._samples, key=lambda s: s.delay_s)
+        trusted = by_delay[: max(1, len(by_delay) // 2)]
+        self.offset_s = statistics.median(s.offset_s for s in trusted)
+        return self.offset_s
 
     def to_local(self, t_peer: float) -> float:
         """A peer timestamp on our clock (unchanged until the first exchange)."""
-        return t_peer if self.best is None else t_peer - self.best.offset_s
+        return t_peer if self.offset_s is None else t_peer - self.offset_s

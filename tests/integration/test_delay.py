@@ -53,8 +53,14 @@ def test_goal_reached_without_collision_under_injected_delay(system, loop_delay_
         s["camera_latency_s"] for s in samples if s["camera_latency_s"] is not None
     )
     assert latency == pytest.approx(loop_delay_s / 2, rel=0.1, abs=0.01)
+    # No two-way exchange can see a difference between the two directions' delays, and
+    # there is one here: the camera's frames keep its direction busy, so its jitter
+    # turns into head-of-line blocking, while the sync requests have the other to
+    # themselves. In a seeded model of this link (15 fps, 1000 seeds) the worst error
+    # was 33 ms at 1.2 s (30 ms jitter a direction) and 15 ms at 0.6 s.
     offset = system.metric("ispace_camera_clock_offset_seconds")
-    assert offset == pytest.approx(CAMERA_CLOCK_AHEAD_S, abs=0.02)
+    leg_jitter_s = 0.05 * loop_delay_s / 2
+    assert offset == pytest.approx(CAMERA_CLOCK_AHEAD_S, abs=0.02 + leg_jitter_s)
 
 
 def test_stale_commands_are_rejected_by_the_ugv_and_it_stops(system):
