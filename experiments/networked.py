@@ -24,7 +24,7 @@ from server.control.gsm import GsmOptions
 from server.demo import ACTIVE_STATES, LocalSystem
 from server.maps import image_map
 from server.planning.hpf import HarmonicPlanner
-from server.planning.path_error import distance_to_path
+from server.planning.path_error import distances_to_path
 
 DELAYS = (0.1, 0.6, 1.2)
 JITTER_FRACTION = 0.05
@@ -59,13 +59,13 @@ def networked_run(delay_s: float, timeout_s: float = 180.0) -> dict[str, Any]:
         (first["est_x"], first["est_y"]), scene.goal_xy
     )
     ref = plan.reference_path()
-    errors = [distance_to_path((float(p[0]), float(p[1])), ref) for p in truth]
+    errors = distances_to_path(truth, ref) if len(truth) else np.zeros(0)
     rtts = [s["rtt_s"] for s in samples if s["rtt_s"] is not None]
     return {
         "arrived": state == "arrived",
         "time_s": samples[-1]["t"] - samples[0]["t"] if samples else math.nan,
-        "err_mean_cm": 100 * float(np.mean(errors)) if errors else math.nan,
-        "err_max_cm": 100 * float(np.max(errors)) if errors else math.nan,
+        "err_mean_cm": 100 * float(np.mean(errors)) if len(errors) else math.nan,
+        "err_max_cm": 100 * float(np.max(errors)) if len(errors) else math.nan,
         "rtt_s": float(np.median(rtts)) if rtts else math.nan,
     }
 

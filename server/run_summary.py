@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from server.planning.path_error import distance_to_path
+from server.planning.path_error import distances_to_path
 
 
 def _positions(samples: Sequence[dict[str, Any]], kx: str, ky: str) -> list[tuple[float, float]]:
@@ -45,7 +45,7 @@ def summarize(
         "gain_median": _median(samples, "gain"),
     }
     if track and reference is not None and len(reference) > 0:
-        errors = [distance_to_path(p, reference) for p in track]
+        errors = distances_to_path(track, reference)
         out["err_mean_cm"] = 100.0 * float(np.mean(errors))
         out["err_max_cm"] = 100.0 * float(np.max(errors))
     return out
