@@ -21,7 +21,7 @@ from camera_sim.scenes import scene_by_name
 from experiments.catalog import MAIN_SCENE
 from experiments.harness import RunConfig, run
 from server.control.gsm import GsmOptions
-from server.demo import ACTIVE_STATES, LocalSystem
+from server.demo import ACTIVE_STATES, LocalSystem, completed_run
 from server.maps import image_map
 from server.planning.hpf import HarmonicPlanner
 from server.planning.path_error import distances_to_path
@@ -47,7 +47,7 @@ def networked_run(delay_s: float, timeout_s: float = 180.0) -> dict[str, Any]:
             while time.monotonic() - t0 < timeout_s and state in ACTIVE_STATES:
                 time.sleep(0.5)
                 state = http.get("/api/ugvs/ugv1").json()["state"]
-            samples = http.get(f"/api/runs/{goal.json()['run_id']}").json()["samples"]
+            samples = completed_run(http, goal.json()["run_id"])["samples"]
     finally:
         system.stop()
     image = Camera(scene).frame(None)

@@ -18,7 +18,7 @@ def create_app(settings: ServerSettings) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         runtime = ServerRuntime(settings)
         app.state.runtime = runtime
-        watchdog = asyncio.create_task(runtime.watch_frames())
+        watchdog = asyncio.create_task(runtime.watch_links())
         try:
             yield
         finally:

@@ -298,7 +298,8 @@ def run_demo(args: argparse.Namespace) -> int:
                 if status["state"] not in ACTIVE_STATES:
                     break
                 time.sleep(1.0)
-            run = http.get(f"/api/runs/{plan['run_id']}").json()
+            done = status.get("state") not in ACTIVE_STATES
+            run = completed_run(http, plan["run_id"], timeout_s=5.0 if done else 0.0)
             report(run, time.monotonic() - t0)
             if args.stay:
                 print(f"staying up: the dashboard is {base}/#token={system.token} (Ctrl-C ends)")
@@ -308,6 +309,17 @@ def run_demo(args: argparse.Namespace) -> int:
             return 0 if status.get("state") == "arrived" else 1
     finally:
         system.stop()
+
+
+def completed_run(http: httpx.Client, run_id: int, timeout_s: float = 5.0) -> dict[str, Any]:
+    """The stored run, once the server has completed it: that waits for the
+    acknowledgements of its last commands (a round trip or two after it ended)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        run: dict[str, Any] = http.get(f"/api/runs/{run_id}").json()
+        if run.get("end_state") or time.monotonic() > deadline:
+            return run
+        time.sleep(0.1)
 
 
 def report(run: dict[str, Any], elapsed: float) -> None:

@@ -59,6 +59,19 @@ class UnknownUGV(IspaceError):
 
 
 @dataclass
+class ClosingRun:
+    """A run that has ended but whose last commands are still in flight: their samples
+    wait for their acknowledgements (the true pose) until ``deadline`` (time.time())."""
+
+    run_id: int
+    ugv_id: str
+    state: str
+    reference: npt.NDArray[np.float64] | None
+    final: dict[str, Any]
+    deadline: float
+
+
+@dataclass
 class UGVLink:
     """The server's view of one UGV."""
 
@@ -217,10 +230,12 @@ class ServerRuntime:
         self.last_frame = -math.inf  # time.monotonic() of the last good frame
         self.telemetry = TelemetryHub(settings.telemetry_status_hz, settings.telemetry_frame_hz)
         self.workspace_version = 0  # bumped whenever the obstacle map changes
+        self.closing: list[ClosingRun] = []
 
     def close(self) -> None:
         for link in self.ugvs.values():
             self._end_run(link, "server_stopped")
+        self.finish_runs(force=True)
         self.store.close()
 
     # -- workspace ------------------------------------------------------------------
@@ -333,13 +348,44 @@ class ServerRuntime:
             del link.unacked[seq]
             self.store.add_sample(sample)
 
+    def _ack_wait_s(self, link: UGVLink) -> float:
+        """How long a sample waits for its acknowledgement: a little longer than a round
+        trip, so that under injected delay samples still get their truth; never so long
+        that a kill loses much."""
+        return min(ACK_WAIT_MAX_S, max(ACK_WAIT_S, 1.5 * (link.rtt_s or 0.0)))
+
     def _end_run(self, link: UGVLink, state: str) -> None:
+        """End the link's run. Its record is completed by :meth:`finish_runs` once the
+        commands still in flight are acknowledged (or have waited long enough)."""
         if link.run_id is None:
             return
-        self._store_unacked(link)
-        metrics = summarize(self.store.samples(link.run_id), link.reference_path())
-        self.store.end_run(link.run_id, state, {**metrics, "final": link.status()})
+        self.closing.append(
+            ClosingRun(
+                run_id=link.run_id,
+                ugv_id=link.ugv_id,
+                state=state,
+                reference=link.reference_path(),
+                final=link.status(),
+                deadline=time.time() + self._ack_wait_s(link),
+            )
+        )
         link.run_id = None
+
+    def finish_runs(self, force: bool = False) -> None:
+        """Store what ended runs still wait for, then their end state and metrics: when
+        every sample is acknowledged, at the deadline, or now with ``force``."""
+        now = time.time()
+        for run in list(self.closing):
+            link = self.ugvs.get(run.ugv_id)
+            unacked: dict[int, dict[str, Any]] = link.unacked if link is not None else {}
+            waiting = [seq for seq, sample in unacked.items() if sample["run_id"] == run.run_id]
+            if waiting and not force and now < run.deadline:
+                continue
+            for seq in waiting:
+                self.store.add_sample(unacked.pop(seq))
+            metrics = summarize(self.store.samples(run.run_id), run.reference)
+            self.store.end_run(run.run_id, run.state, {**metrics, "final": run.final})
+            self.closing.remove(run)
 
     # -- telemetry ------------------------------------------------------------------
     def workspace_info(self) -> dict[str, Any] | None:
@@ -459,17 +505,20 @@ class ServerRuntime:
                 "processing_s": processing,
                 "camera_latency_s": link.camera_latency_s,
             }
-            # Wait a little longer than a round trip, so that under injected delay the
-            # samples still get their truth; never so long that a kill loses much.
-            wait = min(ACK_WAIT_MAX_S, max(ACK_WAIT_S, 1.5 * (link.rtt_s or 0.0)))
-            self._store_unacked(link, older_than=now - wait)
+            self._store_unacked(link, older_than=now - self._ack_wait_s(link))
             if nav.state in (NavState.ARRIVED, NavState.UNREACHABLE) and before != nav.state:
                 self._end_run(link, nav.state.value)
 
-    async def watch_frames(self, timeout_s: float = FRAME_TIMEOUT_S) -> None:
-        """Declare the UGV lost when frames stop (the camera died or its link did)."""
+    async def watch_links(self, timeout_s: float = FRAME_TIMEOUT_S) -> None:
+        """Four times per ``timeout_s``: store the samples whose acknowledgement never
+        came, complete ended runs, and declare the UGV lost when frames stop (the camera
+        died or its link did)."""
         while True:
             await asyncio.sleep(timeout_s / 4)
+            now = time.time()
+            for link in self.ugvs.values():
+                self._store_unacked(link, older_than=now - self._ack_wait_s(link))
+            self.finish_runs()
             if time.monotonic() - self.last_frame > timeout_s:
                 for link in self.ugvs.values():
                     link.navigator.on_frames_stopped()
@@ -514,3 +563,5 @@ class ServerRuntime:
                 true_theta=ack.true_theta,
             )
             self.store.add_sample(sample)
+            if self.closing:
+                self.finish_runs()

@@ -7,6 +7,7 @@ import pytest
 
 from experiments.harness import Clearance
 from server.control.gsm import GainSchedule
+from server.demo import completed_run
 from tests.integration.system import System, wait_until
 
 pytestmark = pytest.mark.integration
@@ -39,7 +40,9 @@ def test_goal_reached_without_collision_under_injected_delay(system, loop_delay_
     )
     status = system.status()
     assert status["state"] == "arrived", status
-    samples = system.http.get(f"/api/runs/{run_id}").json()["samples"]
+    run = completed_run(system.http, run_id)
+    assert run["end_state"] == "arrived"
+    samples = run["samples"]
     truth = [(s["true_x"], s["true_y"]) for s in samples if s["true_x"] is not None]
     assert len(truth) > 0.8 * len(samples) > 50
     clearance = Clearance(system.scene, UGV_RADIUS_M)

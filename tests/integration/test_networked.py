@@ -11,6 +11,7 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
+from server.demo import completed_run
 from tests.integration.system import wait_until
 
 pytestmark = pytest.mark.integration
@@ -34,7 +35,7 @@ def test_upload_goal_arrive_and_estimate_matches_truth(system):
     assert r.status_code == 202, r.text
     run_id = r.json()["run_id"]
     wait_until(lambda: system.status()["state"] == "arrived", 60, "arrival")
-    run = system.http.get(f"/api/runs/{run_id}").json()
+    run = completed_run(system.http, run_id)
     assert run["end_state"] == "arrived"
     samples = [s for s in run["samples"] if s["true_x"] is not None and s["est_x"] is not None]
     assert len(samples) > 20

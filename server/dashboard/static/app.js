@@ -34,6 +34,7 @@ const state = {
   planVersion: null,
   framesShown: 0,
   lastState: null,
+  ugvs: [], // the newest status of every UGV
 };
 
 // -- messages ---------------------------------------------------------------------
@@ -104,6 +105,7 @@ function onStatus(msg) {
     : msg.workspace && !msg.workspace.uploaded
       ? "Obstacles from the camera's first frame (upload an empty-workspace image to replace them)"
       : "";
+  state.ugvs = msg.ugvs;
   updateUgvList(msg.ugvs);
   const ugv = msg.ugvs.find((u) => u.id === state.selected) || null;
   view.ugv = ugv;
@@ -278,7 +280,13 @@ for (const box of document.querySelectorAll("[data-layer]")) {
 }
 
 // -- runs -------------------------------------------------------------------------
-async function loadRuns() {
+// A run that has just ended is completed by the server once its last commands are
+// acknowledged (up to ~2 s under delay): until then the list polls, a bounded number of
+// times, since a run cut off by a killed server never completes.
+const RUN_CLOSING_POLL_MS = 500;
+const RUN_CLOSING_POLLS = 10;
+
+async function loadRuns(polls = RUN_CLOSING_POLLS) {
   if (!state.api) return;
   let runs;
   try {
@@ -289,6 +297,9 @@ async function loadRuns() {
   }
   const body = $("#runs tbody");
   body.replaceChildren(...runs.map(runRow));
+  const live = new Set((state.ugvs || []).map((u) => u.run_id).filter((id) => id !== null));
+  const closing = runs.some((r) => !r.end_state && !live.has(r.run_id));
+  if (closing && polls > 0) setTimeout(() => loadRuns(polls - 1), RUN_CLOSING_POLL_MS);
 }
 
 function runRow(run) {
