@@ -173,10 +173,19 @@ def test_server_killed_mid_run_ugv_stops_then_reconnects(system):
     run_id = r.json()["run_id"]
     wait_until(lambda: moving(system), 30, "the UGV to move")
     time.sleep(2.0)
-    system.kill("server")
-    t_kill = time.monotonic()
-    wait_until(lambda: stopped(system), 5, "the UGV to stop")
-    assert time.monotonic() - t_kill < 0.5 + 0.3 + 0.4  # cmd_timeout, deceleration, polling
+    # The UGV's own pose stream times the stop, so the test's polling adds nothing.
+    with connect(f"ws://127.0.0.1:{system.truth_port}", open_timeout=2, proxy=None) as truth:
+        system.kill("server")
+        t_kill = time.time()  # after the server is gone: if anything, this shortens the wait
+        deadline = t_kill + 5.0
+        while True:
+            pose = json.loads(truth.recv(timeout=2))
+            if abs(pose["linear_x"]) < 0.005 and abs(pose["angular_z"]) < 0.01:
+                break
+            assert pose["t"] < deadline, "the UGV did not stop after the server died"
+    # The watchdog (0.5 s without commands), then braking at the wheels' acceleration
+    # limit through the motor lag; the truth stream's period is ~0.05 s.
+    assert pose["t"] - t_kill < 0.5 + 0.6
     with sqlite3.connect(system.db) as db:
         (count,) = db.execute("SELECT COUNT(*) FROM samples WHERE run_id = ?", (run_id,)).fetchone()
         assert db.execute("SELECT COUNT(*) FROM runs WHERE run_id = ?", (run_id,)).fetchone() == (
