@@ -77,6 +77,12 @@ TRANSITIONS: dict[tuple[NavState, Event], NavState] = {
 }
 
 
+class UGVLinkDown(IspaceError):
+    """The UGV's command link is down: nothing sent would reach it."""
+
+    code = "ugv_link_down"
+
+
 class InvalidTransition(IspaceError):
     """An event that the current state does not accept: a bug in the caller."""
 
@@ -157,6 +163,7 @@ class Navigator:
         self.last_error: IspaceError | None = None
         self._planner: Planner | None = None
         self._job_issued = False
+        self.link_up = True  # whether commands reach the UGV (see on_link_down)
 
     # -- the one place where state changes -----------------------------------------
     def _fire(self, event: Event) -> None:
@@ -217,6 +224,17 @@ class Navigator:
             self.goal_xy = None
             self._fire(Event.CANCEL)
 
+    def on_link_down(self) -> None:
+        """The UGV's command link dropped. Its own watchdog stops it; here a run pauses
+        as lost, and goes on once the link is back and the UGV is seen again."""
+        self.link_up = False
+        if self.state == NavState.NAVIGATING:
+            self.last_error = UGVLinkDown("the UGV's command link dropped; waiting for it")
+            self._fire(Event.UGV_LOST)
+
+    def on_link_up(self) -> None:
+        self.link_up = True
+
     def on_frames_stopped(self) -> None:
         """The camera has gone quiet: a UGV we cannot see is a UGV we must not drive."""
         if self.state == NavState.NAVIGATING:
@@ -228,15 +246,17 @@ class Navigator:
         seq: int,
         t_capture: float,
         now: float | None = None,
+        source: int = 0,
     ) -> Command | None:
         """Localize, update the state, and return the command for this frame.
 
-        ``now`` is when the frame is processed (default: its capture time). With the Gain
-        Scheduler Middleware a stale or out-of-order frame is discarded: None, send nothing.
+        ``now`` is when the frame is processed (default: its capture time); ``source``
+        tells cameras (or one camera's connections) apart. With the Gain Scheduler
+        Middleware a stale or out-of-order frame is discarded: None, send nothing.
         """
         now = t_capture if now is None else now
         if self.gsm is not None:
-            if not self.gsm.preprocessor.accept(seq, t_capture):
+            if not self.gsm.preprocessor.accept(seq, t_capture, source):
                 return None
             self.gsm.on_frame_latency(now - t_capture)
         hint = (self.pose.row, self.pose.col) if self.pose is not None else None
@@ -249,10 +269,10 @@ class Navigator:
         if self.obstacles is None:
             self.obstacles = obstacle_map_from_frame(image, self.geometry)
         twist = STOP
-        if self.state == NavState.UGV_LOST and found:
+        if self.state == NavState.UGV_LOST and found and self.link_up:
             self._fire(Event.UGV_FOUND)
         if self.state == NavState.NAVIGATING:
-            if not found:
+            if not found or not self.link_up:
                 self._fire(Event.UGV_LOST)
             else:
                 twist = self._drive(t_capture, now)

@@ -8,6 +8,7 @@ goes to a worker thread so frames and commands keep flowing.
 from __future__ import annotations
 
 import asyncio
+import itertools
 import logging
 import math
 import time
@@ -21,6 +22,7 @@ from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
 from server.control.gsm import GainScheduler, GsmOptions
 from server.navigator import Navigator, NavState, PlanResult
+from server.planning.goal_check import goal_cell, map_cell
 from server.planning.hpf import HarmonicPlanner
 from server.planning.interfaces import Plan
 from server.planning.path_error import distance_to_path
@@ -32,7 +34,7 @@ from server.vision.edges import detect_edges
 from server.vision.images import decode_image
 from server.vision.obstacles import ObstacleMap, build_obstacle_map
 from shared.clock import ClockSync
-from shared.errors import BadImage, GoalOutOfBounds, IspaceError
+from shared.errors import BadImage, IspaceError
 from shared.geometry import GridGeometry
 from shared.wire import AckMsg, CommandMsg, SyncMsg, WireError, decode_frame, encode_json
 
@@ -42,6 +44,10 @@ FRAME_TIMEOUT_S = 0.5
 ACK_WAIT_S = 0.5  # a sample waits this long for its ack; then it is stored without truth
 ACK_WAIT_MAX_S = 2.0
 SPEED_SMOOTHING_S = 0.3
+# A frame from further ahead than this is refused: clocks synchronized to a few ms leave
+# no honest frame in the future, and one far-future frame would make every later one
+# look out of order.
+MAX_CAPTURE_AHEAD_S = 0.5
 
 
 class Sender(Protocol):
@@ -56,6 +62,22 @@ class NotReady(IspaceError):
 
 class UnknownUGV(IspaceError):
     code = "unknown_ugv"
+
+
+class UGVBusy(IspaceError):
+    code = "ugv_busy"
+
+
+class GoalCancelled(IspaceError):
+    """A goal cancelled (Stop) before its plan was ready."""
+
+    code = "goal_cancelled"
+
+
+class WorkspaceReplaced(IspaceError):
+    """The run ended because a new workspace image replaced the map it was planned on."""
+
+    code = "workspace_replaced"
 
 
 @dataclass
@@ -95,6 +117,8 @@ class UGVLink:
     _last_seen: tuple[float, float, float] | None = None  # (t_capture, x, y)
     _plan_cache: tuple[Plan, npt.NDArray[np.float64]] | None = None
     plan_version: int = 0
+    # one goal at a time: planning runs in a thread between ending a run and starting one
+    goal_lock: asyncio.Lock = field(default_factory=asyncio.Lock)
 
     def observe_pose(self, t_capture: float) -> None:
         """Update the speed estimate from the newest pose (an EMA over ~0.3 s)."""
@@ -191,6 +215,11 @@ class Metrics:
         self.bad_frames = Counter(
             "ispace_bad_frames_total", "Frames refused", registry=self.registry
         )
+        self.unsynced_frames = Counter(
+            "ispace_unsynced_frames_total",
+            "Frames skipped while a new camera connection's clock was not yet synchronized",
+            registry=self.registry,
+        )
         self.commands = Counter("ispace_commands_total", "Commands sent", registry=self.registry)
         self.processing = Histogram(
             "ispace_frame_processing_seconds",
@@ -228,9 +257,11 @@ class ServerRuntime:
         self.planner: HarmonicPlanner | None = None
         self.ugvs: dict[str, UGVLink] = {}
         self.last_frame = -math.inf  # time.monotonic() of the last good frame
+        self.frame_shape: tuple[int, int] | None = None  # (height, width) of the camera's frames
         self.telemetry = TelemetryHub(settings.telemetry_status_hz, settings.telemetry_frame_hz)
         self.workspace_version = 0  # bumped whenever the obstacle map changes
         self.closing: list[ClosingRun] = []
+        self._camera_sources = itertools.count(1)
 
     def close(self) -> None:
         for link in self.ugvs.values():
@@ -251,7 +282,14 @@ class ServerRuntime:
             raise BadImage(f"upload of {len(data)} bytes exceeds {self.settings.max_upload_bytes}")
 
         def work() -> tuple[GridGeometry, ObstacleMap, HarmonicPlanner]:
-            image = decode_image(data)
+            image = self._workspace_sized(decode_image(data), "workspace image")
+            live = time.monotonic() - self.last_frame < 4 * FRAME_TIMEOUT_S
+            if live and self.frame_shape is not None and image.shape[:2] != self.frame_shape:
+                (fh, fw), (ih, iw) = self.frame_shape, image.shape[:2]
+                raise BadImage(
+                    f"the camera's frames are {fw}x{fh} px and this image is {iw}x{ih} px: "
+                    "upload the camera's own view of the empty workspace"
+                )
             geometry = self._geometry_for(image.shape)
             obstacles = build_obstacle_map(detect_edges(image), geometry)
             return geometry, obstacles, HarmonicPlanner(obstacles.free, geometry)
@@ -260,7 +298,16 @@ class ServerRuntime:
         self.geometry, self.obstacles, self.planner = geometry, obstacles, planner
         self.workspace_version += 1
         for link in self.ugvs.values():
+            running = link.run_id is not None
+            self._end_run(link, "workspace_replaced")
             link.navigator = self._new_navigator(keep=link.navigator)
+            if link.sender is None:
+                link.navigator.on_link_down()
+            if running:
+                link.navigator.last_error = WorkspaceReplaced(
+                    "a new workspace image replaced the map mid-run, so the UGV stopped; "
+                    "set the goal again"
+                )
         return {
             "width_px": geometry.width,
             "height_px": geometry.height,
@@ -268,6 +315,17 @@ class ServerRuntime:
             "obstacle_fraction": obstacles.obstacle_fraction,
             "free_fraction": float(obstacles.free.mean()),
         }
+
+    def _workspace_sized(self, image: npt.NDArray[np.uint8], what: str) -> npt.NDArray[np.uint8]:
+        """``image``, if the field may be planned on that many pixels (memory and time
+        grow faster than the pixel count: a 2048 x 1536 map took 2.8 GB and 14 s)."""
+        limit = self.settings.max_workspace_pixels
+        if image.shape[0] * image.shape[1] > limit:
+            raise BadImage(
+                f"the {what} is {image.shape[1]}x{image.shape[0]} px; this server plans on at "
+                f"most {limit} px (ISPACE_SERVER_MAX_WORKSPACE_PIXELS)"
+            )
+        return image
 
     def _new_navigator(self, keep: Navigator | None = None) -> Navigator:
         assert self.geometry is not None
@@ -292,18 +350,33 @@ class ServerRuntime:
             self.ugvs[ugv_id] = UGVLink(ugv_id, self._new_navigator())
         return self.ugvs[ugv_id]
 
+    def ugv_connected(self, ugv_id: str, sender: Sender) -> UGVLink:
+        """Attach a UGV's command connection; UGVBusy if one is attached already (a
+        second client with the same id must not steal the UGV's commands)."""
+        link = self.link(ugv_id, create=True)
+        if link.sender is not None:
+            raise UGVBusy(f"UGV {ugv_id!r} is already connected: one connection per UGV")
+        link.sender = sender
+        link.navigator.on_link_up()
+        return link
+
+    def ugv_disconnected(self, link: UGVLink, sender: Sender) -> None:
+        if link.sender is sender:
+            link.sender = None
+            link.navigator.on_link_down()
+
     async def set_goal(self, ugv_id: str, goal: tuple[float, float]) -> dict[str, Any]:
         link = self.link(ugv_id)
+        async with link.goal_lock:
+            return await self._set_goal(link, goal)
+
+    async def _set_goal(self, link: UGVLink, goal: tuple[float, float]) -> dict[str, Any]:
         nav = link.navigator
         if self.geometry is not None:
-            w, h = self.geometry.size_m
-            if not (0 <= goal[0] < w and 0 <= goal[1] < h):
-                raise GoalOutOfBounds(
-                    f"goal ({goal[0]:.3f}, {goal[1]:.3f}) m is off the "
-                    f"{w:.2f} x {h:.2f} m workspace"
-                )
+            map_cell(self.geometry, goal, "goal")
         if nav.pose is None or nav.obstacles is None:
             raise NotReady("the UGV has not been seen by the camera yet; try again shortly")
+        goal_cell(nav.obstacles.free, nav.geometry, goal)  # refused: the current run goes on
         self._end_run(link, "replaced")
         nav.set_goal(goal)
         job = nav.next_job()
@@ -315,13 +388,20 @@ class ServerRuntime:
             return result, None if result.plan is None else result.plan.reference_path()
 
         result, ideal = await asyncio.to_thread(plan)
+        if link.navigator is not nav:
+            raise WorkspaceReplaced(
+                "a new workspace image replaced the map while this goal was being planned; "
+                "set the goal again"
+            )
         nav.plan_finished(result)
         if result.error is not None:
             raise result.error
+        if nav.state != NavState.NAVIGATING:
+            raise GoalCancelled("the goal was cancelled while it was being planned")
         if result.plan is not None and ideal is not None:
             link.cache_reference(result.plan, ideal)
         start = (nav.pose.x, nav.pose.y, nav.pose.theta)
-        link.run_id = self.store.start_run(ugv_id, goal, start)
+        link.run_id = self.store.start_run(link.ugv_id, goal, start)
         ref = link.reference_path()
         path = ref if ref is not None else np.zeros((0, 2))
         length = float(np.sum(np.hypot(*np.diff(path, axis=0).T))) if len(path) > 1 else 0.0
@@ -421,13 +501,31 @@ class ServerRuntime:
             log.exception("telemetry status could not be encoded")
 
     # -- the camera stream ---------------------------------------------------------
-    async def on_frame(self, data: bytes, clock: ClockSync | None = None) -> None:
+    def new_camera_source(self) -> int:
+        """A number for a new camera connection (see :meth:`on_frame`)."""
+        return next(self._camera_sources)
+
+    async def on_frame(
+        self, data: bytes, clock: ClockSync | None = None, source: int = 0, use: bool = True
+    ) -> None:
         """One camera frame; ``clock`` is its connection's estimate of the camera's clock,
-        which puts the capture time on ours."""
+        which puts the capture time on ours. ``source`` names the connection: frame
+        numbers are only compared within one (a camera that reconnects starts again).
+        With ``use`` false the frame is checked (a bad one still raises) but not acted
+        on: its capture time cannot be put on our clock yet."""
         t_recv = time.perf_counter()
         seq, t_camera, jpeg = decode_frame(data)
         t_capture = clock.to_local(t_camera) if clock is not None else t_camera
-        image = decode_image(jpeg)
+        ahead = t_capture - time.time()
+        if ahead > MAX_CAPTURE_AHEAD_S:
+            raise WireError(
+                f"the frame was captured {ahead:.2f} s in the server's future: the camera's "
+                "clock is off and not synchronized (a camera must answer clock-sync requests)"
+            )
+        image = self._workspace_sized(decode_image(jpeg), "camera frame")
+        if not use:
+            self.metrics.unsynced_frames.inc()
+            return
         if self.geometry is None or image.shape[:2] != (self.geometry.height, self.geometry.width):
             if self.obstacles is not None:
                 raise BadImage(
@@ -439,8 +537,9 @@ class ServerRuntime:
                 link.navigator = self._new_navigator(keep=None)
         self.metrics.frames.inc()
         self.last_frame = time.monotonic()
+        self.frame_shape = (int(image.shape[0]), int(image.shape[1]))
         for link in self.ugvs.values():
-            await self._drive(link, image, seq, t_capture, t_recv)
+            await self._drive(link, image, seq, t_capture, t_recv, source)
         self.metrics.processing.observe(time.perf_counter() - t_recv)
         self.publish_telemetry(jpeg)  # after the command went out: never delays it
 
@@ -451,13 +550,14 @@ class ServerRuntime:
         seq: int,
         t_capture: float,
         t_recv: float,
+        source: int = 0,
     ) -> None:
         nav = link.navigator
         before = nav.state
         received = time.time()
         link.camera_latency_s = received - t_capture
         self.metrics.camera_latency.set(link.camera_latency_s)
-        command = nav.on_frame(image, seq, t_capture, now=received)
+        command = nav.on_frame(image, seq, t_capture, now=received, source=source)
         if command is None:
             return  # the GSM dropped a stale or out-of-order frame
         link.observe_pose(t_capture)
@@ -480,8 +580,8 @@ class ServerRuntime:
             try:
                 await link.sender.send_text(encode_json(msg))
                 self.metrics.commands.inc()
-            except Exception:  # the UGV vanished mid-send: its endpoint will clean up
-                link.sender = None
+            except Exception:  # the UGV vanished mid-send
+                self.ugv_disconnected(link, link.sender)
         processing = time.perf_counter() - t_recv  # frame received to command sent
         if link.run_id is not None:
             pose = nav.pose

@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import json
 import struct
-from typing import Annotated, Literal
+from typing import Annotated, Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
 from shared.errors import IspaceError
 
@@ -24,6 +24,7 @@ _HEADER = struct.Struct("!4sId")
 FRAME_HEADER_BYTES = _HEADER.size
 MAX_FRAME_BYTES = 2 * 1024 * 1024
 MAX_JSON_BYTES = 4096
+MAX_ABS_TIME_S = 1e10  # a clock reading within ~300 years of 1970
 
 
 class WireError(IspaceError):
@@ -45,12 +46,17 @@ def decode_frame(data: bytes) -> tuple[int, float, bytes]:
     magic, seq, t_capture = _HEADER.unpack_from(data)
     if magic != FRAME_MAGIC:
         raise WireError("frame does not start with the ISF1 magic: not a camera frame")
-    if t_capture != t_capture or abs(t_capture) == float("inf"):
-        raise WireError("frame capture time is not a finite number")
+    if not abs(t_capture) <= MAX_ABS_TIME_S:  # NaN fails this too
+        raise WireError(f"frame capture time {t_capture!r} is not a clock reading")
     return int(seq), float(t_capture), data[FRAME_HEADER_BYTES:]
 
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
+# Bounds that keep arithmetic on what a peer sends sane: a clock reading within ~300
+# years of 1970, a position within 10 km, a heading within 100 rad.
+Timestamp = Annotated[float, Field(ge=-MAX_ABS_TIME_S, le=MAX_ABS_TIME_S, allow_inf_nan=False)]
+Coordinate = Annotated[float, Field(ge=-1e4, le=1e4, allow_inf_nan=False)]
+Heading = Annotated[float, Field(ge=-100.0, le=100.0, allow_inf_nan=False)]
 
 
 class _Message(BaseModel):
@@ -62,8 +68,8 @@ class CommandMsg(_Message):
 
     type: Literal["cmd"] = "cmd"
     seq: int = Field(ge=0)
-    t_capture: Finite
-    t_sent: Finite
+    t_capture: Timestamp
+    t_sent: Timestamp
     linear_x: Finite
     angular_z: Finite
     gain: Finite = 1.0
@@ -77,12 +83,18 @@ class AckMsg(_Message):
 
     type: Literal["ack"] = "ack"
     seq: int = Field(ge=0)
-    t_recv: Finite
-    t_apply: Finite
+    t_recv: Timestamp
+    t_apply: Timestamp
     accepted: bool = True
-    true_x: Finite | None = None
-    true_y: Finite | None = None
-    true_theta: Finite | None = None
+    true_x: Coordinate | None = None
+    true_y: Coordinate | None = None
+    true_theta: Heading | None = None
+
+    @model_validator(mode="after")
+    def _applied_after_received(self) -> Self:
+        if self.t_apply < self.t_recv:
+            raise ValueError("t_apply is before t_recv: a command is applied after it arrives")
+        return self
 
 
 class ErrorMsg(_Message):
@@ -108,9 +120,9 @@ class SyncMsg(_Message):
     answers with ``t1`` echoed and its receive and send times ``t2``, ``t3``."""
 
     type: Literal["sync"] = "sync"
-    t1: Finite
-    t2: Finite | None = None
-    t3: Finite | None = None
+    t1: Timestamp
+    t2: Timestamp | None = None
+    t3: Timestamp | None = None
 
 
 AnyMessage = CommandMsg | AckMsg | ErrorMsg | PoseMsg | SyncMsg

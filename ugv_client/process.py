@@ -29,6 +29,7 @@ from ugv_client.kinematics import DiffDrive
 log = logging.getLogger("ispace.ugv")
 PHYSICS_HZ = 100.0
 TRUTH_HZ = 50.0
+REFUSED_RETRY_S = 1.0
 
 
 class UGVSettings(BaseSettings):
@@ -126,7 +127,10 @@ class SimulatedUGV:
             except ConnectionClosed as closed:
                 log.warning("link to the server closed (%s); reconnecting", closed)
                 if closed.rcvd is not None and closed.rcvd.code == 1008:
+                    # Refused (bad token, or our id taken by a live connection): retry,
+                    # but slowly; an immediate retry would only be refused again.
                     log.error("the server refused us: %s", closed.rcvd.reason)
+                    await asyncio.sleep(REFUSED_RETRY_S)
                 continue
 
     async def run(self) -> None:

@@ -6,7 +6,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
-from server.runtime import NotReady, UnknownUGV
+from server.runtime import GoalCancelled, NotReady, UnknownUGV, WorkspaceReplaced
 from shared import errors as e
 from shared.wire import WireError
 
@@ -23,6 +23,8 @@ STATUS: dict[type[e.IspaceError], int] = {
     e.NoFreeSpace: 422,
     e.GoalUnreachable: 409,
     NotReady: 409,
+    GoalCancelled: 409,
+    WorkspaceReplaced: 409,
     UnknownUGV: 404,
     e.SolverFailed: 500,
 }

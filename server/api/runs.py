@@ -2,14 +2,16 @@ from __future__ import annotations
 
 import csv
 import io
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, HTTPException, Response
+from fastapi import APIRouter, HTTPException, Path, Response
 
 from server.api.deps import RuntimeDep
 from server.store import SAMPLE_COLUMNS
 
 router = APIRouter(prefix="/api/runs", tags=["runs"])
+# SQLite's INTEGER is 64-bit: a larger id cannot name a run.
+RunId = Annotated[int, Path(ge=1, le=2**63 - 1, description="a run's id")]
 
 
 @router.get("")
@@ -18,7 +20,7 @@ def runs(runtime: RuntimeDep) -> list[dict[str, Any]]:
 
 
 @router.get("/{run_id}", response_model=None)
-def run(run_id: int, runtime: RuntimeDep, format: Literal["json", "csv"] = "json") -> Any:
+def run(run_id: RunId, runtime: RuntimeDep, format: Literal["json", "csv"] = "json") -> Any:
     found = runtime.store.run(run_id)
     if found is None:
         raise HTTPException(404, f"no run {run_id}")

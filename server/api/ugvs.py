@@ -14,10 +14,11 @@ UGVId = Annotated[str, Path(pattern=r"^[A-Za-z0-9_-]{1,32}$")]
 class GoalIn(BaseModel):
     """A goal in world meters (origin bottom-left, x right, y up)."""
 
-    model_config = ConfigDict(extra="forbid")
+    # strict: "1.5" or true is a mistake in the client, not a coordinate
+    model_config = ConfigDict(extra="forbid", strict=True)
 
-    x: float = Field(allow_inf_nan=False)
-    y: float = Field(allow_inf_nan=False)
+    x: float = Field(allow_inf_nan=False, ge=-1e4, le=1e4)
+    y: float = Field(allow_inf_nan=False, ge=-1e4, le=1e4)
 
 
 @router.post("/{ugv_id}/goal", status_code=202, dependencies=[AuthDep])

@@ -13,7 +13,7 @@ from typing import Any
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from server.api.deps import websocket_token_ok
-from server.runtime import ServerRuntime
+from server.runtime import ServerRuntime, UGVBusy
 from server.telemetry import TelemetryClient
 from shared.clock import ClockSync
 from shared.errors import IspaceError
@@ -28,6 +28,9 @@ MAX_MESSAGES_PER_S = 200.0
 SYNC_BURST = 4
 SYNC_BURST_PERIOD_S = 0.1
 SYNC_PERIOD_S = 1.0
+# Frames wait this long for the first sync reply, since until then their capture times
+# are on the camera's clock; a camera that never answers is then taken to share ours.
+CLOCK_SYNC_WAIT_S = 2.0
 
 
 class Flood:
@@ -96,6 +99,8 @@ async def camera(ws: WebSocket) -> None:
     runtime: ServerRuntime = ws.app.state.runtime
     await ws.accept()
     clock = ClockSync()  # this camera's clock: each connection has its own
+    source = runtime.new_camera_source()
+    connected = time.monotonic()
 
     async def frame(msg: Mapping[str, Any]) -> None:
         data = msg.get("bytes")
@@ -113,8 +118,9 @@ async def camera(ws: WebSocket) -> None:
                 )
             runtime.on_sync(parsed, clock)
             return
+        synced = clock.offset_s is not None or time.monotonic() - connected > CLOCK_SYNC_WAIT_S
         try:
-            await runtime.on_frame(data, clock)
+            await runtime.on_frame(data, clock, source, use=synced)
         except IspaceError:
             runtime.metrics.bad_frames.inc()
             raise
@@ -143,8 +149,11 @@ async def ugv(ws: WebSocket, ugv_id: str) -> None:
         return
     runtime: ServerRuntime = ws.app.state.runtime
     await ws.accept()
-    link = runtime.link(ugv_id, create=True)
-    link.sender = ws
+    try:
+        link = runtime.ugv_connected(ugv_id, ws)
+    except UGVBusy as err:
+        await ws.close(code=POLICY_VIOLATION, reason=str(err))
+        return
 
     async def message(msg: Mapping[str, Any]) -> None:
         text = msg.get("text")
@@ -159,8 +168,7 @@ async def ugv(ws: WebSocket, ugv_id: str) -> None:
     try:
         await _serve(ws, message, Flood(), "messages")
     finally:
-        if link.sender is ws:
-            link.sender = None
+        runtime.ugv_disconnected(link, ws)
 
 
 @router.websocket("/ws/telemetry")

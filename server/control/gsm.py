@@ -162,13 +162,19 @@ class FeedbackPreprocessor:
 
     def __init__(self, history: int = 96, drive: DriveModel | None = None) -> None:
         # 96 commands: over 6 s at 15 Hz, enough for the longest delays plus settle_s.
+        self._source = 0
         self._newest_seq = -1
         self._newest_capture = -math.inf
         self.sent: deque[SentCommand] = deque(maxlen=history)
         self.drive = drive
         self.dropped = 0
 
-    def accept(self, seq: int, t_capture: float) -> bool:
+    def accept(self, seq: int, t_capture: float, source: int = 0) -> bool:
+        """Whether a frame is newer than every one seen. Frame numbers count per
+        ``source`` (a camera connection, which numbers from 1 again when it reconnects);
+        capture times, on the server's clock, compare across sources."""
+        if source != self._source:
+            self._source, self._newest_seq = source, -1
         if seq <= self._newest_seq or t_capture < self._newest_capture:
             self.dropped += 1
             return False

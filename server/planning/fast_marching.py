@@ -18,12 +18,10 @@ import numpy as np
 import numpy.typing as npt
 import skfmm
 
+from server.planning.goal_check import goal_cell, map_cell
 from server.planning.hpf import GUIDANCE_STEP_M
 from shared.errors import (
-    GoalOccupied,
-    GoalOutOfBounds,
     GoalUnreachable,
-    StartOutOfBounds,
 )
 from shared.geometry import GridGeometry
 
@@ -174,21 +172,9 @@ class FastMarchingPlanner:
         self.geometry = geometry
         self.step_m = max(step_m, geometry.resolution_m)
 
-    def _cell(self, xy: Point, what: str) -> tuple[int, int]:
-        row, col = self.geometry.world_to_pixel(*xy)
-        if not self.geometry.contains_pixel(row, col):
-            error = GoalOutOfBounds if what == "goal" else StartOutOfBounds
-            raise error(f"{what} ({xy[0]:.3f}, {xy[1]:.3f}) m is off the map")
-        return self.geometry.cell_of(row, col)
-
     def plan(self, start_xy: Point, goal_xy: Point) -> FastMarchingPlan:
-        goal = self._cell(goal_xy, "goal")
-        if not self.free[goal]:
-            raise GoalOccupied(
-                f"goal ({goal_xy[0]:.3f}, {goal_xy[1]:.3f}) m is inside an obstacle or its "
-                "safety margin; pick a point farther from obstacles"
-            )
-        start = self._cell(start_xy, "start")
+        goal = goal_cell(self.free, self.geometry, goal_xy)
+        start = map_cell(self.geometry, start_xy, "start")
         times = arrival_time(self.free, goal)
         if not math.isfinite(times[start]):
             if self.free[start]:

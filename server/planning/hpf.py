@@ -28,6 +28,7 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.planning import guidance as g
+from server.planning.goal_check import goal_cell, map_cell
 from server.planning.laplace import CellIndex, Factorization, laplacian
 from shared.errors import (
     GoalOccupied,
@@ -35,7 +36,6 @@ from shared.errors import (
     GoalUnreachable,
     NoFreeSpace,
     SolverFailed,
-    StartOutOfBounds,
 )
 from shared.geometry import GridGeometry
 
@@ -299,27 +299,14 @@ class HarmonicPlanner:
         self.geometry = geometry
         self.laplace = LaplaceMap(free, params or HPFParams())
 
-    def cell(self, xy: Point, what: str) -> Cell:
-        row, col = self.geometry.world_to_pixel(*xy)
-        if not self.geometry.contains_pixel(row, col):
-            w, h = self.geometry.size_m
-            error = GoalOutOfBounds if what == "goal" else StartOutOfBounds
-            raise error(f"{what} ({xy[0]:.3f}, {xy[1]:.3f}) m is off the {w:.2f} x {h:.2f} m map")
-        return self.geometry.cell_of(row, col)
-
     def plan(self, start_xy: Point, goal_xy: Point) -> HarmonicPlan:
         """The field toward ``goal_xy``; GoalUnreachable if a barrier cuts off the start.
 
         A start on a blocked cell (the UGV seen inside an obstacle's margin) is allowed:
         the robot is somewhere after all, and the nearest free cells guide it out.
         """
-        goal = self.cell(goal_xy, "goal")
-        if not self.laplace.free[goal]:
-            raise GoalOccupied(
-                f"goal ({goal_xy[0]:.3f}, {goal_xy[1]:.3f}) m is inside an obstacle or its "
-                "safety margin; pick a point farther from obstacles"
-            )
-        start = self.cell(start_xy, "start")
+        goal = goal_cell(self.laplace.free, self.geometry, goal_xy)
+        start = map_cell(self.geometry, start_xy, "start")
         field = self.laplace.field(goal)
         if self.laplace.free[start] and not field.reachable[start]:
             raise GoalUnreachable(

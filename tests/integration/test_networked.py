@@ -105,6 +105,8 @@ def test_bad_uploads_and_goals_get_reasons_and_keep_the_workspace(system):
     )
     big = system.http.put("/api/workspace", content=b"\0" * (9 * 1024 * 1024), headers=png)
     assert big.status_code == 413
+    for bad_id in ("0", "9223372036854775808", "-9223372036854775809", "x"):
+        assert system.http.get(f"/api/runs/{bad_id}").status_code == 422
     assert system.http.get("/api/workspace/edges.png").content == before
     goal = "/api/ugvs/ugv1/goal"
     off = system.http.post(goal, json={"x": 9.0, "y": 1.0}, headers=a)
@@ -115,6 +117,9 @@ def test_bad_uploads_and_goals_get_reasons_and_keep_the_workspace(system):
         goal, content=b'{"x": NaN, "y": 1}', headers={**a, "Content-Type": "application/json"}
     )
     assert nan.status_code == 422
+    for body in ({"x": "1.5", "y": 1}, {"x": True, "y": 1}, {"x": 1e308, "y": 1}):
+        r = system.http.post(goal, json=body, headers=a)
+        assert r.status_code == 422 and len(r.text) < 1000, r.text
     from camera_sim.scenes import scene_by_name
 
     assert system.upload(scene_by_name("barrier")).status_code == 200
@@ -152,6 +157,13 @@ def test_hostile_websocket_messages_leave_others_unaffected(system):
         assert "binary" in next_error(cam)["message"]
         cam.send(b"ISF1" + b"\0" * 40)
         assert next_error(cam)["message"]
+    # The real UGV is connected as ugv1: a second client with its id gets nothing.
+    with connect(system.ws + "/ws/ugv/ugv1", proxy=None, additional_headers=system.auth) as ws:
+        with pytest.raises(ConnectionClosed) as info:
+            ws.recv(timeout=5)
+        assert info.value.rcvd is not None and info.value.rcvd.code == 1008
+        assert "already connected" in info.value.rcvd.reason
+    assert system.status()["connected"]
     with connect(system.ws + "/ws/ugv/flooder", proxy=None, additional_headers=system.auth) as ws:
         with pytest.raises(ConnectionClosed) as info:
             for _ in range(5000):
@@ -208,6 +220,10 @@ def test_camera_killed_ugv_lost_and_stopped(system):
     system.kill("camera")
     wait_until(lambda: system.status()["state"] == "ugv_lost", 5, "the server to report it lost")
     wait_until(lambda: stopped(system), 5, "the UGV to stop")
+    # A new camera numbers its frames from 1 again: the run goes on all the same.
+    system.start_camera()
+    wait_until(lambda: system.status()["state"] == "navigating", 10, "the run to go on")
+    wait_until(lambda: moving(system), 10, "the UGV to move again")
 
 
 def test_telemetry_streams_status_and_frames_and_a_stalled_client_costs_nothing(system):

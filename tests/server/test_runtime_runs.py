@@ -1,54 +1,25 @@
-"""A run's record waits for the acknowledgements of its last commands (in process: the
-real runtime, store and camera images; only the UGV's socket is a stand-in)."""
+"""A run's record waits for the acknowledgements of its last commands."""
 
 import asyncio
 import math
 import time
 
-import cv2
-
-from camera_sim.camera import Camera
-from camera_sim.scenes import scene_by_name
 from server.runtime import ServerRuntime
 from server.settings import ServerSettings
-from shared.wire import AckMsg, encode_frame
-
-
-class Outbox:
-    """The UGV's end of the command socket: it only collects what the server sends."""
-
-    def __init__(self) -> None:
-        self.sent: list[str] = []
-
-    async def send_text(self, data: str) -> None:
-        self.sent.append(data)
+from shared.wire import AckMsg
+from tests.server.live_runtime import LiveRuntime
 
 
 async def arrive(tmp_path):
     """A runtime whose UGV has just arrived; its commands are all still unacknowledged."""
-    runtime = ServerRuntime(ServerSettings(token="t", db_path=tmp_path / "runs.sqlite3"))
-    scene = scene_by_name("several-boxes")
-    camera = Camera(scene)
-    ok, png = cv2.imencode(".png", camera.frame(None))
-    assert ok
-    await runtime.upload_workspace(png.tobytes())
-    link = runtime.link("ugv1", create=True)
-    link.sender = Outbox()
-    x, y, theta = scene.start
-    seq = 0
-
-    async def frame_at(px: float, py: float) -> None:
-        nonlocal seq
-        seq += 1
-        await runtime.on_frame(encode_frame(seq, time.time(), camera.jpeg((px, py, theta))))
-
-    await frame_at(x, y)
-    goal = (x + 0.3, y)
-    run_id = (await runtime.set_goal("ugv1", goal))["run_id"]
+    live = LiveRuntime(tmp_path)
+    link = await live.start()
+    x, y, _ = live.scene.start
+    run_id = (await live.runtime.set_goal("ugv1", (x + 0.3, y)))["run_id"]
     for k in range(1, 7):  # the UGV "drives" straight to the goal
-        await frame_at(x + 0.05 * k, y)
+        await live.frame_at(x + 0.05 * k, y)
     assert link.status()["state"] == "arrived"
-    return runtime, link, run_id
+    return live.runtime, link, run_id
 
 
 def ack(seq: int, x: float, y: float) -> AckMsg:

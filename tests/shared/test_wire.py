@@ -26,7 +26,8 @@ def test_frame_round_trip():
     [
         (b"", "shorter"),
         (b"XXXX" + b"\0" * 20, "magic"),
-        (encode_frame(1, float("nan"), b"x"), "finite"),
+        (encode_frame(1, float("nan"), b"x"), "not a clock reading"),
+        (encode_frame(1, 1e300, b"x"), "not a clock reading"),
         (b"ISF1" + b"\0" * (3 * 1024 * 1024), "limit"),
     ],
 )
@@ -63,6 +64,10 @@ def test_json_round_trip():
         ),
         ("[1, 2]", "invalid"),
         ('{"type": "sync", "t1": 1, "t2": NaN}', "t2"),
+        ('{"type": "sync", "t1": 1e300}', "t1"),
+        ('{"type": "ack", "seq": 1, "t_recv": 1e300, "t_apply": 1e300}', "t_recv"),
+        ('{"type": "ack", "seq": 1, "t_recv": 5, "t_apply": 4}', "before t_recv"),
+        ('{"type": "ack", "seq": 1, "t_recv": 1, "t_apply": 1, "true_x": 99999}', "true_x"),
         (json.dumps({"type": "error", "code": "x", "message": "y" * MAX_JSON_BYTES}), "limit"),
     ],
 )

@@ -1,0 +1,173 @@
+"""What the runtime does with careless or hostile input: a reconnecting camera, goals in
+a hurry, a refused goal, a new workspace mid-run, a second UGV with the same id."""
+
+import asyncio
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from server.runtime import GoalCancelled, UGVBusy
+from shared.errors import BadImage, GoalOccupied, GoalOutOfBounds
+from shared.wire import WireError
+from tests.server.live_runtime import LiveRuntime
+
+GOAL = (3.7, 2.0)
+IN_OBSTACLE = (0.7, 2.3)
+
+
+def run(coro):
+    return asyncio.run(coro)
+
+
+async def navigating(tmp_path, **settings):
+    live = LiveRuntime(tmp_path, **settings)
+    link = await live.start()
+    await live.runtime.set_goal("ugv1", GOAL)
+    await live.frame_at(*live.scene.start[:2])
+    assert link.status()["state"] == "navigating"
+    return live, link
+
+
+def test_a_reconnected_camera_numbering_from_one_is_followed(tmp_path):
+    async def main():
+        live, link = await navigating(tmp_path)
+        x, y, _ = live.scene.start
+        for _ in range(30):  # a long-running camera's numbers
+            await live.frame_at(x, y)
+        live.reconnect_camera()
+        before = len(live.outbox.sent)
+        for k in range(3):
+            await live.frame_at(x + 0.01 * k, y)
+        assert len(live.outbox.sent) == before + 3  # a command for every new frame
+        assert link.status()["state"] == "navigating"
+        live.runtime.close()
+
+    run(main())
+
+
+def test_a_frame_from_the_future_is_refused_and_blocks_nothing(tmp_path):
+    async def main():
+        live, _ = await navigating(tmp_path)
+        x, y, _ = live.scene.start
+        with pytest.raises(WireError, match="future"):
+            await live.frame_at(x, y, t_capture=time.time() + 3600)
+        before = len(live.outbox.sent)
+        await live.frame_at(x, y)
+        assert len(live.outbox.sent) == before + 1
+        live.runtime.close()
+
+    run(main())
+
+
+def test_goals_sent_at_once_leave_one_open_run_for_the_goal_driven(tmp_path):
+    async def main():
+        live, link = await navigating(tmp_path)
+        goals = [(3.2 + 0.05 * k, 2.0) for k in range(10)]
+        await asyncio.gather(*(live.runtime.set_goal("ugv1", g) for g in goals))
+        live.runtime.finish_runs(force=True)
+        runs = live.runtime.store.runs()
+        open_runs = [r for r in runs if r["end_state"] is None]
+        assert [r["run_id"] for r in open_runs] == [link.run_id]
+        assert (open_runs[0]["goal_x"], open_runs[0]["goal_y"]) == link.navigator.goal_xy
+        assert {r["end_state"] for r in runs if r["run_id"] != link.run_id} == {"replaced"}
+        live.runtime.close()
+
+    run(main())
+
+
+def test_a_refused_goal_leaves_the_current_run_alone(tmp_path):
+    async def main():
+        live, link = await navigating(tmp_path)
+        run_id = link.run_id
+        with pytest.raises(GoalOccupied):
+            await live.runtime.set_goal("ugv1", IN_OBSTACLE)
+        with pytest.raises(GoalOutOfBounds):
+            await live.runtime.set_goal("ugv1", (0.0, 0.0))  # the map's edge rule, as planned
+        assert link.run_id == run_id and link.navigator.goal_xy == GOAL
+        assert link.status()["state"] == "navigating"
+        live.runtime.close()
+
+    run(main())
+
+
+def test_a_goal_cancelled_while_planned_opens_no_run(tmp_path):
+    async def main():
+        live, link = await navigating(tmp_path)
+        planning = asyncio.create_task(live.runtime.set_goal("ugv1", (3.4, 2.0)))
+        await asyncio.sleep(0)  # the plan is now in its thread
+        live.runtime.cancel("ugv1")
+        with pytest.raises(GoalCancelled):
+            await planning
+        live.runtime.finish_runs(force=True)
+        assert link.run_id is None
+        assert all(r["end_state"] is not None for r in live.runtime.store.runs())
+        live.runtime.close()
+
+    run(main())
+
+
+def test_a_new_workspace_mid_run_ends_the_run_and_says_why(tmp_path):
+    async def main():
+        live, link = await navigating(tmp_path)
+        run_id = link.run_id
+        await live.runtime.upload_workspace(live.workspace_png())
+        live.runtime.finish_runs(force=True)
+        assert live.runtime.store.run(run_id)["end_state"] == "workspace_replaced"
+        status = link.status()
+        assert status["state"] == "idle" and "set the goal again" in status["error"]
+        live.runtime.close()
+
+    run(main())
+
+
+def test_a_workspace_unlike_the_cameras_frames_is_refused(tmp_path):
+    async def main():
+        live, _ = await navigating(tmp_path)
+        big = cv2.resize(live.camera.frame(None), (640, 480))
+        _, png = cv2.imencode(".png", big)
+        with pytest.raises(BadImage, match="320x240 px and this image is 640x480"):
+            await live.runtime.upload_workspace(png.tobytes())
+        live.runtime.close()
+
+    run(main())
+
+
+def test_a_workspace_larger_than_the_planning_limit_is_refused(tmp_path):
+    async def main():
+        live = LiveRuntime(tmp_path, max_workspace_pixels=100 * 100)
+        _, png = cv2.imencode(".png", np.full((240, 320, 3), 200, np.uint8))
+        with pytest.raises(BadImage, match="at most 10000 px"):
+            await live.runtime.upload_workspace(png.tobytes())
+        live.runtime.close()
+
+    run(main())
+
+
+def test_a_second_connection_cannot_take_a_connected_ugv(tmp_path):
+    async def main():
+        live, link = await navigating(tmp_path)
+        with pytest.raises(UGVBusy, match="already connected"):
+            live.runtime.ugv_connected("ugv1", object())  # type: ignore[arg-type]
+        assert link.sender is live.outbox
+        live.runtime.close()
+
+    run(main())
+
+
+def test_a_dropped_ugv_link_pauses_the_run_until_it_is_back(tmp_path):
+    async def main():
+        live, link = await navigating(tmp_path)
+        x, y, _ = live.scene.start
+        live.runtime.ugv_disconnected(link, live.outbox)
+        status = link.status()
+        assert status["state"] == "ugv_lost" and "link dropped" in status["error"]
+        await live.frame_at(x, y)  # seen, but not commandable: still lost
+        assert link.status()["state"] == "ugv_lost"
+        live.runtime.ugv_connected("ugv1", live.outbox)
+        await live.frame_at(x, y)
+        assert link.status()["state"] == "navigating" and link.run_id is not None
+        live.runtime.close()
+
+    run(main())
