@@ -317,8 +317,8 @@ class ServerRuntime:
         }
 
     def _workspace_sized(self, image: npt.NDArray[np.uint8], what: str) -> npt.NDArray[np.uint8]:
-        """``image``, if the field may be planned on that many pixels (memory and time
-        grow faster than the pixel count: a 2048 x 1536 map took 2.8 GB and 14 s)."""
+        """``image``, if the field may be planned on that many pixels (see the setting
+        ``max_workspace_pixels``)."""
         limit = self.settings.max_workspace_pixels
         if image.shape[0] * image.shape[1] > limit:
             raise BadImage(

@@ -19,8 +19,9 @@ class ServerSettings(BaseSettings):
     workspace_width_m: float = Field(4.0, gt=0)
     workspace_height_m: float = Field(3.0, gt=0)
     max_upload_bytes: int = Field(8 * 1024 * 1024, gt=0)
-    # The field is factorized on the pixel grid; memory and time grow faster than the
-    # pixel count (a 2048 x 1536 map took 2.8 GB), so the grid is capped.
+    # The field is factorized on the pixel grid, and memory and time grow faster than
+    # the pixel count (320 x 240: 0.14 s, 184 MB peak; 1280 x 960: 3.5 s, 0.84 GB), so
+    # the grid is capped.
     max_workspace_pixels: int = Field(1280 * 1024, gt=0)
     flush_interval_s: float = Field(0.25, gt=0, le=1.0)
     gsm: bool = True  # scale commands by the Gain Scheduler Middleware
