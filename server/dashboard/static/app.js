@@ -156,7 +156,9 @@ function showStatus(ugv) {
   const set = (field, text) => {
     document.querySelector(`[data-field="${field}"]`).textContent = text;
   };
-  set("state", ugv.error && !ACTIVE.has(ugv.state) ? `${ugv.state} (${ugv.error})` : ugv.state);
+  // A lost UGV says why (not seen, or its link dropped); so does a run that stopped.
+  const why = ugv.error && !["planning", "navigating"].includes(ugv.state);
+  set("state", why ? `${ugv.state} (${ugv.error})` : ugv.state);
   set("pose", ugv.pose
     ? `x ${ugv.pose.x.toFixed(3)} m, y ${ugv.pose.y.toFixed(3)} m, θ ${(ugv.pose.theta * 180 / Math.PI).toFixed(1)}°`
     : "not seen");
