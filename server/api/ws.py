@@ -63,7 +63,9 @@ class BadMessage(Exception):
     """A message refused with a reason sent back to the client (connection kept)."""
 
 
-Handler = Callable[[Mapping[str, Any]], Awaitable[None]]
+# A handler returns False for a message that is fine but shows nothing of the stream's
+# health (a clock-sync reply beside broken frames): it does not end a run of bad ones.
+Handler = Callable[[Mapping[str, Any]], Awaitable[bool | None]]
 
 
 async def _serve(ws: WebSocket, handle: Handler, flood: Flood, what: str) -> None:
@@ -79,8 +81,8 @@ async def _serve(ws: WebSocket, handle: Handler, flood: Flood, what: str) -> Non
                 await ws.close(code=POLICY_VIOLATION, reason=f"too many {what} per second")
                 return
             try:
-                await handle(msg)
-                bad = 0
+                if await handle(msg) is not False:
+                    bad = 0
             except (BadMessage, IspaceError) as err:
                 bad += 1
                 await _error(ws, err if isinstance(err, IspaceError) else str(err))
@@ -102,7 +104,7 @@ async def camera(ws: WebSocket) -> None:
     source = runtime.new_camera_source()
     connected = time.monotonic()
 
-    async def frame(msg: Mapping[str, Any]) -> None:
+    async def frame(msg: Mapping[str, Any]) -> bool:
         data = msg.get("bytes")
         if data is None:
             text = msg.get("text") or ""
@@ -117,13 +119,14 @@ async def camera(ws: WebSocket) -> None:
                     f"a camera sends binary frames and sync replies, not {parsed.type!r}"
                 )
             runtime.on_sync(parsed, clock)
-            return
+            return False
         synced = clock.offset_s is not None or time.monotonic() - connected > CLOCK_SYNC_WAIT_S
         try:
             await runtime.on_frame(data, clock, source, use=synced)
         except IspaceError:
             runtime.metrics.bad_frames.inc()
             raise
+        return True
 
     async def sync() -> None:
         for i in itertools.count():

@@ -157,6 +157,15 @@ def test_hostile_websocket_messages_leave_others_unaffected(system):
         assert "binary" in next_error(cam)["message"]
         cam.send(b"ISF1" + b"\0" * 40)
         assert next_error(cam)["message"]
+    # Broken frames between good clock-sync replies are still broken frames in a row.
+    with connect(system.ws + "/ws/camera", proxy=None, additional_headers=system.auth) as cam:
+        with pytest.raises(ConnectionClosed) as info:
+            for _ in range(30):
+                t = time.time()
+                cam.send(json.dumps({"type": "sync", "t1": t, "t2": t, "t3": t}))
+                cam.send(b"ISF1" + b"\0" * 40)
+                next_error(cam)
+        assert info.value.rcvd is not None and info.value.rcvd.code == 1003
     # The real UGV is connected as ugv1: a second client with its id gets nothing.
     with connect(system.ws + "/ws/ugv/ugv1", proxy=None, additional_headers=system.auth) as ws:
         with pytest.raises(ConnectionClosed) as info:
