@@ -234,6 +234,8 @@ class Navigator:
 
     def on_link_up(self) -> None:
         self.link_up = True
+        if isinstance(self.last_error, UGVLinkDown):
+            self.last_error = None
 
     def on_frames_stopped(self) -> None:
         """The camera has gone quiet: a UGV we cannot see is a UGV we must not drive."""

@@ -48,6 +48,7 @@ SPEED_SMOOTHING_S = 0.3
 # no honest frame in the future, and one far-future frame would make every later one
 # look out of order.
 MAX_CAPTURE_AHEAD_S = 0.5
+ACTIVE_STATES = (NavState.PLANNING, NavState.NAVIGATING, NavState.UGV_LOST)
 
 
 class Sender(Protocol):
@@ -119,6 +120,7 @@ class UGVLink:
     plan_version: int = 0
     # one goal at a time: planning runs in a thread between ending a run and starting one
     goal_lock: asyncio.Lock = field(default_factory=asyncio.Lock)
+    command_seq: int = 0  # the number of the last command sent
 
     def observe_pose(self, t_capture: float) -> None:
         """Update the speed estimate from the newest pose (an EMA over ~0.3 s)."""
@@ -352,7 +354,15 @@ class ServerRuntime:
 
     def ugv_connected(self, ugv_id: str, sender: Sender) -> UGVLink:
         """Attach a UGV's command connection; UGVBusy if one is attached already (a
-        second client with the same id must not steal the UGV's commands)."""
+        second client with the same id must not steal the UGV's commands), or if the
+        server already follows as many UGVs as it may (each costs work on every frame)."""
+        if ugv_id not in self.ugvs and len(self.ugvs) >= self.settings.max_ugvs:
+            self._prune_links()
+            if len(self.ugvs) >= self.settings.max_ugvs:
+                raise UGVBusy(
+                    f"the server already follows {len(self.ugvs)} UGVs, its limit "
+                    "(ISPACE_SERVER_MAX_UGVS)"
+                )
         link = self.link(ugv_id, create=True)
         if link.sender is not None:
             raise UGVBusy(f"UGV {ugv_id!r} is already connected: one connection per UGV")
@@ -364,6 +374,17 @@ class ServerRuntime:
         if link.sender is sender:
             link.sender = None
             link.navigator.on_link_down()
+            self._prune_links()
+
+    def _prune_links(self) -> None:
+        """Forget UGVs that are gone and have nothing under way: no goal being pursued,
+        no run, no sample waiting for its acknowledgement."""
+        closing = {run.ugv_id for run in self.closing}
+        for ugv_id, link in list(self.ugvs.items()):
+            pursuing = link.navigator.state in ACTIVE_STATES
+            pending = link.run_id is not None or link.unacked or ugv_id in closing
+            if link.sender is None and not pursuing and not pending:
+                del self.ugvs[ugv_id]
 
     async def set_goal(self, ugv_id: str, goal: tuple[float, float]) -> dict[str, Any]:
         link = self.link(ugv_id)
@@ -547,7 +568,7 @@ class ServerRuntime:
         self,
         link: UGVLink,
         image: npt.NDArray[np.uint8],
-        seq: int,
+        frame_seq: int,
         t_capture: float,
         t_recv: float,
         source: int = 0,
@@ -557,13 +578,17 @@ class ServerRuntime:
         received = time.time()
         link.camera_latency_s = received - t_capture
         self.metrics.camera_latency.set(link.camera_latency_s)
-        command = nav.on_frame(image, seq, t_capture, now=received, source=source)
+        command = nav.on_frame(image, frame_seq, t_capture, now=received, source=source)
         if command is None:
             return  # the GSM dropped a stale or out-of-order frame
         link.observe_pose(t_capture)
         now = time.time()
         link.gain = command.gain
         self.metrics.gain.set(command.gain)
+        # Commands are numbered here, not by the camera's frame number: a camera that
+        # reconnects (or a forged frame) must not make the UGV's intake see old numbers.
+        link.command_seq += 1
+        seq = link.command_seq
         msg = CommandMsg(
             seq=seq,
             t_capture=t_capture,
@@ -619,6 +644,7 @@ class ServerRuntime:
             for link in self.ugvs.values():
                 self._store_unacked(link, older_than=now - self._ack_wait_s(link))
             self.finish_runs()
+            self._prune_links()
             if time.monotonic() - self.last_frame > timeout_s:
                 for link in self.ugvs.values():
                     link.navigator.on_frames_stopped()

@@ -23,6 +23,8 @@ class ServerSettings(BaseSettings):
     # the pixel count (320 x 240: 0.14 s, 184 MB peak; 1280 x 960: 3.5 s, 0.84 GB), so
     # the grid is capped.
     max_workspace_pixels: int = Field(1280 * 1024, gt=0)
+    # Every UGV followed costs a localization and a control step per frame.
+    max_ugvs: int = Field(16, gt=0)
     flush_interval_s: float = Field(0.25, gt=0, le=1.0)
     gsm: bool = True  # scale commands by the Gain Scheduler Middleware
     predict: bool = True  # and predict the pose across the measured delay

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from server.runtime import GoalCancelled, NotReady, UnknownUGV, WorkspaceReplaced
 from shared import errors as e
@@ -27,6 +28,15 @@ STATUS: dict[type[e.IspaceError], int] = {
     WorkspaceReplaced: 409,
     UnknownUGV: 404,
     e.SolverFailed: 500,
+}
+
+
+HTTP_CODES = {
+    401: "unauthorized",
+    404: "not_found",
+    405: "method_not_allowed",
+    413: "too_large",
+    415: "unsupported_media_type",
 }
 
 
@@ -55,5 +65,16 @@ def install(app: FastAPI) -> None:
             {"error": "invalid_request", "detail": "; ".join(problems)}, status_code=422
         )
 
+    async def http_error(request: Request, exc: Exception) -> Response:
+        # Every error body has the same shape: a code a program can test, and a detail.
+        assert isinstance(exc, StarletteHTTPException)
+        code = HTTP_CODES.get(exc.status_code, "http_error")
+        return JSONResponse(
+            {"error": code, "detail": exc.detail},
+            status_code=exc.status_code,
+            headers=getattr(exc, "headers", None),
+        )
+
     app.add_exception_handler(e.IspaceError, handle)
     app.add_exception_handler(RequestValidationError, invalid)
+    app.add_exception_handler(StarletteHTTPException, http_error)

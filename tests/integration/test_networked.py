@@ -291,6 +291,7 @@ def test_dashboard_endpoints_explain_what_is_missing_or_wrong(system):
     assert overlay.status_code == 200 and overlay.content[:4] == b"\x89PNG"
     r = system.http.get("/api/ugvs/ugv1/plan")
     assert r.status_code == 404 and "set a goal" in r.json()["detail"]
+    assert r.json()["error"] == "not_found"
     assert system.http.get("/api/ugvs/ugv1/plan?step=1").status_code == 422
     assert system.upload().json()["width_px"] == 320
     assert system.http.get("/api/workspace").json()["version"] == info["version"] + 1

@@ -2,6 +2,7 @@
 a hurry, a refused goal, a new workspace mid-run, a second UGV with the same id."""
 
 import asyncio
+import json
 import time
 
 import cv2
@@ -11,7 +12,7 @@ import pytest
 from server.runtime import GoalCancelled, UGVBusy
 from shared.errors import BadImage, GoalOccupied, GoalOutOfBounds
 from shared.wire import WireError
-from tests.server.live_runtime import LiveRuntime
+from tests.server.live_runtime import LiveRuntime, Outbox
 
 GOAL = (3.7, 2.0)
 IN_OBSTACLE = (0.7, 2.3)
@@ -42,6 +43,10 @@ def test_a_reconnected_camera_numbering_from_one_is_followed(tmp_path):
             await live.frame_at(x + 0.01 * k, y)
         assert len(live.outbox.sent) == before + 3  # a command for every new frame
         assert link.status()["state"] == "navigating"
+        # The UGV refuses a command numbered at or below one it had: the numbers the
+        # server gives its commands keep rising whatever the camera's do.
+        seqs = [json.loads(m)["seq"] for m in live.outbox.sent]
+        assert seqs == sorted(set(seqs))
         live.runtime.close()
 
     run(main())
@@ -167,7 +172,32 @@ def test_a_dropped_ugv_link_pauses_the_run_until_it_is_back(tmp_path):
         assert link.status()["state"] == "ugv_lost"
         live.runtime.ugv_connected("ugv1", live.outbox)
         await live.frame_at(x, y)
-        assert link.status()["state"] == "navigating" and link.run_id is not None
+        status = link.status()
+        assert status["state"] == "navigating" and link.run_id is not None
+        assert status["error"] is None  # the link's trouble is over
+        live.runtime.close()
+
+    run(main())
+
+
+def test_ugvs_that_come_and_go_are_forgotten_and_their_number_is_capped(tmp_path):
+    async def main():
+        live = LiveRuntime(tmp_path, max_ugvs=3)
+        link = await live.start()
+        for k in range(20):  # ids that connect and leave, idle
+            other = Outbox()
+            passing = live.runtime.ugv_connected(f"passing-{k}", other)
+            live.runtime.ugv_disconnected(passing, other)
+        assert set(live.runtime.ugvs) == {"ugv1"}
+        stay = [Outbox(), Outbox()]
+        for k, outbox in enumerate(stay):
+            live.runtime.ugv_connected(f"stay-{k}", outbox)
+        with pytest.raises(UGVBusy, match="limit"):
+            live.runtime.ugv_connected("one-too-many", Outbox())
+        # A UGV gone mid-run is kept: its run goes on when it is back.
+        await live.runtime.set_goal("ugv1", GOAL)
+        live.runtime.ugv_disconnected(link, live.outbox)
+        assert "ugv1" in live.runtime.ugvs
         live.runtime.close()
 
     run(main())
