@@ -337,7 +337,10 @@ def report(run: dict[str, Any], elapsed: float) -> None:
     )
     if samples:
         print(
-            f"path       {path:.2f} m driven; estimate vs truth when applied: mean "
+            # The estimate is of the frame's capture; the truth comes with the command's
+            # acknowledgement, a loop delay later: under injected delay the gap is mostly
+            # how far the UGV drove in between, not a localization error.
+            f"path       {path:.2f} m driven; estimate at capture vs truth at apply: mean "
             f"{100 * sum(errors) / len(errors):.2f} cm, max {100 * max(errors):.2f} cm"
         )
     if metrics.get("err_max_cm") is not None:
