@@ -138,17 +138,24 @@ class CameraProcess:
 
     async def _drain(self, ws: ClientConnection) -> None:
         """Answer the server's clock-sync requests; log its error messages."""
+        quiet_until, unlogged = 0.0, 0  # at most a line a second, whatever the server sends
         async for raw in ws:
             t2 = self.clock()
             try:
                 msg = decode_json(raw)
-            except IspaceError:
-                log.warning("server sent an unreadable message")
-                continue
+            except IspaceError as err:
+                msg, text = None, f"an unreadable message ({err})"
+            else:
+                text = raw[:300] if isinstance(raw, str) else "<binary>"
             if isinstance(msg, SyncMsg) and msg.t2 is None:
                 await ws.send(encode_json(SyncMsg(t1=msg.t1, t2=t2, t3=self.clock())))
-            else:
-                log.warning("server: %s", raw if isinstance(raw, str) else "<binary>")
+                continue
+            if time.monotonic() < quiet_until:
+                unlogged += 1
+                continue
+            more = f" (and {unlogged} more messages)" if unlogged else ""
+            log.warning("server: %s%s", text, more)
+            quiet_until, unlogged = time.monotonic() + 1.0, 0
 
     async def run(self) -> None:
         await asyncio.gather(self.follow_truth(), self.stream())

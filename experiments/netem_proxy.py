@@ -68,7 +68,9 @@ class DirectionConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     delay: DelaySpec = DelaySpec()
-    rate_bps: float | None = Field(None, gt=0.0, allow_inf_nan=False)
+    # At least 1 kbit/s: below that one 16 KiB chunk takes hours, and byte order keeps
+    # everything after it waiting even once the rate is lifted.
+    rate_bps: float | None = Field(None, ge=125.0, allow_inf_nan=False)
     """Bytes per second cap; ``None`` is unlimited."""
     loss: float = Field(0.0, ge=0.0, le=1.0)
     """Probability that a chunk is "lost" and so stalls for ``loss_stall_s``."""
@@ -564,6 +566,8 @@ def decode_json_body(body: bytes) -> object:
         return json.loads(body.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise HttpError(400, f"malformed JSON: {err}") from None
+    except RecursionError:
+        raise HttpError(400, "malformed JSON: nested too deeply") from None
 
 
 class ControlServer(_TcpService):

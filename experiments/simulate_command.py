@@ -44,8 +44,13 @@ def register(sub: Any) -> None:
     p.add_argument("--workspace-size", type=_floats(2, "x"), default=(4.0, 3.0), metavar="XxY")
     p.add_argument("--start", type=_floats(3, ","), help="X,Y,THETA_DEG (default: the scene's)")
     p.add_argument("--goal", type=_floats(2, ","), help="X,Y (default: the scene's)")
-    p.add_argument("--delay", type=float, default=0.1, help="total added loop delay, s")
-    p.add_argument("--jitter", type=float, default=0.0, help="delay jitter, s (normal)")
+    # Half the loop delay goes on each link, and a link takes at most 60 s.
+    p.add_argument(
+        "--delay", type=_number(0.0, 120.0), default=0.1, help="total added loop delay, s"
+    )
+    p.add_argument(
+        "--jitter", type=_number(0.0, 120.0), default=0.0, help="delay jitter, s (normal)"
+    )
     p.add_argument("--lookahead", default="dynamic", help="'dynamic' (eq. 8) or 'fixed:N'")
     p.add_argument(
         "--gsm",
@@ -53,11 +58,50 @@ def register(sub: Any) -> None:
         default="off",
         help="Gain Scheduler Middleware variant (default off)",
     )
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-time", type=float, default=120.0, help="give up after this, s")
+    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument(
+        "--max-time",
+        type=_number(0.0, 86_400.0, open_low=True),
+        default=120.0,
+        help="give up after this, s",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--plot", type=Path, help="draw the ideal and actual paths to this PNG")
+    p.add_argument(
+        "--plot", type=_writable_path, help="draw the ideal and actual paths to this PNG"
+    )
     p.set_defaults(run=run_command)
+
+
+def _number(low: float, high: float, open_low: bool = False) -> Any:
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        above = value > low if open_low else value >= low
+        if not (above and value <= high):  # NaN fails too
+            bound = f"{'above' if open_low else 'at least'} {low:g} and at most {high:g}"
+            raise argparse.ArgumentTypeError(f"must be {bound}, got {text!r}")
+        return value
+
+    return parse
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not 0 <= value < 2**63:
+        raise argparse.ArgumentTypeError(f"a seed is a whole number >= 0, got {text!r}")
+    return value
+
+
+def _writable_path(text: str) -> Path:
+    path = Path(text)
+    if not path.parent.is_dir():
+        raise argparse.ArgumentTypeError(f"the folder {str(path.parent)!r} does not exist")
+    return path
 
 
 def _floats(count: int, sep: str) -> Any:

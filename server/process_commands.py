@@ -61,11 +61,13 @@ def run_server(args: argparse.Namespace) -> int:
 
     from server.app import create_app
     from server.settings import load_settings
+    from server.store import RunStore
     from shared.wire import MAX_FRAME_BYTES
 
     settings = load_settings(**_given(args, host="host", port="port", db_path="db"))
     if not settings.token:
         raise InvalidParameter("set ISPACE_TOKEN: the server refuses to run without a token")
+    RunStore(settings.db_path).close()  # an unusable store is one clear line, here
     app = create_app(settings)
     freeze_startup_heap()
     uvicorn.run(

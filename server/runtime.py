@@ -28,7 +28,7 @@ from server.planning.interfaces import Plan
 from server.planning.path_error import distance_to_path
 from server.run_summary import summarize
 from server.settings import ServerSettings
-from server.store import RunStore
+from server.store import RunStore, StoreUnavailable
 from server.telemetry import TelemetryHub
 from server.vision.edges import detect_edges
 from server.vision.images import decode_image
@@ -43,6 +43,7 @@ SENT_LOG = 64
 FRAME_TIMEOUT_S = 0.5
 ACK_WAIT_S = 0.5  # a sample waits this long for its ack; then it is stored without truth
 ACK_WAIT_MAX_S = 2.0
+STORE_RETRY_S = 1.0  # a run the store could not complete is tried again this much later
 SPEED_SMOOTHING_S = 0.3
 # A frame from further ahead than this is refused: clocks synchronized to a few ms leave
 # no honest frame in the future, and one far-future frame would make every later one
@@ -92,6 +93,7 @@ class ClosingRun:
     reference: npt.NDArray[np.float64] | None
     final: dict[str, Any]
     deadline: float
+    retry_at: float = 0.0  # after the store failed to take it
 
 
 @dataclass
@@ -268,8 +270,10 @@ class ServerRuntime:
     def close(self) -> None:
         for link in self.ugvs.values():
             self._end_run(link, "server_stopped")
-        self.finish_runs(force=True)
-        self.store.close()
+        try:
+            self.finish_runs(force=True)
+        finally:
+            self.store.close()
 
     # -- workspace ------------------------------------------------------------------
     def _geometry_for(self, shape: tuple[int, ...]) -> GridGeometry:
@@ -422,7 +426,11 @@ class ServerRuntime:
         if result.plan is not None and ideal is not None:
             link.cache_reference(result.plan, ideal)
         start = (nav.pose.x, nav.pose.y, nav.pose.theta)
-        link.run_id = self.store.start_run(link.ugv_id, goal, start)
+        try:
+            link.run_id = self.store.start_run(link.ugv_id, goal, start)
+        except StoreUnavailable:
+            nav.cancel()  # no record, no run: a run that is not stored is not driven
+            raise
         ref = link.reference_path()
         path = ref if ref is not None else np.zeros((0, 2))
         length = float(np.sum(np.hypot(*np.diff(path, axis=0).T))) if len(path) > 1 else 0.0
@@ -480,12 +488,17 @@ class ServerRuntime:
             link = self.ugvs.get(run.ugv_id)
             unacked: dict[int, dict[str, Any]] = link.unacked if link is not None else {}
             waiting = [seq for seq, sample in unacked.items() if sample["run_id"] == run.run_id]
-            if waiting and not force and now < run.deadline:
+            if not force and (now < run.retry_at or (waiting and now < run.deadline)):
                 continue
             for seq in waiting:
                 self.store.add_sample(unacked.pop(seq))
-            metrics = summarize(self.store.samples(run.run_id), run.reference)
-            self.store.end_run(run.run_id, run.state, {**metrics, "final": run.final})
+            try:
+                metrics = summarize(self.store.samples(run.run_id), run.reference)
+                self.store.end_run(run.run_id, run.state, {**metrics, "final": run.final})
+            except StoreUnavailable as err:
+                log.warning("run %d not completed yet: %s", run.run_id, err)
+                run.retry_at = now + STORE_RETRY_S
+                continue
             self.closing.remove(run)
 
     # -- telemetry ------------------------------------------------------------------

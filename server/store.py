@@ -2,17 +2,37 @@
 
 Samples are buffered and committed by a background thread at least every
 ``flush_interval_s`` (0.25 s by default), so after a ``kill -9`` every sample older than
-a second is in the file. All access goes through one connection guarded by a lock.
+a second is in the file. All access goes through one connection guarded by a lock;
+buffering a sample takes another, so that it never waits for the file. When the file is
+locked by someone else or cannot be written, a flush rolls back and keeps its samples
+for the next one, and the error says which file and why.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 import sqlite3
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+from shared.errors import IspaceError
+
+log = logging.getLogger("ispace.store")
+# How long a write waits for another process's lock on the file before it gives up (the
+# samples stay buffered; a run's start or end fails with StoreUnavailable).
+BUSY_TIMEOUT_S = 0.5
+
+
+class StoreUnavailable(IspaceError):
+    """The run store's file cannot be opened, read or written."""
+
+    code = "store_unavailable"
+
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
@@ -52,15 +72,24 @@ ADDED_COLUMNS = {"processing_s": "REAL", "camera_latency_s": "REAL"}
 class RunStore:
     def __init__(self, path: Path, flush_interval_s: float = 0.25) -> None:
         self.path = path
-        self._db = sqlite3.connect(str(path), check_same_thread=False, isolation_level=None)
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=NORMAL")
-        self._db.executescript(SCHEMA)
-        have = {row[1] for row in self._db.execute("PRAGMA table_info(samples)")}
-        for name, kind in ADDED_COLUMNS.items():
-            if name not in have:
-                self._db.execute(f"ALTER TABLE samples ADD COLUMN {name} {kind}")
-        self._lock = threading.Lock()
+        try:
+            self._db = sqlite3.connect(
+                str(path), check_same_thread=False, isolation_level=None, timeout=BUSY_TIMEOUT_S
+            )
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=NORMAL")
+            self._db.executescript(SCHEMA)
+            have = {row[1] for row in self._db.execute("PRAGMA table_info(samples)")}
+            for name, kind in ADDED_COLUMNS.items():
+                if name not in have:
+                    self._db.execute(f"ALTER TABLE samples ADD COLUMN {name} {kind}")
+        except sqlite3.Error as err:
+            raise StoreUnavailable(
+                f"cannot use {path} as the run store ({err}): move it away, free it, or "
+                "pass --db (ISPACE_SERVER_DB_PATH) with another file"
+            ) from None
+        self._lock = threading.Lock()  # the connection
+        self._pending_lock = threading.Lock()  # the buffer
         self._pending: list[tuple[Any, ...]] = []
         self._stop = threading.Event()
         self._interval = flush_interval_s
@@ -72,7 +101,7 @@ class RunStore:
         self, ugv_id: str, goal: tuple[float, float], start: tuple[float, float, float] | None
     ) -> int:
         sx, sy, st = start if start is not None else (None, None, None)
-        with self._lock:
+        with self._lock, self._failing("start a run"):
             cur = self._db.execute(
                 "INSERT INTO runs (ugv_id, goal_x, goal_y, start_x, start_y, start_theta, "
                 "started_at) VALUES (?, ?, ?, ?, ?, ?, ?)",
@@ -82,7 +111,7 @@ class RunStore:
 
     def end_run(self, run_id: int, state: str, metrics: dict[str, Any]) -> None:
         self.flush()
-        with self._lock:
+        with self._lock, self._failing("end a run"):
             self._db.execute(
                 "UPDATE runs SET ended_at = ?, end_state = ?, metrics = ? WHERE run_id = ?",
                 (time.time(), state, json.dumps(metrics), run_id),
@@ -90,12 +119,19 @@ class RunStore:
 
     def add_sample(self, sample: dict[str, Any]) -> None:
         row = tuple(sample.get(c) for c in SAMPLE_COLUMNS)
-        with self._lock:
+        with self._pending_lock:
             self._pending.append(row)
+
+    @contextlib.contextmanager
+    def _failing(self, what: str) -> Iterator[None]:
+        try:
+            yield
+        except sqlite3.Error as err:
+            raise StoreUnavailable(f"cannot {what} in the run store {self.path}: {err}") from None
 
     # -- reads --------------------------------------------------------------------
     def runs(self) -> list[dict[str, Any]]:
-        with self._lock:
+        with self._lock, self._failing("list the runs"):
             cur = self._db.execute(
                 "SELECT r.*, (SELECT COUNT(*) FROM samples s WHERE s.run_id = r.run_id) AS samples "
                 "FROM runs r ORDER BY run_id DESC"
@@ -106,7 +142,7 @@ class RunStore:
             ]
 
     def run(self, run_id: int) -> dict[str, Any] | None:
-        with self._lock:
+        with self._lock, self._failing("read a run"):
             cur = self._db.execute("SELECT * FROM runs WHERE run_id = ?", (run_id,))
             row = cur.fetchone()
             if row is None:
@@ -116,8 +152,9 @@ class RunStore:
         return out
 
     def samples(self, run_id: int) -> list[dict[str, Any]]:
-        self.flush()
-        with self._lock:
+        with contextlib.suppress(StoreUnavailable):
+            self.flush()  # what cannot be written yet is still read from the file
+        with self._lock, self._failing("read samples"):
             cur = self._db.execute(
                 f"SELECT {', '.join(SAMPLE_COLUMNS)} FROM samples WHERE run_id = ? ORDER BY t",
                 (run_id,),
@@ -126,25 +163,50 @@ class RunStore:
 
     # -- durability ---------------------------------------------------------------
     def flush(self) -> None:
+        """Commit the buffered samples; on failure they stay buffered (StoreUnavailable)."""
         with self._lock:
-            rows, self._pending = self._pending, []
-            if rows:
-                placeholders = ", ".join("?" * len(SAMPLE_COLUMNS))
+            with self._pending_lock:
+                rows, self._pending = self._pending, []
+            if not rows:
+                return
+            placeholders = ", ".join("?" * len(SAMPLE_COLUMNS))
+            try:
                 self._db.execute("BEGIN")
                 self._db.executemany(
                     f"INSERT INTO samples ({', '.join(SAMPLE_COLUMNS)}) VALUES ({placeholders})",
                     rows,
                 )
                 self._db.execute("COMMIT")
+            except sqlite3.Error as err:
+                with contextlib.suppress(sqlite3.Error):
+                    self._db.execute("ROLLBACK")
+                with self._pending_lock:
+                    self._pending[:0] = rows  # kept, in order, for the next flush
+                raise StoreUnavailable(
+                    f"cannot write {len(rows)} samples to the run store {self.path}: {err}"
+                ) from None
 
     def _flusher(self) -> None:
+        failing = False
         while not self._stop.wait(self._interval):
-            self.flush()
+            try:
+                self.flush()
+            except StoreUnavailable as err:
+                if not failing:
+                    log.warning("%s (kept in memory; retrying)", err)
+                failing = True
+            else:
+                if failing:
+                    log.warning("the run store %s is writable again", self.path)
+                failing = False
 
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2)
-        self.flush()
+        try:
+            self.flush()
+        except StoreUnavailable as err:
+            log.error("%s: these samples are lost", err)
         with self._lock:
             self._db.close()
 

@@ -138,6 +138,8 @@ def decode_json(text: str | bytes) -> AnyMessage:
         raw = json.loads(text)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise WireError(f"message is not valid JSON: {exc}") from None
+    except RecursionError:  # "[[[[..." within the size limit
+        raise WireError("message is nested too deeply to be a wire message") from None
     try:
         return _ADAPTER.validate_python(raw)
     except ValidationError as exc:

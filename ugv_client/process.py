@@ -14,6 +14,7 @@ import contextlib
 import logging
 import math
 import time
+from collections import deque
 
 from pydantic import AliasChoices, Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -30,6 +31,7 @@ log = logging.getLogger("ispace.ugv")
 PHYSICS_HZ = 100.0
 TRUTH_HZ = 50.0
 REFUSED_RETRY_S = 1.0
+DELAY_WINDOW = 64  # commands: ~4 s at 15 Hz
 
 
 class UGVSettings(BaseSettings):
@@ -56,7 +58,7 @@ class SimulatedUGV:
         self.intake = CommandIntake(
             IntakeParams(cmd_timeout_s=settings.cmd_timeout_s, max_age_s=settings.max_age_s)
         )
-        self._best_delay = math.inf
+        self._delays: deque[float] = deque(maxlen=DELAY_WINDOW)
         self.truth_port = settings.truth_port
 
     # -- physics ------------------------------------------------------------------------
@@ -85,10 +87,12 @@ class SimulatedUGV:
     # -- the link to the server -----------------------------------------------------
     def accept(self, cmd: CommandMsg) -> AckMsg:
         t_recv = time.time()
-        # Clock offset over the link: the smallest send-to-receive gap seen stands for
-        # the link's own latency; anything much later than that is stale.
-        self._best_delay = min(self._best_delay, t_recv - cmd.t_sent)
-        self.intake.clock_offset_s = -self._best_delay
+        # Clock offset over the link: the smallest send-to-receive gap of the recent
+        # commands stands for the link's own latency; anything much later is stale. A
+        # window, not an all-time minimum, so that one odd stamp (a server clock step)
+        # ages out instead of making every later command look stale.
+        self._delays.append(t_recv - cmd.t_sent)
+        self.intake.clock_offset_s = -min(self._delays)
         verdict = self.intake.offer(
             VelocityCommand(cmd.seq, cmd.t_sent, cmd.linear_x, cmd.angular_z), t_recv
         )
@@ -111,7 +115,7 @@ class SimulatedUGV:
         ):
             # A new session: forget the old one's commands, move only on fresh ones.
             self.intake = CommandIntake(self.intake.params)
-            self._best_delay = math.inf
+            self._delays.clear()
             log.info("connected to %s", uri)
             try:
                 async for raw in ws:

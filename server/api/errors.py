@@ -8,6 +8,7 @@ from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from server.runtime import GoalCancelled, NotReady, UnknownUGV, WorkspaceReplaced
+from server.store import StoreUnavailable
 from shared import errors as e
 from shared.wire import WireError
 
@@ -28,6 +29,7 @@ STATUS: dict[type[e.IspaceError], int] = {
     WorkspaceReplaced: 409,
     UnknownUGV: 404,
     e.SolverFailed: 500,
+    StoreUnavailable: 503,
 }
 
 

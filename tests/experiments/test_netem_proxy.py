@@ -333,6 +333,8 @@ BAD_UPDATES: list[tuple[str, bytes, str]] = [
     ("unknown distribution", b'{"upstream_to_client": {"delay": {"distribution": "x"}}}', "dist"),
     ("loss above one", b'{"client_to_upstream": {"loss": 1.5}}', "loss"),
     ("zero rate", b'{"client_to_upstream": {"rate_bps": 0}}', "rate_bps"),
+    ("vanishing rate", b'{"client_to_upstream": {"rate_bps": 5e-324}}', "rate_bps"),
+    ("nested too deeply", b"[" * 3000, "nested"),
     ("malformed JSON", b'{"client_to_upstream": ', "JSON"),
     ("not an object", b"[1, 2]", "object"),
     ("unknown key", b'{"sideways": {}}', "sideways"),

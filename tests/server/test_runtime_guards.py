@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from server.runtime import GoalCancelled, UGVBusy
+from server.store import StoreUnavailable
 from shared.errors import BadImage, GoalOccupied, GoalOutOfBounds
 from shared.wire import WireError
 from tests.server.live_runtime import LiveRuntime, Outbox
@@ -198,6 +199,26 @@ def test_ugvs_that_come_and_go_are_forgotten_and_their_number_is_capped(tmp_path
         await live.runtime.set_goal("ugv1", GOAL)
         live.runtime.ugv_disconnected(link, live.outbox)
         assert "ugv1" in live.runtime.ugvs
+        live.runtime.close()
+
+    run(main())
+
+
+def test_a_goal_the_store_cannot_record_is_not_driven(tmp_path):
+    async def main():
+        live = LiveRuntime(tmp_path)
+        link = await live.start()
+
+        def refuse(*args, **kwargs):
+            raise StoreUnavailable("cannot start a run in the run store x: disk I/O error")
+
+        live.runtime.store.start_run = refuse  # type: ignore[method-assign]
+        with pytest.raises(StoreUnavailable):
+            await live.runtime.set_goal("ugv1", GOAL)
+        assert link.status()["state"] == "idle" and link.run_id is None
+        await live.frame_at(*live.scene.start[:2])
+        sent = json.loads(live.outbox.sent[-1])
+        assert sent["linear_x"] == 0.0 and sent["angular_z"] == 0.0
         live.runtime.close()
 
     run(main())

@@ -1,6 +1,8 @@
 import sqlite3
 
-from server.store import SAMPLE_COLUMNS, RunStore
+import pytest
+
+from server.store import SAMPLE_COLUMNS, RunStore, StoreUnavailable
 
 
 def test_samples_round_trip_with_every_column(tmp_path):
@@ -44,3 +46,31 @@ def test_a_store_from_an_older_server_gains_the_new_columns(tmp_path):
         assert store.samples(1)[-1]["camera_latency_s"] == 0.05
     finally:
         store.close()
+
+
+def test_a_locked_file_keeps_the_samples_until_it_is_free(tmp_path):
+    store = RunStore(tmp_path / "runs.sqlite3", flush_interval_s=3600)
+    try:
+        run = store.start_run("ugv1", (1.0, 1.0), None)
+        other = sqlite3.connect(tmp_path / "runs.sqlite3", isolation_level=None)
+        other.execute("BEGIN IMMEDIATE")  # another process holds the write lock
+        for i in range(5):
+            store.add_sample({"run_id": run, "t": float(i), "seq": i})
+        with pytest.raises(StoreUnavailable, match=r"runs\.sqlite3"):
+            store.flush()
+        with pytest.raises(StoreUnavailable, match="run store"):
+            store.end_run(run, "arrived", {})
+        other.execute("ROLLBACK")
+        other.close()
+        store.end_run(run, "arrived", {})
+        assert [s["seq"] for s in store.samples(run)] == [0, 1, 2, 3, 4]
+        assert store.run(run)["end_state"] == "arrived"
+    finally:
+        store.close()
+
+
+def test_a_file_that_is_not_a_store_is_refused_with_its_path(tmp_path):
+    bad = tmp_path / "runs.sqlite3"
+    bad.write_bytes(b"this is not a database" * 100)
+    with pytest.raises(StoreUnavailable, match=r"runs\.sqlite3.*--db"):
+        RunStore(bad)

@@ -65,6 +65,7 @@ def test_json_round_trip():
         ("[1, 2]", "invalid"),
         ('{"type": "sync", "t1": 1, "t2": NaN}', "t2"),
         ('{"type": "sync", "t1": 1e300}', "t1"),
+        ("[" * 3000, "nested too deeply"),
         ('{"type": "ack", "seq": 1, "t_recv": 1e300, "t_apply": 1e300}', "t_recv"),
         ('{"type": "ack", "seq": 1, "t_recv": 5, "t_apply": 4}', "before t_recv"),
         ('{"type": "ack", "seq": 1, "t_recv": 1, "t_apply": 1, "true_x": 99999}', "true_x"),
