@@ -19,6 +19,7 @@ import sys
 from typing import Any, get_args
 
 from experiments.netem_proxy import (
+    MAX_PROXY_CONNECTIONS,
     ControlServer,
     DirectionConfig,
     Endpoint,
@@ -62,6 +63,12 @@ def register(sub: Any) -> None:
     p.add_argument("--listen", default="127.0.0.1:0", help="proxy address (port 0 = any free)")
     p.add_argument("--control", default="127.0.0.1:0", help="control API address (0 = free)")
     p.add_argument("--seed", type=int, default=0, help="random seed for delays and loss")
+    p.add_argument(
+        "--max-connections",
+        type=int,
+        default=MAX_PROXY_CONNECTIONS,
+        help=f"clients served at once; more are closed (default {MAX_PROXY_CONNECTIONS})",
+    )
     for name, text, default in _DIRECTION_OPTIONS:
         p.add_argument(f"--{name}", default=default, help=f"client->upstream {text}")
     for name, text, _ in _DIRECTION_OPTIONS:
@@ -115,15 +122,27 @@ def run_command(args: argparse.Namespace) -> int:
     control = parse_endpoint(args.control, allow_port_zero=True)
     if args.seed < 0:
         raise InvalidParameter(f"--seed must not be negative, got {args.seed}")
-    asyncio.run(_serve(config, listen, control, args.seed))
+    if args.max_connections < 1:
+        raise InvalidParameter(f"--max-connections must be at least 1, got {args.max_connections}")
+    asyncio.run(_serve(config, listen, control, args.seed, args.max_connections))
     return 0
 
 
 async def _serve(
-    config: ProxyConfig, listen: tuple[str, int], control: tuple[str, int], seed: int
+    config: ProxyConfig,
+    listen: tuple[str, int],
+    control: tuple[str, int],
+    seed: int,
+    max_connections: int,
 ) -> None:
     """Run until interrupted (Ctrl-C cancels this, and the proxies close cleanly)."""
-    proxy = NetemProxy(config, listen_host=listen[0], listen_port=listen[1], seed=seed)
+    proxy = NetemProxy(
+        config,
+        listen_host=listen[0],
+        listen_port=listen[1],
+        seed=seed,
+        max_connections=max_connections,
+    )
     async with proxy, ControlServer(proxy, control[0], control[1]) as api:
         up = config.upstream
         print(

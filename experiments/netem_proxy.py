@@ -43,6 +43,9 @@ Direction = Literal["client_to_upstream", "upstream_to_client"]
 DIRECTIONS: tuple[Direction, Direction] = ("client_to_upstream", "upstream_to_client")
 
 CHUNK_BYTES = 16 * 1024
+# A flooding connection held ~20 MB at a 60 s delay, so the count is capped.
+MAX_PROXY_CONNECTIONS = 16
+MAX_CONTROL_CONNECTIONS = 16
 """Read size: small enough that a rate cap is smooth, large enough to keep up with
 loopback throughput."""
 
@@ -103,9 +106,10 @@ M = TypeVar("M", bound=BaseModel)
 
 def validated(model: type[M], data: object) -> M:
     """``model.model_validate(data)``, with failures as one-line ``InvalidParameter``s
-    so the CLI and the control API can show them as they are."""
+    so the CLI and the control API can show them as they are. Strict: ``true`` or
+    ``"0.1"`` for a number is a mistake to report, not a value to guess at."""
     try:
-        return model.model_validate(data)
+        return model.model_validate(data, strict=True)
     except ValidationError as err:
         raise InvalidParameter(describe_validation_error(err)) from None
 
@@ -315,10 +319,13 @@ class _TcpService:
     """A listening socket whose connection tasks are tracked, so that ``stop`` can end
     them; subclasses say what to do with each connection."""
 
-    def __init__(self, host: str, port: int, what: str) -> None:
+    def __init__(self, host: str, port: int, what: str, max_connections: int) -> None:
+        if max_connections < 1:
+            raise InvalidParameter(f"max connections must be at least 1, got {max_connections}")
         self._host = host
         self._port = port
         self._what = what
+        self._max_connections = max_connections
         self._server: asyncio.Server | None = None
         self._connections: set[asyncio.Task[None]] = set()
 
@@ -357,6 +364,12 @@ class _TcpService:
     async def _track(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         task = asyncio.current_task()
         assert task is not None
+        if len(self._connections) >= self._max_connections:
+            # Each connection buffers up to a delay's worth of bytes: the count bounds
+            # the memory a flood of clients can take.
+            log.warning("%s: refusing a connection beyond %d", self._what, self._max_connections)
+            _abort(writer)
+            return
         self._connections.add(task)
         try:
             await self._connection(reader, writer)
@@ -383,10 +396,11 @@ class NetemProxy(_TcpService):
         listen_host: str = "127.0.0.1",
         listen_port: int = 0,
         seed: int = 0,
+        max_connections: int = MAX_PROXY_CONNECTIONS,
     ) -> None:
         if seed < 0:
             raise InvalidParameter(f"the seed must not be negative, got {seed}")
-        super().__init__(listen_host, listen_port, "proxy")
+        super().__init__(listen_host, listen_port, "proxy", max_connections)
         self._config = config
         self._seed = seed
         self._numbers = itertools.count()
@@ -575,7 +589,7 @@ class ControlServer(_TcpService):
     (partial) JSON object of the same shape changes them. One request per connection."""
 
     def __init__(self, proxy: NetemProxy, host: str = "127.0.0.1", port: int = 0) -> None:
-        super().__init__(host, port, "control server")
+        super().__init__(host, port, "control server", MAX_CONTROL_CONNECTIONS)
         self._proxy = proxy
 
     @property

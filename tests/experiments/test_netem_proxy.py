@@ -253,6 +253,26 @@ def test_unreachable_upstream_closes_the_client() -> None:
     run(body())
 
 
+def test_connections_beyond_the_cap_are_closed_and_the_others_served() -> None:
+    async def body() -> None:
+        async with echo_server() as port:
+            config = ProxyConfig(upstream=Endpoint(host=LOCAL, port=port))
+            async with (
+                NetemProxy(config, max_connections=2) as proxy,
+                connected(proxy) as (r1, w1),
+                connected(proxy),
+            ):
+                await asyncio.sleep(0.05)  # both are being served
+                async with connected(proxy) as (r3, _):
+                    with contextlib.suppress(ConnectionError):
+                        assert await asyncio.wait_for(r3.read(), 5) == b""
+                w1.write(b"still here")
+                await w1.drain()
+                assert await asyncio.wait_for(r1.readexactly(10), 5) == b"still here"
+
+    run(body())
+
+
 # --------------------------------------------------------------------------- scheduling
 
 
@@ -334,6 +354,8 @@ BAD_UPDATES: list[tuple[str, bytes, str]] = [
     ("loss above one", b'{"client_to_upstream": {"loss": 1.5}}', "loss"),
     ("zero rate", b'{"client_to_upstream": {"rate_bps": 0}}', "rate_bps"),
     ("vanishing rate", b'{"client_to_upstream": {"rate_bps": 5e-324}}', "rate_bps"),
+    ("a boolean delay", b'{"client_to_upstream": {"delay": {"delay_s": true}}}', "delay_s"),
+    ("a string delay", b'{"client_to_upstream": {"delay": {"delay_s": "0.1"}}}', "delay_s"),
     ("nested too deeply", b"[" * 3000, "nested"),
     ("malformed JSON", b'{"client_to_upstream": ', "JSON"),
     ("not an object", b"[1, 2]", "object"),
