@@ -43,7 +43,7 @@ Direction = Literal["client_to_upstream", "upstream_to_client"]
 DIRECTIONS: tuple[Direction, Direction] = ("client_to_upstream", "upstream_to_client")
 
 CHUNK_BYTES = 16 * 1024
-# A flooding connection held ~20 MB at a 60 s delay, so the count is capped.
+# 40 flooding connections at a 60 s delay took the proxy to 887 MB: the count is capped.
 MAX_PROXY_CONNECTIONS = 16
 MAX_CONTROL_CONNECTIONS = 16
 """Read size: small enough that a rate cap is smooth, large enough to keep up with
