@@ -21,8 +21,9 @@ from camera_sim.scenes import scene_by_name
 from experiments.catalog import MAIN_SCENE
 from experiments.harness import RunConfig, run
 from server.control.gsm import GsmOptions
-from server.demo import ACTIVE_STATES, LocalSystem, completed_run
+from server.demo import LocalSystem, completed_run
 from server.maps import image_map
+from server.navigator import ACTIVE_STATES
 from server.planning.hpf import HarmonicPlanner
 from server.planning.path_error import distances_to_path
 

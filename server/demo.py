@@ -26,6 +26,7 @@ import httpx
 
 from camera_sim.camera import Camera
 from camera_sim.scenes import DEFAULT_SCENE, SCENES, Scene, scene_by_name
+from server.navigator import ACTIVE_STATES
 from shared.errors import InvalidParameter, SolverFailed
 
 
@@ -47,9 +48,6 @@ def register(sub: Any) -> None:
         help="keep everything running after the run, to go on in the dashboard",
     )
     p.set_defaults(run=run_demo)
-
-
-ACTIVE_STATES = ("planning", "navigating", "ugv_lost")  # a run is still going
 
 
 def free_port() -> int:

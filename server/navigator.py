@@ -50,6 +50,10 @@ class NavState(StrEnum):
     UGV_LOST = "ugv_lost"
 
 
+# A run is under way in these states (a lost UGV's run resumes when it is seen again).
+ACTIVE_STATES = frozenset({NavState.PLANNING, NavState.NAVIGATING, NavState.UGV_LOST})
+
+
 class Event(StrEnum):
     GOAL_SET = "goal_set"
     PLAN_READY = "plan_ready"

@@ -21,7 +21,7 @@ import numpy.typing as npt
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
 from server.control.gsm import GainScheduler, GsmOptions
-from server.navigator import Navigator, NavState, PlanResult
+from server.navigator import ACTIVE_STATES, Navigator, NavState, PlanResult
 from server.planning.goal_check import goal_cell, map_cell
 from server.planning.hpf import HarmonicPlanner
 from server.planning.interfaces import Plan
@@ -49,7 +49,6 @@ SPEED_SMOOTHING_S = 0.3
 # no honest frame in the future, and one far-future frame would make every later one
 # look out of order.
 MAX_CAPTURE_AHEAD_S = 0.5
-ACTIVE_STATES = (NavState.PLANNING, NavState.NAVIGATING, NavState.UGV_LOST)
 
 
 class Sender(Protocol):
