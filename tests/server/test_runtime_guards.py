@@ -23,8 +23,22 @@ def run(coro):
     return asyncio.run(coro)
 
 
-async def navigating(tmp_path, **settings):
-    live = LiveRuntime(tmp_path, **settings)
+@pytest.fixture
+def make_live(tmp_path):
+    """LiveRuntime(tmp_path, **settings), closed after the test whatever its outcome."""
+    made: list[LiveRuntime] = []
+
+    def make(**settings):
+        made.append(LiveRuntime(tmp_path, **settings))
+        return made[-1]
+
+    yield make
+    for live in made:
+        live.runtime.close()
+
+
+async def navigating(make_live, **settings):
+    live = make_live(**settings)
     link = await live.start()
     await live.runtime.set_goal("ugv1", GOAL)
     await live.frame_at(*live.scene.start[:2])
@@ -32,9 +46,9 @@ async def navigating(tmp_path, **settings):
     return live, link
 
 
-def test_a_reconnected_camera_numbering_from_one_is_followed(tmp_path):
+def test_a_reconnected_camera_numbering_from_one_is_followed(make_live):
     async def main():
-        live, link = await navigating(tmp_path)
+        live, link = await navigating(make_live)
         x, y, _ = live.scene.start
         for _ in range(30):  # a long-running camera's numbers
             await live.frame_at(x, y)
@@ -48,28 +62,26 @@ def test_a_reconnected_camera_numbering_from_one_is_followed(tmp_path):
         # server gives its commands keep rising whatever the camera's do.
         seqs = [json.loads(m)["seq"] for m in live.outbox.sent]
         assert seqs == sorted(set(seqs))
-        live.runtime.close()
 
     run(main())
 
 
-def test_a_frame_from_the_future_is_refused_and_blocks_nothing(tmp_path):
+def test_a_frame_from_the_future_is_refused_and_blocks_nothing(make_live):
     async def main():
-        live, _ = await navigating(tmp_path)
+        live, _ = await navigating(make_live)
         x, y, _ = live.scene.start
         with pytest.raises(WireError, match="future"):
             await live.frame_at(x, y, t_capture=time.time() + 3600)
         before = len(live.outbox.sent)
         await live.frame_at(x, y)
         assert len(live.outbox.sent) == before + 1
-        live.runtime.close()
 
     run(main())
 
 
-def test_goals_sent_at_once_leave_one_open_run_for_the_goal_driven(tmp_path):
+def test_goals_sent_at_once_leave_one_open_run_for_the_goal_driven(make_live):
     async def main():
-        live, link = await navigating(tmp_path)
+        live, link = await navigating(make_live)
         goals = [(3.2 + 0.05 * k, 2.0) for k in range(10)]
         await asyncio.gather(*(live.runtime.set_goal("ugv1", g) for g in goals))
         live.runtime.finish_runs(force=True)
@@ -78,14 +90,13 @@ def test_goals_sent_at_once_leave_one_open_run_for_the_goal_driven(tmp_path):
         assert [r["run_id"] for r in open_runs] == [link.run_id]
         assert (open_runs[0]["goal_x"], open_runs[0]["goal_y"]) == link.navigator.goal_xy
         assert {r["end_state"] for r in runs if r["run_id"] != link.run_id} == {"replaced"}
-        live.runtime.close()
 
     run(main())
 
 
-def test_a_refused_goal_leaves_the_current_run_alone(tmp_path):
+def test_a_refused_goal_leaves_the_current_run_alone(make_live):
     async def main():
-        live, link = await navigating(tmp_path)
+        live, link = await navigating(make_live)
         run_id = link.run_id
         with pytest.raises(GoalOccupied):
             await live.runtime.set_goal("ugv1", IN_OBSTACLE)
@@ -93,14 +104,13 @@ def test_a_refused_goal_leaves_the_current_run_alone(tmp_path):
             await live.runtime.set_goal("ugv1", (0.0, 0.0))  # the map's edge rule, as planned
         assert link.run_id == run_id and link.navigator.goal_xy == GOAL
         assert link.status()["state"] == "navigating"
-        live.runtime.close()
 
     run(main())
 
 
-def test_a_goal_cancelled_while_planned_opens_no_run(tmp_path):
+def test_a_goal_cancelled_while_planned_opens_no_run(make_live):
     async def main():
-        live, link = await navigating(tmp_path)
+        live, link = await navigating(make_live)
         planning = asyncio.create_task(live.runtime.set_goal("ugv1", (3.4, 2.0)))
         await asyncio.sleep(0)  # the plan is now in its thread
         live.runtime.cancel("ugv1")
@@ -109,62 +119,57 @@ def test_a_goal_cancelled_while_planned_opens_no_run(tmp_path):
         live.runtime.finish_runs(force=True)
         assert link.run_id is None
         assert all(r["end_state"] is not None for r in live.runtime.store.runs())
-        live.runtime.close()
 
     run(main())
 
 
-def test_a_new_workspace_mid_run_ends_the_run_and_says_why(tmp_path):
+def test_a_new_workspace_mid_run_ends_the_run_and_says_why(make_live):
     async def main():
-        live, link = await navigating(tmp_path)
+        live, link = await navigating(make_live)
         run_id = link.run_id
         await live.runtime.upload_workspace(live.workspace_png())
         live.runtime.finish_runs(force=True)
         assert live.runtime.store.run(run_id)["end_state"] == "workspace_replaced"
         status = link.status()
         assert status["state"] == "idle" and "set the goal again" in status["error"]
-        live.runtime.close()
 
     run(main())
 
 
-def test_a_workspace_unlike_the_cameras_frames_is_refused(tmp_path):
+def test_a_workspace_unlike_the_cameras_frames_is_refused(make_live):
     async def main():
-        live, _ = await navigating(tmp_path)
+        live, _ = await navigating(make_live)
         big = cv2.resize(live.camera.frame(None), (640, 480))
         _, png = cv2.imencode(".png", big)
         with pytest.raises(BadImage, match="320x240 px and this image is 640x480"):
             await live.runtime.upload_workspace(png.tobytes())
-        live.runtime.close()
 
     run(main())
 
 
-def test_a_workspace_larger_than_the_planning_limit_is_refused(tmp_path):
+def test_a_workspace_larger_than_the_planning_limit_is_refused(make_live):
     async def main():
-        live = LiveRuntime(tmp_path, max_workspace_pixels=100 * 100)
+        live = make_live(max_workspace_pixels=100 * 100)
         _, png = cv2.imencode(".png", np.full((240, 320, 3), 200, np.uint8))
         with pytest.raises(BadImage, match="at most 10000 px"):
             await live.runtime.upload_workspace(png.tobytes())
-        live.runtime.close()
 
     run(main())
 
 
-def test_a_second_connection_cannot_take_a_connected_ugv(tmp_path):
+def test_a_second_connection_cannot_take_a_connected_ugv(make_live):
     async def main():
-        live, link = await navigating(tmp_path)
+        live, link = await navigating(make_live)
         with pytest.raises(UGVBusy, match="already connected"):
             live.runtime.ugv_connected("ugv1", object())  # type: ignore[arg-type]
         assert link.sender is live.outbox
-        live.runtime.close()
 
     run(main())
 
 
-def test_a_dropped_ugv_link_pauses_the_run_until_it_is_back(tmp_path):
+def test_a_dropped_ugv_link_pauses_the_run_until_it_is_back(make_live):
     async def main():
-        live, link = await navigating(tmp_path)
+        live, link = await navigating(make_live)
         x, y, _ = live.scene.start
         live.runtime.ugv_disconnected(link, live.outbox)
         status = link.status()
@@ -176,14 +181,13 @@ def test_a_dropped_ugv_link_pauses_the_run_until_it_is_back(tmp_path):
         status = link.status()
         assert status["state"] == "navigating" and link.run_id is not None
         assert status["error"] is None  # the link's trouble is over
-        live.runtime.close()
 
     run(main())
 
 
-def test_ugvs_that_come_and_go_are_forgotten_and_their_number_is_capped(tmp_path):
+def test_ugvs_that_come_and_go_are_forgotten_and_their_number_is_capped(make_live):
     async def main():
-        live = LiveRuntime(tmp_path, max_ugvs=3)
+        live = make_live(max_ugvs=3)
         link = await live.start()
         for k in range(20):  # ids that connect and leave, idle
             other = Outbox()
@@ -199,14 +203,13 @@ def test_ugvs_that_come_and_go_are_forgotten_and_their_number_is_capped(tmp_path
         await live.runtime.set_goal("ugv1", GOAL)
         live.runtime.ugv_disconnected(link, live.outbox)
         assert "ugv1" in live.runtime.ugvs
-        live.runtime.close()
 
     run(main())
 
 
-def test_a_goal_the_store_cannot_record_is_not_driven(tmp_path):
+def test_a_goal_the_store_cannot_record_is_not_driven(make_live):
     async def main():
-        live = LiveRuntime(tmp_path)
+        live = make_live()
         link = await live.start()
 
         def refuse(*args, **kwargs):
@@ -219,6 +222,5 @@ def test_a_goal_the_store_cannot_record_is_not_driven(tmp_path):
         await live.frame_at(*live.scene.start[:2])
         sent = json.loads(live.outbox.sent[-1])
         assert sent["linear_x"] == 0.0 and sent["angular_z"] == 0.0
-        live.runtime.close()
 
     run(main())
