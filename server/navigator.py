@@ -48,10 +48,14 @@ class NavState(StrEnum):
     ARRIVED = "arrived"
     UNREACHABLE = "unreachable"
     UGV_LOST = "ugv_lost"
+    LINK_TOO_SLOW = "link_too_slow"
 
 
-# A run is under way in these states (a lost UGV's run resumes when it is seen again).
-ACTIVE_STATES = frozenset({NavState.PLANNING, NavState.NAVIGATING, NavState.UGV_LOST})
+# A run is under way in these states (a lost UGV's run resumes when it is seen again,
+# and one whose link is too slow when the link is fast enough again).
+ACTIVE_STATES = frozenset(
+    {NavState.PLANNING, NavState.NAVIGATING, NavState.UGV_LOST, NavState.LINK_TOO_SLOW}
+)
 
 
 class Event(StrEnum):
@@ -61,6 +65,8 @@ class Event(StrEnum):
     ARRIVED = "arrived"
     UGV_LOST = "ugv_lost"
     UGV_FOUND = "ugv_found"
+    LINK_TOO_SLOW = "link_too_slow"
+    LINK_FAST = "link_fast"
     CANCEL = "cancel"
 
 
@@ -73,6 +79,10 @@ TRANSITIONS: dict[tuple[NavState, Event], NavState] = {
     (S.NAVIGATING, E.ARRIVED): S.ARRIVED,
     (S.NAVIGATING, E.UGV_LOST): S.UGV_LOST,
     (S.UGV_LOST, E.UGV_FOUND): S.NAVIGATING,
+    (S.NAVIGATING, E.LINK_TOO_SLOW): S.LINK_TOO_SLOW,
+    (S.LINK_TOO_SLOW, E.LINK_FAST): S.NAVIGATING,
+    (S.LINK_TOO_SLOW, E.UGV_LOST): S.UGV_LOST,
+    (S.LINK_TOO_SLOW, E.GOAL_SET): S.PLANNING,
     (S.NAVIGATING, E.GOAL_SET): S.PLANNING,
     (S.UGV_LOST, E.GOAL_SET): S.PLANNING,
     (S.ARRIVED, E.GOAL_SET): S.PLANNING,
@@ -85,6 +95,13 @@ class UGVLinkDown(IspaceError):
     """The UGV's command link is down: nothing sent would reach it."""
 
     code = "ugv_link_down"
+
+
+class LinkTooSlow(IspaceError):
+    """The UGV refuses the commands as older than its limit: the link is too slow to
+    drive on. The UGV stays stopped until commands arrive fresh enough again."""
+
+    code = "link_too_slow"
 
 
 class InvalidTransition(IspaceError):
@@ -168,6 +185,7 @@ class Navigator:
         self._planner: Planner | None = None
         self._job_issued = False
         self.link_up = True  # whether commands reach the UGV (see on_link_down)
+        self.link_too_slow: LinkTooSlow | None = None  # see on_link_too_slow
 
     # -- the one place where state changes -----------------------------------------
     def _fire(self, event: Event) -> None:
@@ -232,7 +250,7 @@ class Navigator:
         """The UGV's command link dropped. Its own watchdog stops it; here a run pauses
         as lost, and goes on once the link is back and the UGV is seen again."""
         self.link_up = False
-        if self.state == NavState.NAVIGATING:
+        if self.state in (NavState.NAVIGATING, NavState.LINK_TOO_SLOW):
             self.last_error = UGVLinkDown("the UGV's command link dropped; waiting for it")
             self._fire(Event.UGV_LOST)
 
@@ -241,9 +259,26 @@ class Navigator:
         if isinstance(self.last_error, UGVLinkDown):
             self.last_error = None
 
+    def on_link_too_slow(self, err: LinkTooSlow) -> None:
+        """The UGV refuses our commands as too old. It stands still (it executes
+        nothing it refuses); here a run pauses, saying why, until :meth:`on_link_fast`."""
+        self.link_too_slow = err
+        if self.state in (NavState.NAVIGATING, NavState.LINK_TOO_SLOW):
+            self.last_error = err
+            if self.state == NavState.NAVIGATING:
+                self._fire(Event.LINK_TOO_SLOW)
+
+    def on_link_fast(self) -> None:
+        """The UGV accepts our commands again: a paused run goes on."""
+        self.link_too_slow = None
+        if isinstance(self.last_error, LinkTooSlow):
+            self.last_error = None
+        if self.state == NavState.LINK_TOO_SLOW:
+            self._fire(Event.LINK_FAST)
+
     def on_frames_stopped(self) -> None:
         """The camera has gone quiet: a UGV we cannot see is a UGV we must not drive."""
-        if self.state == NavState.NAVIGATING:
+        if self.state in (NavState.NAVIGATING, NavState.LINK_TOO_SLOW):
             self._fire(Event.UGV_LOST)
 
     def on_frame(
@@ -277,10 +312,13 @@ class Navigator:
         twist = STOP
         if self.state == NavState.UGV_LOST and found and self.link_up:
             self._fire(Event.UGV_FOUND)
-        if self.state == NavState.NAVIGATING:
+        if self.state == NavState.NAVIGATING and self.link_too_slow is not None:
+            self.last_error = self.link_too_slow
+            self._fire(Event.LINK_TOO_SLOW)
+        if self.state in (NavState.NAVIGATING, NavState.LINK_TOO_SLOW):
             if not found or not self.link_up:
                 self._fire(Event.UGV_LOST)
-            else:
+            elif self.state == NavState.NAVIGATING:
                 twist = self._drive(t_capture, now)
         gain = 1.0
         if self.gsm is not None:

@@ -21,7 +21,14 @@ import numpy.typing as npt
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
 from server.control.gsm import GainScheduler, GsmOptions
-from server.navigator import ACTIVE_STATES, Navigator, NavState, PlanResult
+from server.navigator import (
+    ACTIVE_STATES,
+    Command,
+    LinkTooSlow,
+    Navigator,
+    NavState,
+    PlanResult,
+)
 from server.planning.goal_check import goal_cell, map_cell
 from server.planning.hpf import HarmonicPlanner
 from server.planning.interfaces import Plan
@@ -31,7 +38,7 @@ from server.settings import ServerSettings
 from server.store import RunStore, StoreUnavailable
 from server.telemetry import TelemetryHub
 from server.vision.edges import detect_edges
-from server.vision.images import decode_image
+from server.vision.images import declared_size, decode_image
 from server.vision.obstacles import ObstacleMap, build_obstacle_map
 from shared.clock import ClockSync
 from shared.errors import BadImage, IspaceError
@@ -49,10 +56,14 @@ SPEED_SMOOTHING_S = 0.3
 # no honest frame in the future, and one far-future frame would make every later one
 # look out of order.
 MAX_CAPTURE_AHEAD_S = 0.5
+LINK_VERDICTS = 3  # acknowledgements in a row that make a link too slow, or fast again
 
 
 class Sender(Protocol):
-    async def send_text(self, data: str) -> None: ...
+    """Where the frame loop offers a UGV's commands (its :class:`server.peers.Outbox`):
+    offering never waits, so no peer can hold the loop up."""
+
+    def put_latest(self, slot: str, data: str) -> None: ...
 
 
 class NotReady(IspaceError):
@@ -73,6 +84,12 @@ class GoalCancelled(IspaceError):
     """A goal cancelled (Stop) before its plan was ready."""
 
     code = "goal_cancelled"
+
+
+class WorkspaceBusy(IspaceError):
+    """Another workspace image is being processed: one at a time keeps memory bounded."""
+
+    code = "workspace_busy"
 
 
 class WorkspaceReplaced(IspaceError):
@@ -122,6 +139,12 @@ class UGVLink:
     # one goal at a time: planning runs in a thread between ending a run and starting one
     goal_lock: asyncio.Lock = field(default_factory=asyncio.Lock)
     command_seq: int = 0  # the number of the last command sent
+    # The newest acknowledgement (seq, when it arrived): echoed in every command, so
+    # that the UGV can put our clock on its own (see ugv_client.intake).
+    last_ack: tuple[int, float] | None = None
+    stale_in_a_row: int = 0  # acknowledgements refusing commands as too old ...
+    fresh_in_a_row: int = 0  # ... and accepting them, to tell a slow link from a blip
+    command_age_s: float | None = None  # the UGV's bound on the newest command's age
 
     def observe_pose(self, t_capture: float) -> None:
         """Update the speed estimate from the newest pose (an EMA over ~0.3 s)."""
@@ -181,6 +204,7 @@ class UGVLink:
             "loop_delay_s": self.loop_delay_s,
             "gain": self.gain,
             "commands_rejected": self.rejected,
+            "command_age_s": self.command_age_s,
             "camera_latency_s": self.camera_latency_s,
             "ugv_clock_offset_s": self.clock.offset_s,
             "estimated_loop_delay_s": (nav.gsm.loop_delay_s if nav.gsm is not None else None),
@@ -248,6 +272,17 @@ class Metrics:
             "Commands the UGV refused as stale or out of order",
             registry=self.registry,
         )
+        self.peers_closed = Counter(
+            "ispace_peers_closed_total",
+            "WebSocket peers closed by the server, by kind of peer and reason",
+            ["peer", "reason"],
+            registry=self.registry,
+        )
+        self.interrupted_runs = Counter(
+            "ispace_interrupted_runs_total",
+            "Runs found open at start-up (the server had died mid-run) and closed",
+            registry=self.registry,
+        )
 
 
 class ServerRuntime:
@@ -265,6 +300,26 @@ class ServerRuntime:
         self.workspace_version = 0  # bumped whenever the obstacle map changes
         self.closing: list[ClosingRun] = []
         self._camera_sources = itertools.count(1)
+        self._uploading = False
+        self._cameras = 0  # camera connections open now
+        self.close_interrupted_runs()
+
+    def close_interrupted_runs(self) -> list[int]:
+        """Close every run the store holds open: at start-up, those are runs a crash
+        interrupted. Each ends as ``interrupted`` when its last sample was stored, with
+        metrics from the samples that were (the ideal path died with the process)."""
+        closed = []
+        for run in self.store.open_runs():
+            run_id = int(run["run_id"])
+            samples = self.store.samples(run_id)
+            metrics = {**summarize(samples, None), "final": None}
+            ended = run["last_sample_t"] if run["last_sample_t"] is not None else run["started_at"]
+            self.store.end_run(run_id, "interrupted", metrics, ended_at=float(ended))
+            self.metrics.interrupted_runs.inc()
+            closed.append(run_id)
+        if closed:
+            log.warning("closed %d run(s) left open by an earlier server: %s", len(closed), closed)
+        return closed
 
     def close(self) -> None:
         for link in self.ugvs.values():
@@ -285,9 +340,21 @@ class ServerRuntime:
         """Replace the workspace with an empty-workspace image; the old one stays on error."""
         if len(data) > self.settings.max_upload_bytes:
             raise BadImage(f"upload of {len(data)} bytes exceeds {self.settings.max_upload_bytes}")
+        if self._uploading:
+            raise WorkspaceBusy(
+                "another workspace image is being processed; send this one when it is done"
+            )
+        self._uploading = True
+        try:
+            return await self._upload_workspace(data)
+        finally:
+            self._uploading = False
+
+    async def _upload_workspace(self, data: bytes) -> dict[str, Any]:
 
         def work() -> tuple[GridGeometry, ObstacleMap, HarmonicPlanner]:
-            image = self._workspace_sized(decode_image(data), "workspace image")
+            self._check_pixels(declared_size(data), "workspace image")
+            image = decode_image(data)
             live = time.monotonic() - self.last_frame < 4 * FRAME_TIMEOUT_S
             if live and self.frame_shape is not None and image.shape[:2] != self.frame_shape:
                 (fh, fw), (ih, iw) = self.frame_shape, image.shape[:2]
@@ -321,16 +388,15 @@ class ServerRuntime:
             "free_fraction": float(obstacles.free.mean()),
         }
 
-    def _workspace_sized(self, image: npt.NDArray[np.uint8], what: str) -> npt.NDArray[np.uint8]:
-        """``image``, if the field may be planned on that many pixels (see the setting
-        ``max_workspace_pixels``)."""
-        limit = self.settings.max_workspace_pixels
-        if image.shape[0] * image.shape[1] > limit:
+    def _check_pixels(self, size: tuple[int, int], what: str) -> None:
+        """Refuse an image of ``size`` (width, height) that the field may not be planned
+        on (see the setting ``max_workspace_pixels``), before it is decoded."""
+        limit, (width, height) = self.settings.max_workspace_pixels, size
+        if width * height > limit:
             raise BadImage(
-                f"the {what} is {image.shape[1]}x{image.shape[0]} px; this server plans on at "
+                f"the {what} is {width}x{height} px; this server plans on at "
                 f"most {limit} px (ISPACE_SERVER_MAX_WORKSPACE_PIXELS)"
             )
-        return image
 
     def _new_navigator(self, keep: Navigator | None = None) -> Navigator:
         assert self.geometry is not None
@@ -500,6 +566,25 @@ class ServerRuntime:
                 continue
             self.closing.remove(run)
 
+    def _judge_link(self, link: UGVLink, ack: AckMsg) -> None:
+        """A link whose commands the UGV keeps refusing as too old is too slow to drive
+        on; a few accepted in a row make it usable again (one odd ack changes nothing)."""
+        if ack.verdict == "stale":
+            link.stale_in_a_row, link.fresh_in_a_row = link.stale_in_a_row + 1, 0
+        elif ack.accepted:
+            link.stale_in_a_row, link.fresh_in_a_row = 0, link.fresh_in_a_row + 1
+        nav = link.navigator
+        if link.stale_in_a_row >= LINK_VERDICTS and nav.link_too_slow is None:
+            age = "" if ack.age_s is None else f" may be {ack.age_s:.2f} s old and"
+            nav.on_link_too_slow(
+                LinkTooSlow(
+                    f"the UGV refuses the commands: they{age} are older than its limit "
+                    "(ISPACE_UGV_MAX_AGE_S); it stays stopped until the link is faster"
+                )
+            )
+        elif link.fresh_in_a_row >= LINK_VERDICTS and nav.link_too_slow is not None:
+            nav.on_link_fast()
+
     # -- telemetry ------------------------------------------------------------------
     def workspace_info(self) -> dict[str, Any] | None:
         geo = self.geometry
@@ -536,7 +621,19 @@ class ServerRuntime:
     # -- the camera stream ---------------------------------------------------------
     def new_camera_source(self) -> int:
         """A number for a new camera connection (see :meth:`on_frame`)."""
+        self._cameras += 1
         return next(self._camera_sources)
+
+    def camera_disconnected(self) -> None:
+        """A camera connection closed. With none left, no UGV can be seen: stop them
+        all now, rather than when the frame timeout and their watchdogs run out."""
+        self._cameras = max(0, self._cameras - 1)
+        if self._cameras:
+            return
+        for link in list(self.ugvs.values()):
+            link.navigator.on_frames_stopped()
+            self._send(link, None)
+        self.publish_telemetry()
 
     async def on_frame(
         self, data: bytes, clock: ClockSync | None = None, source: int = 0, use: bool = True
@@ -555,7 +652,7 @@ class ServerRuntime:
                 f"the frame was captured {ahead:.2f} s in the server's future: the camera's "
                 "clock is off and not synchronized (a camera must answer clock-sync requests)"
             )
-        image = self._workspace_sized(decode_image(jpeg), "camera frame")
+        image = await self._decode_frame(jpeg)
         if not use:
             self.metrics.unsynced_frames.inc()
             return
@@ -571,12 +668,27 @@ class ServerRuntime:
         self.metrics.frames.inc()
         self.last_frame = time.monotonic()
         self.frame_shape = (int(image.shape[0]), int(image.shape[1]))
-        for link in self.ugvs.values():
-            await self._drive(link, image, seq, t_capture, t_recv, source)
+        for link in list(self.ugvs.values()):  # a snapshot: a UGV may leave meanwhile
+            self._drive(link, image, seq, t_capture, t_recv, source)
         self.metrics.processing.observe(time.perf_counter() - t_recv)
         self.publish_telemetry(jpeg)  # after the command went out: never delays it
 
-    async def _drive(
+    async def _decode_frame(self, jpeg: bytes) -> npt.NDArray[np.uint8]:
+        """A camera frame's pixels. Once the workspace's size is known, a frame that
+        declares another size is refused before any decoding, and a frame of the known
+        size is small enough to decode here; before that, the frame may be as large as
+        ``max_workspace_pixels``, so it is decoded on a worker thread."""
+        width, height = declared_size(jpeg)
+        self._check_pixels((width, height), "camera frame")
+        if self.obstacles is not None and self.geometry is not None:
+            expected = (self.geometry.width, self.geometry.height)
+            return decode_image(jpeg, expected_size=expected)
+        known = self.frame_shape
+        if known is not None and (width, height) == (known[1], known[0]):
+            return decode_image(jpeg, expected_size=(width, height))
+        return await asyncio.to_thread(decode_image, jpeg)
+
+    def _drive(
         self,
         link: UGVLink,
         image: npt.NDArray[np.uint8],
@@ -597,28 +709,7 @@ class ServerRuntime:
         now = time.time()
         link.gain = command.gain
         self.metrics.gain.set(command.gain)
-        # Commands are numbered here, not by the camera's frame number: a camera that
-        # reconnects (or a forged frame) must not make the UGV's intake see old numbers.
-        link.command_seq += 1
-        seq = link.command_seq
-        msg = CommandMsg(
-            seq=seq,
-            t_capture=t_capture,
-            t_sent=now,
-            linear_x=command.linear_x,
-            angular_z=command.angular_z,
-            gain=command.gain,
-        )
-        link.last_command = msg
-        if link.sender is not None:
-            link.sent[seq] = now
-            while len(link.sent) > SENT_LOG:
-                link.sent.popitem(last=False)
-            try:
-                await link.sender.send_text(encode_json(msg))
-                self.metrics.commands.inc()
-            except Exception:  # the UGV vanished mid-send
-                self.ugv_disconnected(link, link.sender)
+        seq = self._send(link, command, t_capture, now)
         processing = time.perf_counter() - t_recv  # frame received to command sent
         if link.run_id is not None:
             pose = nav.pose
@@ -645,6 +736,40 @@ class ServerRuntime:
             self._store_unacked(link, older_than=now - self._ack_wait_s(link))
             if nav.state in (NavState.ARRIVED, NavState.UNREACHABLE) and before != nav.state:
                 self._end_run(link, nav.state.value)
+
+    def _send(
+        self,
+        link: UGVLink,
+        command: Command | None,
+        t_capture: float | None = None,
+        now: float | None = None,
+    ) -> int:
+        """Number ``command`` (None: a stop) and offer it to the UGV; its seq."""
+        now = time.time() if now is None else now
+        # Commands are numbered here, not by the camera's frame number: a camera that
+        # reconnects (or a forged frame) must not make the UGV's intake see old numbers.
+        link.command_seq += 1
+        seq = link.command_seq
+        msg = CommandMsg(
+            seq=seq,
+            t_capture=now if t_capture is None else t_capture,
+            t_sent=now,
+            linear_x=0.0 if command is None else command.linear_x,
+            angular_z=0.0 if command is None else command.angular_z,
+            gain=link.gain if command is None else command.gain,
+            ack_seq=None if link.last_ack is None else link.last_ack[0],
+            t_ack_recv=None if link.last_ack is None else link.last_ack[1],
+        )
+        link.last_command = msg
+        if link.sender is not None:
+            link.sent[seq] = now
+            while len(link.sent) > SENT_LOG:
+                link.sent.popitem(last=False)
+            # Newest wins: a command still unsent when the next frame's is ready is
+            # worthless, so it is replaced rather than queued.
+            link.sender.put_latest("cmd", encode_json(msg))
+            self.metrics.commands.inc()
+        return seq
 
     async def watch_links(self, timeout_s: float = FRAME_TIMEOUT_S) -> None:
         """Four times per ``timeout_s``: store the samples whose acknowledgement never
@@ -677,9 +802,13 @@ class ServerRuntime:
     def on_ack(self, link: UGVLink, ack: AckMsg) -> None:
         now = time.time()
         sent = link.sent.pop(ack.seq, None)
+        if sent is not None:
+            link.last_ack = (ack.seq, now)
         if not ack.accepted:
             self.metrics.rejected.inc()
             link.rejected += 1
+        link.command_age_s = ack.age_s
+        self._judge_link(link, ack)
         if sent is not None:
             link.clock.add(sent, ack.t_recv, ack.t_apply, now)
             link.rtt_s = now - sent

@@ -109,13 +109,28 @@ class RunStore:
             )
             return int(cur.lastrowid or 0)
 
-    def end_run(self, run_id: int, state: str, metrics: dict[str, Any]) -> None:
+    def end_run(
+        self, run_id: int, state: str, metrics: dict[str, Any], ended_at: float | None = None
+    ) -> None:
         self.flush()
         with self._lock, self._failing("end a run"):
             self._db.execute(
                 "UPDATE runs SET ended_at = ?, end_state = ?, metrics = ? WHERE run_id = ?",
-                (time.time(), state, json.dumps(metrics), run_id),
+                (time.time() if ended_at is None else ended_at, state, json.dumps(metrics), run_id),
             )
+
+    def open_runs(self) -> list[dict[str, Any]]:
+        """Runs with no end state: at start-up, runs that a crash interrupted."""
+        with self._lock, self._failing("list the open runs"):
+            cur = self._db.execute(
+                "SELECT r.run_id, r.started_at, (SELECT MAX(t) FROM samples s "
+                "WHERE s.run_id = r.run_id) AS last_sample_t FROM runs r "
+                "WHERE r.end_state IS NULL ORDER BY r.run_id"
+            )
+            return [
+                dict(zip(("run_id", "started_at", "last_sample_t"), row, strict=True))
+                for row in cur.fetchall()
+            ]
 
     def add_sample(self, sample: dict[str, Any]) -> None:
         row = tuple(sample.get(c) for c in SAMPLE_COLUMNS)

@@ -10,53 +10,22 @@ the status JSON is built once per tick however many browsers watch.
 
 from __future__ import annotations
 
-import asyncio
 import json
 from collections.abc import Callable
-from typing import Any, Protocol
+from typing import Any
+
+from server.peers import Outbox
 
 
-class TelemetrySocket(Protocol):
-    async def send_text(self, data: str) -> None: ...
-    async def send_bytes(self, data: bytes) -> None: ...
-
-
-class TelemetryClient:
-    """One dashboard connection: a slot for the newest status and one for the newest frame."""
-
-    def __init__(self, socket: TelemetrySocket) -> None:
-        self.socket = socket
-        self._status: str | None = None
-        self._frame: bytes | None = None
-        self._wake = asyncio.Event()
-        self.sent = 0
-        self.dropped = 0
+class TelemetryClient(Outbox):
+    """One dashboard connection: a slot for the newest status and one for the newest
+    frame, sent by its own pump under the outbox's send deadline."""
 
     def offer_status(self, text: str) -> None:
-        if self._status is not None:
-            self.dropped += 1
-        self._status = text
-        self._wake.set()
+        self.put_latest("status", text)
 
     def offer_frame(self, jpeg: bytes) -> None:
-        if self._frame is not None:
-            self.dropped += 1
-        self._frame = jpeg
-        self._wake.set()
-
-    async def pump(self) -> None:
-        """Send the newest updates until the connection fails (the caller cancels it)."""
-        while True:
-            await self._wake.wait()
-            self._wake.clear()
-            status, self._status = self._status, None
-            frame, self._frame = self._frame, None
-            if status is not None:
-                await self.socket.send_text(status)
-                self.sent += 1
-            if frame is not None:
-                await self.socket.send_bytes(frame)
-                self.sent += 1
+        self.put_latest("frame", jpeg)
 
 
 class TelemetryHub:

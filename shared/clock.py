@@ -48,6 +48,9 @@ class ClockSync:
             raise ValueError("window must be >= 1")
         self._samples: deque[SyncSample] = deque(maxlen=window)
         self.offset_s: float | None = None
+        # The median round trip of the trusted exchanges: the true offset lies within
+        # about half of it of the estimate, whatever the link's asymmetry.
+        self.delay_s: float | None = None
 
     def add(self, t1: float, t2: float, t3: float, t4: float) -> float | None:
         """Take one exchange; returns the offset now estimated (None if there is none).
@@ -62,6 +65,7 @@ class ClockSync:
         by_delay = sorted(self._samples, key=lambda s: s.delay_s)
         trusted = by_delay[: max(1, len(by_delay) // 2)]
         self.offset_s = statistics.median(s.offset_s for s in trusted)
+        self.delay_s = statistics.median(s.delay_s for s in trusted)
         return self.offset_s
 
     def to_local(self, t_peer: float) -> float:

@@ -64,7 +64,14 @@ class _Message(BaseModel):
 
 
 class CommandMsg(_Message):
-    """A velocity command (Twist-like) for one frame."""
+    """A velocity command (Twist-like) for one frame.
+
+    ``ack_seq`` and ``t_ack_recv`` echo the newest acknowledgement the server has had
+    (its seq, and when it arrived on the server's clock). With the command's own send
+    and receive times and the acknowledgement's send time, that is one NTP exchange
+    (RFC 5905 section 8) for the UGV: the UGV learns the server's clock from the
+    commands it is sent, with no messages of its own.
+    """
 
     type: Literal["cmd"] = "cmd"
     seq: int = Field(ge=0)
@@ -73,12 +80,17 @@ class CommandMsg(_Message):
     linear_x: Finite
     angular_z: Finite
     gain: Finite = 1.0
+    ack_seq: int | None = Field(None, ge=0)
+    t_ack_recv: Timestamp | None = None
 
 
 class AckMsg(_Message):
     """The UGV's acknowledgement: when it received and applied command ``seq``.
 
     ``true_x/true_y/true_theta`` are the simulated UGV's true pose (for scoring only).
+    ``verdict`` says why a command was not accepted (``stale``: older than the UGV's
+    limit; ``unsynced``: its age cannot be told yet; ``out_of_order``), and ``age_s``
+    is the UGV's bound on the command's age when it arrived.
     """
 
     type: Literal["ack"] = "ack"
@@ -86,6 +98,8 @@ class AckMsg(_Message):
     t_recv: Timestamp
     t_apply: Timestamp
     accepted: bool = True
+    verdict: Literal["accepted", "stale", "unsynced", "out_of_order"] | None = None
+    age_s: Annotated[float, Field(ge=-1e6, le=1e6, allow_inf_nan=False)] | None = None
     true_x: Coordinate | None = None
     true_y: Coordinate | None = None
     true_theta: Heading | None = None

@@ -14,7 +14,6 @@ import contextlib
 import logging
 import math
 import time
-from collections import deque
 
 from pydantic import AliasChoices, Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -31,7 +30,12 @@ log = logging.getLogger("ispace.ugv")
 PHYSICS_HZ = 100.0
 TRUTH_HZ = 50.0
 REFUSED_RETRY_S = 1.0
-DELAY_WINDOW = 64  # commands: ~4 s at 15 Hz
+# The absolute limit on a command's age. The system is designed for loop delays up to
+# a 2.5 s round trip (the delay-curve experiment's largest), all of which may be on the
+# command link; the intake's age bound is at most the link's round trip, so 2.5 s of
+# delay plus 0.5 s of jitter and scheduling are admitted, and anything slower leaves
+# the UGV stopped (the server reports link_too_slow).
+MAX_COMMAND_AGE_S = 3.0
 
 
 class UGVSettings(BaseSettings):
@@ -47,7 +51,12 @@ class UGVSettings(BaseSettings):
     start_theta_deg: float = 0.0
     seed: int = 0
     cmd_timeout_s: float = Field(0.5, gt=0)
-    max_age_s: float = Field(1.0, gt=0, description="reject commands this much later than usual")
+    max_age_s: float = Field(
+        MAX_COMMAND_AGE_S,
+        gt=0,
+        le=60,
+        description="refuse commands that may be older than this, in s on the server's clock",
+    )
 
 
 class SimulatedUGV:
@@ -58,7 +67,6 @@ class SimulatedUGV:
         self.intake = CommandIntake(
             IntakeParams(cmd_timeout_s=settings.cmd_timeout_s, max_age_s=settings.max_age_s)
         )
-        self._delays: deque[float] = deque(maxlen=DELAY_WINDOW)
         self.truth_port = settings.truth_port
 
     # -- physics ------------------------------------------------------------------------
@@ -86,22 +94,31 @@ class SimulatedUGV:
 
     # -- the link to the server -----------------------------------------------------
     def accept(self, cmd: CommandMsg) -> AckMsg:
+        """Judge a command and acknowledge it; call :meth:`acknowledged` once the
+        acknowledgement is sent."""
         t_recv = time.time()
-        # Clock offset over the link: the smallest send-to-receive gap of the recent
-        # commands stands for the link's own latency; anything much later is stale. A
-        # window, not an all-time minimum, so that one odd stamp (a server clock step)
-        # ages out instead of making every later command look stale.
-        self._delays.append(t_recv - cmd.t_sent)
-        self.intake.clock_offset_s = -min(self._delays)
         verdict = self.intake.offer(
-            VelocityCommand(cmd.seq, cmd.t_sent, cmd.linear_x, cmd.angular_z), t_recv
+            VelocityCommand(
+                cmd.seq, cmd.t_sent, cmd.linear_x, cmd.angular_z, cmd.ack_seq, cmd.t_ack_recv
+            ),
+            t_recv,
         )
+        if verdict == Verdict.STALE:
+            log.warning(
+                "refused command %d: it may be %.2f s old, over the %.2f s limit",
+                cmd.seq,
+                self.intake.last_age_s,
+                self.settings.max_age_s,
+            )
         s = self.body.state
+        age = self.intake.last_age_s
         return AckMsg(
             seq=cmd.seq,
             t_recv=t_recv,
             t_apply=time.time(),
             accepted=verdict == Verdict.ACCEPTED,
+            verdict=verdict.value,
+            age_s=None if age is None else max(-1e6, min(1e6, age)),
             true_x=s.x,
             true_y=s.y,
             true_theta=s.theta,
@@ -115,7 +132,6 @@ class SimulatedUGV:
         ):
             # A new session: forget the old one's commands, move only on fresh ones.
             self.intake = CommandIntake(self.intake.params)
-            self._delays.clear()
             log.info("connected to %s", uri)
             try:
                 async for raw in ws:
@@ -125,10 +141,17 @@ class SimulatedUGV:
                         log.warning("bad message from the server: %s", err)
                         continue
                     if isinstance(msg, CommandMsg):
-                        await ws.send(encode_json(self.accept(msg)))
+                        ack = self.accept(msg)
+                        await ws.send(encode_json(ack))
+                        self.intake.acknowledged(ack.seq, ack.t_apply)
                     else:
                         log.info("server says: %s", msg)
+                # The server closed the link cleanly: nothing more will come.
+                self.intake.halt()
             except ConnectionClosed as closed:
+                # A closed link is knowable at once (a dead server's kernel resets the
+                # socket): stop now, not when the watchdog runs out.
+                self.intake.halt()
                 log.warning("link to the server closed (%s); reconnecting", closed)
                 if closed.rcvd is not None and closed.rcvd.code == 1008:
                     # Refused (bad token, or our id taken by a live connection): retry,

@@ -13,6 +13,7 @@ from typing import Any
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from server.api.deps import websocket_token_ok
+from server.peers import Outbox, PeerTooSlow
 from server.runtime import ServerRuntime, UGVBusy
 from server.telemetry import TelemetryClient
 from shared.clock import ClockSync
@@ -22,6 +23,7 @@ from shared.wire import AckMsg, ErrorMsg, SyncMsg, WireError, decode_json, encod
 router = APIRouter()
 POLICY_VIOLATION = 1008
 UNSUPPORTED = 1003
+CLOSE_WAIT_S = 0.5  # a close frame to a peer that reads nothing would wait for ever
 MAX_BAD_IN_A_ROW = 20
 MAX_MESSAGES_PER_S = 200.0
 # Clock sync with the camera: a burst at connect for a quick first estimate, then steady.
@@ -54,9 +56,17 @@ async def _refuse(ws: WebSocket, reason: str) -> None:
     await ws.close(code=POLICY_VIOLATION, reason=reason)
 
 
-async def _error(ws: WebSocket, err: IspaceError | str, code: str = "bad_message") -> None:
+def _error(outbox: Outbox, err: IspaceError | str, code: str = "bad_message") -> None:
+    """Offer an error reply; a peer that keeps sending rubbish gets a few a second."""
     message = str(err)[:1000]
-    await ws.send_text(encode_json(ErrorMsg(code=getattr(err, "code", code), message=message)))
+    outbox.put_error(encode_json(ErrorMsg(code=getattr(err, "code", code), message=message)))
+
+
+async def _close(ws: WebSocket, code: int, reason: str) -> None:
+    """Close without waiting long: to a stalled peer the close frame cannot be sent
+    either, and the connection is dropped when the endpoint returns."""
+    with contextlib.suppress(Exception):
+        await asyncio.wait_for(ws.close(code=code, reason=reason[:120]), CLOSE_WAIT_S)
 
 
 class BadMessage(Exception):
@@ -68,9 +78,12 @@ class BadMessage(Exception):
 Handler = Callable[[Mapping[str, Any]], Awaitable[bool | None]]
 
 
-async def _serve(ws: WebSocket, handle: Handler, flood: Flood, what: str) -> None:
+async def _serve(
+    ws: WebSocket, outbox: Outbox, handle: Handler, flood: Flood, what: str
+) -> None:
     """Receive until the client leaves; ``handle`` each message. A bad message gets an
-    error reply; a flood, or too many bad messages in a row, closes the connection."""
+    error reply (rate-limited); a flood, or too many bad messages in a row, closes the
+    connection."""
     bad = 0
     try:
         while True:
@@ -78,19 +91,49 @@ async def _serve(ws: WebSocket, handle: Handler, flood: Flood, what: str) -> Non
             if msg["type"] == "websocket.disconnect":
                 return
             if flood.hit():
-                await ws.close(code=POLICY_VIOLATION, reason=f"too many {what} per second")
+                await _close(ws, POLICY_VIOLATION, f"too many {what} per second")
                 return
             try:
                 if await handle(msg) is not False:
                     bad = 0
             except (BadMessage, IspaceError) as err:
                 bad += 1
-                await _error(ws, err if isinstance(err, IspaceError) else str(err))
+                _error(outbox, err if isinstance(err, IspaceError) else str(err))
             if bad >= MAX_BAD_IN_A_ROW:
-                await ws.close(code=UNSUPPORTED, reason=f"{bad} bad {what} in a row")
+                await _close(ws, UNSUPPORTED, f"{bad} bad {what} in a row")
                 return
     except WebSocketDisconnect:
         return
+
+
+async def _converse(
+    ws: WebSocket,
+    runtime: ServerRuntime,
+    peer: str,
+    outbox: Outbox,
+    *others: Awaitable[None],
+) -> None:
+    """Run a peer's sender (``outbox.pump``) beside its receiver and any ``others``
+    until one ends. A peer that does not take its messages within the outbox's
+    deadline is closed (1008, with the reason) and counted in ``/metrics``."""
+    tasks = [asyncio.ensure_future(outbox.pump()), *(asyncio.ensure_future(o) for o in others)]
+    try:
+        done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        failed = tasks[0] in done and not tasks[0].cancelled() and tasks[0].exception()
+        if isinstance(failed, PeerTooSlow):
+            runtime.metrics.peers_closed.labels(peer=peer, reason="too_slow").inc()
+            await _close(ws, POLICY_VIOLATION, f"too slow: {failed}")
+    finally:
+        outbox.close()
+        for task in tasks:
+            task.cancel()
+        for task in tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+
+
+def _outbox(runtime: ServerRuntime, ws: WebSocket) -> Outbox:
+    return Outbox(ws, send_timeout_s=runtime.settings.peer_send_timeout_s)
 
 
 @router.websocket("/ws/camera")
@@ -100,6 +143,7 @@ async def camera(ws: WebSocket) -> None:
         return
     runtime: ServerRuntime = ws.app.state.runtime
     await ws.accept()
+    outbox = _outbox(runtime, ws)
     clock = ClockSync()  # this camera's clock: each connection has its own
     source = runtime.new_camera_source()
     connected = time.monotonic()
@@ -130,16 +174,14 @@ async def camera(ws: WebSocket) -> None:
 
     async def sync() -> None:
         for i in itertools.count():
-            await ws.send_text(encode_json(runtime.sync_request()))
+            outbox.put(encode_json(runtime.sync_request()))
             await asyncio.sleep(SYNC_BURST_PERIOD_S if i < SYNC_BURST else SYNC_PERIOD_S)
 
-    syncing = asyncio.create_task(sync())
     try:
-        await _serve(ws, frame, Flood(rate=120.0), "frames")
+        serve = _serve(ws, outbox, frame, Flood(rate=120.0), "frames")
+        await _converse(ws, runtime, "camera", outbox, sync(), serve)
     finally:
-        syncing.cancel()
-        with contextlib.suppress(asyncio.CancelledError, Exception):
-            await syncing
+        runtime.camera_disconnected()
 
 
 @router.websocket("/ws/ugv/{ugv_id}")
@@ -152,10 +194,11 @@ async def ugv(ws: WebSocket, ugv_id: str) -> None:
         return
     runtime: ServerRuntime = ws.app.state.runtime
     await ws.accept()
+    outbox = _outbox(runtime, ws)
     try:
-        link = runtime.ugv_connected(ugv_id, ws)
+        link = runtime.ugv_connected(ugv_id, outbox)
     except UGVBusy as err:
-        await ws.close(code=POLICY_VIOLATION, reason=str(err))
+        await _close(ws, POLICY_VIOLATION, str(err))
         return
 
     async def message(msg: Mapping[str, Any]) -> None:
@@ -169,9 +212,10 @@ async def ugv(ws: WebSocket, ugv_id: str) -> None:
             raise BadMessage(f"a UGV sends acknowledgements, not {parsed.type!r}")
 
     try:
-        await _serve(ws, message, Flood(), "messages")
+        serve = _serve(ws, outbox, message, Flood(), "messages")
+        await _converse(ws, runtime, "ugv", outbox, serve)
     finally:
-        runtime.ugv_disconnected(link, ws)
+        runtime.ugv_disconnected(link, outbox)
 
 
 @router.websocket("/ws/telemetry")
@@ -184,21 +228,14 @@ async def telemetry(ws: WebSocket) -> None:
         return
     runtime: ServerRuntime = ws.app.state.runtime
     await ws.accept()
-    client = TelemetryClient(ws)
+    client = TelemetryClient(ws, send_timeout_s=runtime.settings.peer_send_timeout_s)
     runtime.telemetry.add(client)
 
     async def message(msg: Mapping[str, Any]) -> None:
         raise BadMessage("the telemetry stream is one-way: send nothing")
 
-    pump = asyncio.create_task(client.pump())
-    serve = asyncio.create_task(_serve(ws, message, Flood(rate=20.0), "messages"))
     try:
-        # Whichever ends first: the client leaves (serve) or a send fails (pump).
-        await asyncio.wait({pump, serve}, return_when=asyncio.FIRST_COMPLETED)
+        serve = _serve(ws, client, message, Flood(rate=20.0), "messages")
+        await _converse(ws, runtime, "telemetry", client, serve)
     finally:
         runtime.telemetry.remove(client)
-        for task in (pump, serve):
-            task.cancel()
-        for task in (pump, serve):
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await task

@@ -21,7 +21,7 @@ class Outbox:
     def __init__(self) -> None:
         self.sent: list[str] = []
 
-    async def send_text(self, data: str) -> None:
+    def put_latest(self, slot: str, data: str) -> None:
         self.sent.append(data)
 
 

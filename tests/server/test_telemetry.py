@@ -39,7 +39,7 @@ def test_status_is_rate_limited_and_built_once_per_tick_for_all_clients():
     for i in range(100):  # 1 s of frames at 100 Hz
         hub.publish(i * 0.01, status, b"jpeg%d" % i)
     assert len(built) == 10  # 10 Hz, and one JSON for both clients
-    assert a._status == b._status == json.dumps({"n": 10}, separators=(",", ":"))
+    assert a.peek("status") == b.peek("status") == json.dumps({"n": 10}, separators=(",", ":"))
 
 
 def test_a_slow_client_gets_the_newest_update_and_never_a_queue():

@@ -1,18 +1,49 @@
 import time
 
 from shared.wire import CommandMsg
-from ugv_client.process import DELAY_WINDOW, SimulatedUGV, UGVSettings
+from ugv_client.process import MAX_COMMAND_AGE_S, SimulatedUGV, UGVSettings
 
 
-def command(seq: int, t_sent: float) -> CommandMsg:
-    return CommandMsg(seq=seq, t_capture=t_sent, t_sent=t_sent, linear_x=0.1, angular_z=0.0)
+def command(seq: int, t_sent: float, echo: tuple[int, float] | None = None) -> CommandMsg:
+    return CommandMsg(
+        seq=seq,
+        t_capture=t_sent,
+        t_sent=t_sent,
+        linear_x=0.1,
+        angular_z=0.0,
+        ack_seq=None if echo is None else echo[0],
+        t_ack_recv=None if echo is None else echo[1],
+    )
 
 
-def test_one_command_stamped_in_the_future_does_not_stall_the_ugv_for_good():
+def drive(
+    ugv: SimulatedUGV, n: int, down_s: float = 0.0, ahead_s: float = 0.0, first: int = 1
+) -> list[str]:
+    """``n`` commands from a server whose clock is ``ahead_s`` ahead of the UGV's, each
+    ``down_s`` on its way, echoing each acknowledgement (which takes no time back)."""
+    echo, verdicts = None, []
+    for seq in range(first, first + n):
+        ack = ugv.accept(command(seq, time.time() + ahead_s - down_s, echo))
+        ugv.intake.acknowledged(ack.seq, ack.t_apply)
+        echo = (ack.seq, ack.t_apply + ahead_s)
+        verdicts.append(ack.verdict)
+    return verdicts
+
+
+def test_the_default_age_limit_is_absolute_and_stated():
+    assert UGVSettings().max_age_s == MAX_COMMAND_AGE_S == 3.0
+
+
+def test_commands_are_acted_on_once_the_servers_clock_is_known():
     ugv = SimulatedUGV(UGVSettings())
-    assert ugv.accept(command(1, time.time())).accepted
-    # The server's clock stepped 5 s ahead for one command, then back.
-    assert ugv.accept(command(2, time.time() + 5.0)).accepted
-    verdicts = [ugv.accept(command(3 + k, time.time())).accepted for k in range(DELAY_WINDOW + 5)]
-    assert not verdicts[0]  # 5 s later than "usual": stale, while the odd stamp is recent
-    assert all(verdicts[DELAY_WINDOW:])  # once it has aged out, commands act again
+    verdicts = drive(ugv, 10, ahead_s=40.0)  # the server's clock 40 s ahead: no matter
+    assert verdicts[0] == "unsynced" and set(verdicts[1:]) == {"accepted"}
+    assert ugv.intake.twist(time.time()) == (0.1, 0.0)
+
+
+def test_commands_older_than_the_limit_are_refused_for_as_long_as_that_lasts():
+    ugv = SimulatedUGV(UGVSettings(max_age_s=1.0))
+    assert drive(ugv, 5)[-1] == "accepted"
+    verdicts = drive(ugv, 100, down_s=1.5, first=6)
+    assert set(verdicts[20:]) == {"stale"}
+    assert ugv.intake.last_age_s is not None and ugv.intake.last_age_s >= 1.5 - 0.01

@@ -1,0 +1,174 @@
+"""Faults the runtime must ride out: a stalled peer, a link too slow to drive on, a
+camera that dies, and runs left open by a server that died."""
+
+import asyncio
+import json
+import time
+
+import pytest
+
+from server.peers import Outbox as PeerOutbox
+from server.runtime import ServerRuntime
+from server.settings import ServerSettings
+from shared.wire import AckMsg
+from tests.server.live_runtime import LiveRuntime
+
+GOAL = (3.7, 2.0)
+
+
+class StalledSocket:
+    """A peer that never reads: every send waits for ever."""
+
+    async def send_text(self, data: str) -> None:
+        await asyncio.Future()
+
+    async def send_bytes(self, data: bytes) -> None:
+        await asyncio.Future()
+
+
+@pytest.fixture
+def make_live(tmp_path):
+    made: list[LiveRuntime] = []
+
+    def make(**settings):
+        made.append(LiveRuntime(tmp_path, **settings))
+        return made[-1]
+
+    yield make
+    for live in made:
+        live.runtime.close()
+
+
+async def navigating(live: LiveRuntime):
+    link = await live.start()
+    await live.runtime.set_goal("ugv1", GOAL)
+    await live.frame_at(*live.scene.start[:2])
+    assert link.status()["state"] == "navigating"
+    return link
+
+
+def ack(seq: int, verdict: str = "accepted", age_s: float | None = 0.05) -> AckMsg:
+    t = time.time()
+    return AckMsg(
+        seq=seq, t_recv=t, t_apply=t, accepted=verdict == "accepted", verdict=verdict, age_s=age_s
+    )
+
+
+def last_command(live: LiveRuntime) -> dict:
+    return json.loads(live.outbox.sent[-1])
+
+
+def test_a_stalled_peer_beside_a_ugv_never_holds_up_the_frame_loop(make_live):
+    async def main():
+        live = make_live()
+        await navigating(live)
+        stalled = PeerOutbox(StalledSocket(), send_timeout_s=0.3)
+        live.runtime.ugv_connected("stall", stalled)
+        pump = asyncio.create_task(stalled.pump())
+        x, y, _ = live.scene.start
+        before = len(live.outbox.sent)
+        for k in range(20):
+            # Before the fix the loop awaited each link's send in turn: this waited for ever.
+            await asyncio.wait_for(live.frame_at(x + 0.01 * k, y), 1.0)
+        assert len(live.outbox.sent) == before + 20  # ugv1 had a command every frame
+        assert stalled.pending == 1  # the stalled peer: only its newest command waits
+        with pytest.raises(Exception, match="took no message"):
+            await pump
+
+    asyncio.run(main())
+
+
+def test_a_link_the_ugv_finds_too_slow_pauses_the_run_and_says_why(make_live):
+    async def main():
+        live = make_live()
+        link = await navigating(live)
+        x, y, _ = live.scene.start
+        for k in range(3):  # the UGV refuses three commands in a row as too old
+            await live.frame_at(x + 0.01 * k, y)
+            live.runtime.on_ack(link, ack(last_command(live)["seq"], "stale", age_s=1.6))
+        status = link.status()
+        assert status["state"] == "link_too_slow" and status["run_id"] is not None
+        assert "ISPACE_UGV_MAX_AGE_S" in status["error"] and status["command_age_s"] == 1.6
+        await live.frame_at(x + 0.05, y)
+        assert last_command(live)["linear_x"] == 0.0  # held still while it lasts
+        for k in range(3):  # fresh again
+            await live.frame_at(x + 0.05, y)
+            live.runtime.on_ack(link, ack(last_command(live)["seq"]))
+        await live.frame_at(x + 0.05, y)
+        status = link.status()
+        assert status["state"] == "navigating" and status["error"] is None
+        assert last_command(live)["linear_x"] > 0.0
+
+    asyncio.run(main())
+
+
+def test_one_stale_acknowledgement_is_not_a_slow_link(make_live):
+    async def main():
+        live = make_live()
+        link = await navigating(live)
+        live.runtime.on_ack(link, ack(last_command(live)["seq"], "stale"))
+        await live.frame_at(*live.scene.start[:2])
+        assert link.status()["state"] == "navigating"
+
+    asyncio.run(main())
+
+
+def test_commands_echo_the_newest_acknowledgement_for_the_ugvs_clock(make_live):
+    async def main():
+        live = make_live()
+        link = await navigating(live)
+        assert last_command(live)["ack_seq"] is None
+        seq = last_command(live)["seq"]
+        before = time.time()
+        live.runtime.on_ack(link, ack(seq))
+        await live.frame_at(*live.scene.start[:2])
+        command = last_command(live)
+        assert command["ack_seq"] == seq and before <= command["t_ack_recv"] <= time.time()
+
+    asyncio.run(main())
+
+
+def test_when_the_last_camera_leaves_every_ugv_is_stopped_at_once(make_live):
+    async def main():
+        live = make_live()
+        link = await navigating(live)
+        x, y, _ = live.scene.start
+        await live.frame_at(x + 0.02, y)
+        assert last_command(live)["linear_x"] > 0.0
+        sent = len(live.outbox.sent)
+        live.runtime.camera_disconnected()  # LiveRuntime's camera was its only one
+        assert len(live.outbox.sent) == sent + 1  # a stop, without waiting for a timeout
+        stop = last_command(live)
+        assert stop["linear_x"] == 0.0 and stop["angular_z"] == 0.0
+        assert link.status()["state"] == "ugv_lost"
+
+    asyncio.run(main())
+
+
+def test_runs_left_open_by_a_dead_server_are_closed_as_interrupted(tmp_path):
+    settings = ServerSettings(token="t", db_path=tmp_path / "runs.sqlite3")
+    first = ServerRuntime(settings)
+    run_id = first.store.start_run("ugv1", GOAL, (0.3, 0.3, 0.0))
+    t0 = time.time()
+    for k in range(5):
+        first.store.add_sample(
+            {"run_id": run_id, "t": t0 + 0.1 * k, "seq": k, "true_x": 0.3 + 0.01 * k,
+             "true_y": 0.3, "est_x": 0.3 + 0.01 * k, "est_y": 0.3, "state": "navigating"}
+        )  # fmt: skip
+    first.store.flush()
+    first.store.close()  # as a kill -9 leaves it: the run never ended
+    second = ServerRuntime(settings)
+    try:
+        run = second.store.run(run_id)
+        assert run["end_state"] == "interrupted"
+        assert run["ended_at"] == pytest.approx(t0 + 0.4)  # its last stored sample
+        assert run["metrics"]["samples"] == 5
+        assert run["metrics"]["driven_m"] == pytest.approx(0.04)
+        assert second.metrics.interrupted_runs._value.get() == 1
+    finally:
+        second.close()
+    third = ServerRuntime(settings)  # a closed run is left alone
+    try:
+        assert third.close_interrupted_runs() == []
+    finally:
+        third.close()
