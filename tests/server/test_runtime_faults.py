@@ -172,3 +172,90 @@ def test_runs_left_open_by_a_dead_server_are_closed_as_interrupted(tmp_path):
         assert third.close_interrupted_runs() == []
     finally:
         third.close()
+
+
+def jpeg_bomb() -> bytes:
+    """The review's 632-byte JPEG: a 0xFF fill byte before an SOF that declares
+    20000 x 20000 px (1.2 GB of pixels) over a 16 x 16 image."""
+    import struct
+
+    import cv2
+    import numpy as np
+
+    ok, enc = cv2.imencode(".jpg", np.zeros((16, 16, 3), np.uint8))
+    assert ok
+    data = bytearray(enc.tobytes())
+    i = data.find(b"\xff\xc0")
+    data[i + 5 : i + 9] = struct.pack("!HH", 20000, 20000)
+    data[i:i] = b"\xff"
+    return bytes(data)
+
+
+def test_a_jpeg_bomb_upload_is_refused_before_it_is_decoded(make_live):
+    from shared.errors import BadImage
+
+    async def main():
+        live = make_live()
+        t0 = time.perf_counter()
+        with pytest.raises(BadImage, match="20000x20000"):
+            await live.runtime.upload_workspace(jpeg_bomb())
+        return time.perf_counter() - t0
+
+    assert asyncio.run(main()) < 1.0  # before: 9.5 s and 2.66 GB
+
+
+def test_a_jpeg_bomb_camera_frame_is_refused_and_the_ugv_keeps_its_commands(make_live):
+    from shared.errors import BadImage
+    from shared.wire import encode_frame
+
+    async def main():
+        live = make_live()
+        await navigating(live)
+        before = len(live.outbox.sent)
+        with pytest.raises(BadImage):
+            await live.runtime.on_frame(encode_frame(99, time.time(), jpeg_bomb()), None, 1)
+        await live.frame_at(*live.scene.start[:2])
+        assert len(live.outbox.sent) == before + 1
+
+    asyncio.run(main())
+
+
+def test_a_frame_unlike_the_workspace_is_refused_before_decoding(make_live, monkeypatch):
+    import cv2
+
+    from server.vision import images
+    from shared.errors import BadImage
+    from shared.wire import encode_frame
+
+    async def main():
+        live = make_live()
+        await navigating(live)
+        _, big = cv2.imencode(".jpg", cv2.resize(live.camera.frame(None), (640, 480)))
+        decoded = []
+        real = images.cv2.imdecode
+        monkeypatch.setattr(
+            images.cv2, "imdecode", lambda *a, **k: decoded.append(1) or real(*a, **k)
+        )
+        with pytest.raises(BadImage, match="640x480"):
+            await live.runtime.on_frame(encode_frame(99, time.time(), big.tobytes()), None, 1)
+        assert decoded == []
+        await live.frame_at(*live.scene.start[:2])
+        assert decoded == [1]  # frames of the workspace's size are still decoded
+
+    asyncio.run(main())
+
+
+def test_a_second_upload_while_one_is_processed_is_refused(make_live):
+    from server.runtime import WorkspaceBusy
+
+    async def main():
+        live = make_live()
+        png = live.workspace_png()
+        first = asyncio.create_task(live.runtime.upload_workspace(png))
+        await asyncio.sleep(0)
+        with pytest.raises(WorkspaceBusy, match="one is done|when it is done"):
+            await live.runtime.upload_workspace(png)
+        await first
+        await live.runtime.upload_workspace(png)  # and then it is taken
+
+    asyncio.run(main())
