@@ -133,12 +133,7 @@ class Clearance:
 def drive_model(ugv: UGVParams) -> DriveModel:
     """The predictor's model of this UGV's drive: its nominal parameters, as a server
     would be configured with them; never its state or its noise."""
-    return DriveModel(
-        track_m=ugv.track_m,
-        max_wheel_speed=ugv.max_wheel_speed,
-        max_wheel_accel=ugv.max_wheel_accel,
-        motor_lag_s=ugv.motor_lag_s,
-    )
+    return DriveModel.of(ugv)
 
 
 def run(config: RunConfig, controller: Controller | None = None) -> RunResult:
@@ -162,12 +157,13 @@ def run(config: RunConfig, controller: Controller | None = None) -> RunResult:
     camera = Camera(scene, config.camera, seed=config.seed)
     body = DiffDrive(start, config.ugv, seed=config.seed)
     intake = CommandIntake(config.intake)
+    limits = config.controller.for_drive(config.ugv)  # the controller saturates to the UGV
     navigator = Navigator(
         scene.geometry,
-        controller or QuadraticCurveController(config.controller),
+        controller or QuadraticCurveController(limits),
         NavigatorParams(make_planner=config.make_planner),
         gsm=GainScheduler(
-            config.gsm_schedule, config.gsm, config.controller, drive_model(config.ugv)
+            config.gsm_schedule, config.gsm, limits, drive_model(config.ugv)
         )
         if config.gsm is not None
         else None,

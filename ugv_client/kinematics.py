@@ -1,8 +1,9 @@
 """Differential-drive kinematics of the simulated UGV (DESIGN.md section 4).
 
-Each wheel follows its commanded speed through a first-order motor lag, limited in
-acceleration and in speed, with multiplicative speed noise; the body integrates the
-resulting twist exactly over each step (an arc). Deterministic for a seed.
+Each wheel follows its commanded speed through the drive of :mod:`shared.drive` (a
+first-order motor lag, limited in acceleration and in speed), with multiplicative speed
+noise; the body integrates the resulting twist exactly over each step (an arc).
+Deterministic for a seed.
 """
 
 from __future__ import annotations
@@ -11,19 +12,17 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
+
+from shared.drive import DriveParams, wheel_speeds, wheel_step, wheel_targets
+
+__all__ = ["DiffDrive", "UGVParams", "UGVState", "wheel_speeds", "wrap_angle"]
 
 
-class UGVParams(BaseModel):
-    """The reference UGV."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
+class UGVParams(DriveParams):
+    """The reference UGV: its drive, and what only the simulation needs (body, noise)."""
 
     radius_m: float = Field(0.10, gt=0.0)
-    track_m: float = Field(0.20, gt=0.0)
-    max_wheel_speed: float = Field(0.5, gt=0.0, description="m/s")
-    max_wheel_accel: float = Field(1.0, gt=0.0, description="m/s^2")
-    motor_lag_s: float = Field(0.1, ge=0.0)
     wheel_noise: float = Field(0.02, ge=0.0, description="relative speed noise (std)")
     dt_s: float = Field(0.01, gt=0.0, le=0.01, description="integration step (100 Hz or finer)")
 
@@ -42,11 +41,6 @@ class UGVState:
 
     def twist(self, track_m: float) -> tuple[float, float]:
         return (self.v_left + self.v_right) / 2, (self.v_right - self.v_left) / track_m
-
-
-def wheel_speeds(linear: float, angular: float, track_m: float) -> tuple[float, float]:
-    """Left and right wheel speeds for a body twist (v, omega)."""
-    return linear - angular * track_m / 2, linear + angular * track_m / 2
 
 
 def wrap_angle(a: float) -> float:
@@ -71,13 +65,11 @@ class DiffDrive:
         p = self.params
         steps = max(1, math.ceil(duration_s / p.dt_s - 1e-9))
         dt = duration_s / steps
-        target_l, target_r = wheel_speeds(linear, angular, p.track_m)
-        target_l = max(-p.max_wheel_speed, min(p.max_wheel_speed, target_l))
-        target_r = max(-p.max_wheel_speed, min(p.max_wheel_speed, target_r))
+        target_l, target_r = wheel_targets(linear, angular, p)
         s = self.state
         for _ in range(steps):
-            s.v_left = self._wheel(s.v_left, target_l, dt)
-            s.v_right = self._wheel(s.v_right, target_r, dt)
+            s.v_left = wheel_step(s.v_left, target_l, dt, p.motor_lag_s, p.max_wheel_accel)
+            s.v_right = wheel_step(s.v_right, target_r, dt, p.motor_lag_s, p.max_wheel_accel)
             noise_l, noise_r = self._noise()
             vl, vr = s.v_left * (1.0 + noise_l), s.v_right * (1.0 + noise_r)
             self._move((vl + vr) / 2, (vr - vl) / p.track_m, dt)
@@ -90,14 +82,6 @@ class DiffDrive:
         pair = self._block[self._next]
         self._next += 1
         return pair[0], pair[1]
-
-    def _wheel(self, speed: float, target: float, dt: float) -> float:
-        p = self.params
-        # The first-order lag solved exactly over the step, then the acceleration cap.
-        gain = 1.0 - math.exp(-dt / p.motor_lag_s) if p.motor_lag_s > 0 else 1.0
-        change = (target - speed) * gain
-        limit = p.max_wheel_accel * dt
-        return speed + max(-limit, min(limit, change))
 
     def _move(self, v: float, w: float, dt: float) -> None:
         s = self.state

@@ -26,9 +26,10 @@ from typing import Any
 
 import numba
 import numpy as np
+from pydantic import Field
 
 from server.control.quadratic import QuadraticParams, Twist, saturate
-from ugv_client.kinematics import wheel_speeds
+from shared.drive import DriveParams, wheel_step, wheel_targets
 
 Pose = tuple[float, float, float]
 
@@ -103,29 +104,19 @@ class SentCommand:
     wheels: tuple[float, float] = (0.0, 0.0)  # the drive model's set-points, if any
 
 
-@dataclass(frozen=True, slots=True)
-class DriveModel:
+class DriveModel(DriveParams):
     """The UGV's drive as the predictor models it (the plant model of a Smith predictor).
 
     Each wheel follows its commanded speed through a first-order lag, capped in speed and
-    in acceleration: the drive of the reference UGV (``ugv_client.kinematics``), with its
-    nominal values. The commanded twist is therefore not the executed one: after a step
-    in the command the wheels need about ``motor_lag_s`` (more when the acceleration cap
-    binds) to follow, so a predictor that assumed an instant response would run ahead of
-    the UGV by roughly ``v * motor_lag_s`` and mistime every turn by as much.
+    in acceleration: the drive of :mod:`shared.drive`, with the UGV's nominal parameters
+    (build it with ``DriveModel.of(params)``). The commanded twist is therefore not the
+    executed one: after a step in the command the wheels need about ``motor_lag_s`` (more
+    when the acceleration cap binds) to follow, so a predictor that assumed an instant
+    response would run ahead of the UGV by roughly ``v * motor_lag_s`` and mistime every
+    turn by as much.
     """
 
-    track_m: float = 0.20
-    max_wheel_speed: float = 0.5  # m/s
-    max_wheel_accel: float = 1.0  # m/s^2
-    motor_lag_s: float = 0.1
-    step_s: float = 0.01  # integration step, as fine as the UGV's own
-
-    def __post_init__(self) -> None:
-        if min(self.track_m, self.max_wheel_speed, self.max_wheel_accel, self.step_s) <= 0:
-            raise ValueError("track, wheel speed and acceleration caps and step must be > 0")
-        if self.motor_lag_s < 0:
-            raise ValueError("the motor lag cannot be negative")
+    step_s: float = Field(0.01, gt=0.0, description="integration step, as the UGV's own")
 
     @property
     def settle_s(self) -> float:
@@ -136,9 +127,7 @@ class DriveModel:
 
     def targets(self, linear: float, angular: float) -> tuple[float, float]:
         """Left and right wheel set-points for a twist, clamped to the wheel speed cap."""
-        cap = self.max_wheel_speed
-        left, right = wheel_speeds(linear, angular, self.track_m)
-        return max(-cap, min(cap, left)), max(-cap, min(cap, right))
+        return wheel_targets(linear, angular, self)
 
     def wheels(
         self, left: float, right: float, target: tuple[float, float], dt: float
@@ -266,19 +255,17 @@ def _integrate(x: float, y: float, th: float, v: float, w: float, dt: float) -> 
     )
 
 
+# The UGV's own wheel model (shared.drive), compiled for the predictor's inner loop.
+_wheel = numba.njit(cache=True)(wheel_step)
+
+
 @numba.njit(cache=True)
 def _wheel_step(
     left: float, right: float, target_l: float, target_r: float, dt: float, lag: float,
     accel: float,
 ) -> tuple[float, float]:  # fmt: skip
-    """Both wheels after ``dt`` towards their set-points: the first-order lag solved
-    exactly, then capped at ``accel`` (the reference UGV's drive, ``ugv_client``)."""
-    gain = 1.0 - math.exp(-dt / lag) if lag > 0 else 1.0
-    limit = accel * dt
-    return (
-        left + max(-limit, min(limit, (target_l - left) * gain)),
-        right + max(-limit, min(limit, (target_r - right) * gain)),
-    )
+    """Both wheels after ``dt`` towards their set-points."""
+    return _wheel(left, target_l, dt, lag, accel), _wheel(right, target_r, dt, lag, accel)
 
 
 @numba.njit(cache=True)

@@ -24,7 +24,7 @@ from typing import Literal, Protocol
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.planning.interfaces import Plan
-from ugv_client.kinematics import wheel_speeds
+from shared.drive import MAX_WHEEL_SPEED, TRACK_M, DriveParams, wheel_speeds
 
 Pose = tuple[float, float, float]
 
@@ -64,8 +64,15 @@ class QuadraticParams(BaseModel):
     d_max_m: float = Field(0.4, gt=0.0, description="longest look-ahead (paper Fig. 14)")
     beta: float = Field(1.0, ge=0.0, description="how much curvature shortens the look-ahead")
     max_linear_m_s: float = Field(0.3, gt=0.0)
-    max_wheel_speed: float = Field(0.5, gt=0.0)
-    track_m: float = Field(0.20, gt=0.0)
+    # The drive's, which commands are saturated to: build with for_drive().
+    max_wheel_speed: float = Field(MAX_WHEEL_SPEED, gt=0.0)
+    track_m: float = Field(TRACK_M, gt=0.0)
+
+    def for_drive(self, drive: DriveParams) -> QuadraticParams:
+        """These parameters with the wheel-speed cap and track of ``drive``."""
+        return self.model_copy(
+            update={"max_wheel_speed": drive.max_wheel_speed, "track_m": drive.track_m}
+        )
 
 
 def robot_frame(pose: Pose, point: tuple[float, float]) -> tuple[float, float]:

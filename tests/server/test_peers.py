@@ -66,7 +66,7 @@ def test_a_stalled_peer_costs_the_offering_side_nothing_and_misses_its_deadline(
         for k in range(1000):  # the frame loop offering commands: never waits
             box.put_latest("cmd", f"cmd{k}")
         assert loop.time() - t0 < 0.1 and box.pending == 1
-        with pytest.raises(PeerTooSlow, match="0.2 s"):
+        with pytest.raises(PeerTooSlow, match=r"0\.2 s"):
             await pump
         return loop.time() - t0
 

@@ -91,7 +91,7 @@ def test_a_link_the_ugv_finds_too_slow_pauses_the_run_and_says_why(make_live):
         assert "ISPACE_UGV_MAX_AGE_S" in status["error"] and status["command_age_s"] == 1.6
         await live.frame_at(x + 0.05, y)
         assert last_command(live)["linear_x"] == 0.0  # held still while it lasts
-        for k in range(3):  # fresh again
+        for _ in range(3):  # fresh again
             await live.frame_at(x + 0.05, y)
             live.runtime.on_ack(link, ack(last_command(live)["seq"]))
         await live.frame_at(x + 0.05, y)
@@ -253,7 +253,7 @@ def test_a_second_upload_while_one_is_processed_is_refused(make_live):
         png = live.workspace_png()
         first = asyncio.create_task(live.runtime.upload_workspace(png))
         await asyncio.sleep(0)
-        with pytest.raises(WorkspaceBusy, match="one is done|when it is done"):
+        with pytest.raises(WorkspaceBusy, match="when it is done"):
             await live.runtime.upload_workspace(png)
         await first
         await live.runtime.upload_workspace(png)  # and then it is taken
