@@ -41,7 +41,7 @@ def main() -> None:
             run_id = r.json()["run_id"]
             time.sleep(args.seconds)
             wait_until(lambda: True)
-            run = system.http.get(f"/api/runs/{run_id}").json()
+            run = system.http.get(f"/api/runs/{run_id}", headers=system.auth).json()
         finally:
             system.close()
     samples = run["samples"]

@@ -6,9 +6,10 @@ import asyncio
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
-from fastapi import FastAPI
+from fastapi import APIRouter, FastAPI
 
 from server.api import dashboard, errors, health, runs, ugvs, workspace, ws
+from server.api.deps import AuthDep
 from server.runtime import ServerRuntime
 from server.settings import ServerSettings
 
@@ -32,7 +33,22 @@ def create_app(settings: ServerSettings) -> FastAPI:
         lifespan=lifespan,
     )
     errors.install(app)
-    for module in (health, workspace, ugvs, runs, ws, dashboard):
-        app.include_router(module.router)
+    # The auth rule: everything under /api needs the bearer token (it carries true poses
+    # and drives the UGV), as the WebSockets do; /healthz stays open for probes; /metrics
+    # is open unless the metrics_token setting closes it. One router holds every /api
+    # route, so a route added under it cannot miss the check.
+    api = APIRouter(prefix="/api", dependencies=[AuthDep], responses=errors.error_responses(401))
+    for module in (workspace, ugvs, runs):
+        api.include_router(module.router)
+    app.include_router(health.router)
+    if settings.metrics_token:
+        app.include_router(
+            health.metrics_router, dependencies=[AuthDep], responses=errors.error_responses(401)
+        )
+    else:
+        app.include_router(health.metrics_router)
+    app.include_router(api)
+    app.include_router(ws.router)
+    app.include_router(dashboard.router)
     app.mount("/static", dashboard.static_files(), name="static")
     return app

@@ -18,6 +18,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -221,7 +222,8 @@ class LocalSystem:
         return {"Authorization": f"Bearer {self.token}"}
 
     def client(self) -> httpx.Client:
-        return httpx.Client(base_url=self.base, timeout=10, trust_env=False)
+        # With the token: every /api route needs it, reads too.
+        return httpx.Client(base_url=self.base, timeout=10, trust_env=False, headers=self.auth)
 
     def prepare(self, http: httpx.Client) -> dict[str, Any]:
         """Wait for the server, upload the empty workspace, wait until the UGV is seen."""
@@ -309,12 +311,17 @@ def run_demo(args: argparse.Namespace) -> int:
         system.stop()
 
 
-def completed_run(http: httpx.Client, run_id: int, timeout_s: float = 5.0) -> dict[str, Any]:
+def completed_run(
+    http: httpx.Client,
+    run_id: int,
+    timeout_s: float = 5.0,
+    headers: Mapping[str, str] | None = None,
+) -> dict[str, Any]:
     """The stored run, once the server has completed it: that waits for the
     acknowledgements of its last commands (a round trip or two after it ended)."""
     deadline = time.monotonic() + timeout_s
     while True:
-        run: dict[str, Any] = http.get(f"/api/runs/{run_id}").json()
+        run: dict[str, Any] = http.get(f"/api/runs/{run_id}", headers=headers).json()
         if run.get("end_state") or time.monotonic() > deadline:
             return run
         time.sleep(0.1)

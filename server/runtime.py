@@ -12,7 +12,6 @@ import itertools
 import logging
 import math
 import time
-from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -20,20 +19,13 @@ import numpy as np
 import numpy.typing as npt
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
-from server.control.gsm import GainScheduler, GsmOptions
-from server.navigator import (
-    ACTIVE_STATES,
-    Command,
-    LinkTooSlow,
-    Navigator,
-    NavState,
-    PlanResult,
-)
+from server.control.gsm import DriveModel, GainScheduler, GsmOptions
+from server.control.quadratic import QuadraticCurveController, QuadraticParams
+from server.navigator import ACTIVE_STATES, Navigator, NavState, PlanResult
 from server.planning.goal_check import goal_cell, map_cell
 from server.planning.hpf import HarmonicPlanner
-from server.planning.interfaces import Plan
-from server.planning.path_error import distance_to_path
 from server.run_summary import summarize
+from server.session import Session
 from server.settings import ServerSettings
 from server.store import RunStore, StoreUnavailable
 from server.telemetry import TelemetryHub
@@ -46,17 +38,11 @@ from shared.geometry import GridGeometry
 from shared.wire import AckMsg, CommandMsg, SyncMsg, WireError, decode_frame, encode_json
 
 log = logging.getLogger("ispace.server")
-SENT_LOG = 64
 FRAME_TIMEOUT_S = 0.5
-ACK_WAIT_S = 0.5  # a sample waits this long for its ack; then it is stored without truth
-ACK_WAIT_MAX_S = 2.0
-STORE_RETRY_S = 1.0  # a run the store could not complete is tried again this much later
-SPEED_SMOOTHING_S = 0.3
 # A frame from further ahead than this is refused: clocks synchronized to a few ms leave
 # no honest frame in the future, and one far-future frame would make every later one
 # look out of order.
 MAX_CAPTURE_AHEAD_S = 0.5
-LINK_VERDICTS = 3  # acknowledgements in a row that make a link too slow, or fast again
 
 
 class Sender(Protocol):
@@ -99,138 +85,16 @@ class WorkspaceReplaced(IspaceError):
 
 
 @dataclass
-class ClosingRun:
-    """A run that has ended but whose last commands are still in flight: their samples
-    wait for their acknowledgements (the true pose) until ``deadline`` (time.time())."""
+class UGVLink(Session):
+    """One UGV's session, with what the shell attaches to it: the connection its
+    commands are offered to, and the lock that keeps its goals one at a time."""
 
-    run_id: int
-    ugv_id: str
-    state: str
-    reference: npt.NDArray[np.float64] | None
-    final: dict[str, Any]
-    deadline: float
-    retry_at: float = 0.0  # after the store failed to take it
-
-
-@dataclass
-class UGVLink:
-    """The server's view of one UGV."""
-
-    ugv_id: str
-    navigator: Navigator
     sender: Sender | None = None
-    run_id: int | None = None
-    sent: OrderedDict[int, float] = field(default_factory=OrderedDict)
-    rtt_s: float | None = None
-    loop_delay_s: float | None = None
-    last_command: CommandMsg | None = None
-    true_pose: tuple[float, float, float] | None = None
-    gain: float = 1.0
-    rejected: int = 0  # commands the UGV refused (stale or out of order)
-    camera_latency_s: float | None = None
-    # the UGV's clock, from each command and its acknowledgement (an NTP exchange)
-    clock: ClockSync = field(default_factory=ClockSync)
-    # samples waiting for their command's acknowledgement, by seq
-    unacked: OrderedDict[int, dict[str, Any]] = field(default_factory=OrderedDict)
-    speed_mps: float | None = None  # from successive pose estimates, smoothed
-    _last_seen: tuple[float, float, float] | None = None  # (t_capture, x, y)
-    _plan_cache: tuple[Plan, npt.NDArray[np.float64]] | None = None
-    plan_version: int = 0
     # one goal at a time: planning runs in a thread between ending a run and starting one
     goal_lock: asyncio.Lock = field(default_factory=asyncio.Lock)
-    command_seq: int = 0  # the number of the last command sent
-    # The newest acknowledgement (seq, when it arrived): echoed in every command, so
-    # that the UGV can put our clock on its own (see ugv_client.intake).
-    last_ack: tuple[int, float] | None = None
-    stale_in_a_row: int = 0  # acknowledgements refusing commands as too old ...
-    fresh_in_a_row: int = 0  # ... and accepting them, to tell a slow link from a blip
-    command_age_s: float | None = None  # the UGV's bound on the newest command's age
-
-    def observe_pose(self, t_capture: float) -> None:
-        """Update the speed estimate from the newest pose (an EMA over ~0.3 s)."""
-        pose = self.navigator.pose
-        if pose is None:
-            self._last_seen = None
-            return
-        if self._last_seen is not None:
-            t0, x0, y0 = self._last_seen
-            dt = t_capture - t0
-            if dt > 1e-3:
-                speed = math.hypot(pose.x - x0, pose.y - y0) / dt
-                a = min(1.0, dt / SPEED_SMOOTHING_S)
-                self.speed_mps = (
-                    speed
-                    if self.speed_mps is None
-                    else (self.speed_mps + a * (speed - self.speed_mps))
-                )
-        self._last_seen = (t_capture, pose.x, pose.y)
-
-    def cache_reference(self, plan: Plan, path: npt.NDArray[np.float64]) -> None:
-        self._plan_cache = (plan, path)
-        self.plan_version += 1
-
-    def reference_path(self) -> npt.NDArray[np.float64] | None:
-        """The current plan's ideal path (computed once per plan)."""
-        plan = self.navigator.plan
-        if plan is None:
-            return None
-        if self._plan_cache is None or self._plan_cache[0] is not plan:
-            self.cache_reference(plan, plan.reference_path())
-        assert self._plan_cache is not None
-        return self._plan_cache[1]
-
-    def distance_error_m(self) -> float | None:
-        path, pose = self.reference_path(), self.navigator.pose
-        if path is None or pose is None or len(path) == 0:
-            return None
-        return distance_to_path((pose.x, pose.y), path)
 
     def status(self) -> dict[str, Any]:
-        nav = self.navigator
-        pose = nav.pose
-        goal = nav.goal_xy
-        cmd = self.last_command
-        return {
-            "id": self.ugv_id,
-            "connected": self.sender is not None,
-            "state": nav.state.value,
-            "pose": None if pose is None else {"x": pose.x, "y": pose.y, "theta": pose.theta},
-            "goal": None if goal is None else {"x": goal[0], "y": goal[1]},
-            "distance_to_goal_m": None
-            if pose is None or goal is None
-            else math.hypot(pose.x - goal[0], pose.y - goal[1]),
-            "last_command": None if cmd is None else cmd.model_dump(),
-            "rtt_s": self.rtt_s,
-            "loop_delay_s": self.loop_delay_s,
-            "gain": self.gain,
-            "commands_rejected": self.rejected,
-            "command_age_s": self.command_age_s,
-            "camera_latency_s": self.camera_latency_s,
-            "ugv_clock_offset_s": self.clock.offset_s,
-            "estimated_loop_delay_s": (nav.gsm.loop_delay_s if nav.gsm is not None else None),
-            "run_id": self.run_id,
-            "error": str(nav.last_error) if nav.last_error is not None else None,
-            "speed_mps": self.speed_mps,
-            "distance_error_m": self.distance_error_m(),
-            "plan_version": self.plan_version if self.reference_path() is not None else None,
-            "reference": self._reference(),
-            "true_pose": None
-            if self.true_pose is None
-            else dict(zip(("x", "y", "theta"), self.true_pose, strict=True)),
-        }
-
-    def _reference(self) -> dict[str, Any] | None:
-        """Where the controller is steering: the reference point and its look-ahead."""
-        out = self.navigator.last_output
-        if out is None or self.navigator.state != NavState.NAVIGATING:
-            return None
-        return {
-            "x": out.reference_xy[0],
-            "y": out.reference_xy[1],
-            "steps": out.steps,
-            "lookahead_m": out.lookahead_m,
-            "curvature": out.curvature,
-        }
+        return {**super().status(), "connected": self.sender is not None}
 
 
 class Metrics:
@@ -298,7 +162,6 @@ class ServerRuntime:
         self.frame_shape: tuple[int, int] | None = None  # (height, width) of the camera's frames
         self.telemetry = TelemetryHub(settings.telemetry_status_hz, settings.telemetry_frame_hz)
         self.workspace_version = 0  # bumped whenever the obstacle map changes
-        self.closing: list[ClosingRun] = []
         self._camera_sources = itertools.count(1)
         self._uploading = False
         self._cameras = 0  # camera connections open now
@@ -323,7 +186,7 @@ class ServerRuntime:
 
     def close(self) -> None:
         for link in self.ugvs.values():
-            self._end_run(link, "server_stopped")
+            link.end_run("server_stopped", time.time())
         try:
             self.finish_runs(force=True)
         finally:
@@ -371,7 +234,7 @@ class ServerRuntime:
         self.workspace_version += 1
         for link in self.ugvs.values():
             running = link.run_id is not None
-            self._end_run(link, "workspace_replaced")
+            link.end_run("workspace_replaced", time.time())
             link.navigator = self._new_navigator(keep=link.navigator)
             if link.sender is None:
                 link.navigator.on_link_down()
@@ -400,10 +263,13 @@ class ServerRuntime:
 
     def _new_navigator(self, keep: Navigator | None = None) -> Navigator:
         assert self.geometry is not None
+        drive = self.settings.drive()
+        limits = QuadraticParams().for_drive(drive)
         gsm = None
         if self.settings.gsm:
-            gsm = GainScheduler(options=GsmOptions(schedule=True, predict=self.settings.predict))
-        nav = Navigator(self.geometry, gsm=gsm)
+            options = GsmOptions(schedule=True, predict=self.settings.predict)
+            gsm = GainScheduler(options=options, limits=limits, drive=DriveModel.of(drive))
+        nav = Navigator(self.geometry, QuadraticCurveController(limits), gsm=gsm)
         if self.obstacles is not None:
             nav.set_obstacle_map(self.obstacles)
             nav._planner = self.planner  # the factorization made at upload
@@ -448,11 +314,9 @@ class ServerRuntime:
     def _prune_links(self) -> None:
         """Forget UGVs that are gone and have nothing under way: no goal being pursued,
         no run, no sample waiting for its acknowledgement."""
-        closing = {run.ugv_id for run in self.closing}
         for ugv_id, link in list(self.ugvs.items()):
             pursuing = link.navigator.state in ACTIVE_STATES
-            pending = link.run_id is not None or link.unacked or ugv_id in closing
-            if link.sender is None and not pursuing and not pending:
+            if link.sender is None and not pursuing and not link.pending:
                 del self.ugvs[ugv_id]
 
     async def set_goal(self, ugv_id: str, goal: tuple[float, float]) -> dict[str, Any]:
@@ -467,7 +331,7 @@ class ServerRuntime:
         if nav.pose is None or nav.obstacles is None:
             raise NotReady("the UGV has not been seen by the camera yet; try again shortly")
         goal_cell(nav.obstacles.free, nav.geometry, goal)  # refused: the current run goes on
-        self._end_run(link, "replaced")
+        link.end_run("replaced", time.time())
         nav.set_goal(goal)
         job = nav.next_job()
         assert job is not None
@@ -492,7 +356,7 @@ class ServerRuntime:
             link.cache_reference(result.plan, ideal)
         start = (nav.pose.x, nav.pose.y, nav.pose.theta)
         try:
-            link.run_id = self.store.start_run(link.ugv_id, goal, start)
+            link.start_run(self.store.start_run(link.ugv_id, goal, start))
         except StoreUnavailable:
             nav.cancel()  # no record, no run: a run that is not stored is not driven
             raise
@@ -509,81 +373,31 @@ class ServerRuntime:
 
     def cancel(self, ugv_id: str) -> dict[str, Any]:
         link = self.link(ugv_id)
-        self._end_run(link, "cancelled")
+        link.end_run("cancelled", time.time())
         link.navigator.cancel()
         return link.status()
 
-    def _store_unacked(self, link: UGVLink, older_than: float = math.inf) -> None:
+    def _store_overdue(self, link: UGVLink, now: float) -> None:
         """Store samples whose acknowledgement has not come in time, without truth."""
-        while link.unacked:
-            seq, sample = next(iter(link.unacked.items()))
-            if sample["t"] > older_than:
-                break
-            del link.unacked[seq]
+        for sample in link.overdue(now):
             self.store.add_sample(sample)
-
-    def _ack_wait_s(self, link: UGVLink) -> float:
-        """How long a sample waits for its acknowledgement: a little longer than a round
-        trip, so that under injected delay samples still get their truth; never so long
-        that a kill loses much."""
-        return min(ACK_WAIT_MAX_S, max(ACK_WAIT_S, 1.5 * (link.rtt_s or 0.0)))
-
-    def _end_run(self, link: UGVLink, state: str) -> None:
-        """End the link's run. Its record is completed by :meth:`finish_runs` once the
-        commands still in flight are acknowledged (or have waited long enough)."""
-        if link.run_id is None:
-            return
-        self.closing.append(
-            ClosingRun(
-                run_id=link.run_id,
-                ugv_id=link.ugv_id,
-                state=state,
-                reference=link.reference_path(),
-                final=link.status(),
-                deadline=time.time() + self._ack_wait_s(link),
-            )
-        )
-        link.run_id = None
 
     def finish_runs(self, force: bool = False) -> None:
         """Store what ended runs still wait for, then their end state and metrics: when
         every sample is acknowledged, at the deadline, or now with ``force``."""
         now = time.time()
-        for run in list(self.closing):
-            link = self.ugvs.get(run.ugv_id)
-            unacked: dict[int, dict[str, Any]] = link.unacked if link is not None else {}
-            waiting = [seq for seq, sample in unacked.items() if sample["run_id"] == run.run_id]
-            if not force and (now < run.retry_at or (waiting and now < run.deadline)):
-                continue
-            for seq in waiting:
-                self.store.add_sample(unacked.pop(seq))
-            try:
-                metrics = summarize(self.store.samples(run.run_id), run.reference)
-                self.store.end_run(run.run_id, run.state, {**metrics, "final": run.final})
-            except StoreUnavailable as err:
-                log.warning("run %d not completed yet: %s", run.run_id, err)
-                run.retry_at = now + STORE_RETRY_S
-                continue
-            self.closing.remove(run)
-
-    def _judge_link(self, link: UGVLink, ack: AckMsg) -> None:
-        """A link whose commands the UGV keeps refusing as too old is too slow to drive
-        on; a few accepted in a row make it usable again (one odd ack changes nothing)."""
-        if ack.verdict == "stale":
-            link.stale_in_a_row, link.fresh_in_a_row = link.stale_in_a_row + 1, 0
-        elif ack.accepted:
-            link.stale_in_a_row, link.fresh_in_a_row = 0, link.fresh_in_a_row + 1
-        nav = link.navigator
-        if link.stale_in_a_row >= LINK_VERDICTS and nav.link_too_slow is None:
-            age = "" if ack.age_s is None else f" may be {ack.age_s:.2f} s old and"
-            nav.on_link_too_slow(
-                LinkTooSlow(
-                    f"the UGV refuses the commands: they{age} are older than its limit "
-                    "(ISPACE_UGV_MAX_AGE_S); it stays stopped until the link is faster"
-                )
-            )
-        elif link.fresh_in_a_row >= LINK_VERDICTS and nav.link_too_slow is not None:
-            nav.on_link_fast()
+        for link in list(self.ugvs.values()):
+            for run, samples in link.ready_runs(now, force):
+                for sample in samples:
+                    self.store.add_sample(sample)
+                try:
+                    metrics = summarize(self.store.samples(run.run_id), run.reference)
+                    self.store.end_run(run.run_id, run.state, {**metrics, "final": run.final})
+                except StoreUnavailable as err:
+                    log.warning("run %d not completed yet: %s", run.run_id, err)
+                    link.retry_later(run, now)
+                    continue
+                link.run_closed(run)
 
     # -- telemetry ------------------------------------------------------------------
     def workspace_info(self) -> dict[str, Any] | None:
@@ -632,7 +446,7 @@ class ServerRuntime:
             return
         for link in list(self.ugvs.values()):
             link.navigator.on_frames_stopped()
-            self._send(link, None)
+            self._offer(link, link.stop_command(time.time()))
         self.publish_telemetry()
 
     async def on_frame(
@@ -697,79 +511,22 @@ class ServerRuntime:
         t_recv: float,
         source: int = 0,
     ) -> None:
-        nav = link.navigator
-        before = nav.state
-        received = time.time()
-        link.camera_latency_s = received - t_capture
-        self.metrics.camera_latency.set(link.camera_latency_s)
-        command = nav.on_frame(image, frame_seq, t_capture, now=received, source=source)
-        if command is None:
+        msg = link.on_frame(image, frame_seq, t_capture, time.time(), source)
+        if link.camera_latency_s is not None:
+            self.metrics.camera_latency.set(link.camera_latency_s)
+        if msg is None:
             return  # the GSM dropped a stale or out-of-order frame
-        link.observe_pose(t_capture)
-        now = time.time()
-        link.gain = command.gain
-        self.metrics.gain.set(command.gain)
-        seq = self._send(link, command, t_capture, now)
-        processing = time.perf_counter() - t_recv  # frame received to command sent
-        if link.run_id is not None:
-            pose = nav.pose
-            # The sample waits (briefly) for this command's acknowledgement, which carries
-            # the simulated UGV's true pose at the moment it applied the command: scoring
-            # then compares estimate and truth at (nearly) the same instant.
-            link.unacked[seq] = {
-                "run_id": link.run_id,
-                "t": now,
-                "seq": seq,
-                "t_capture": t_capture,  # not a column: for the loop delay when acked
-                "est_x": pose.x if pose else None,
-                "est_y": pose.y if pose else None,
-                "est_theta": pose.theta if pose else None,
-                "linear_x": command.linear_x,
-                "angular_z": command.angular_z,
-                "loop_delay_s": None,
-                "rtt_s": None,
-                "gain": link.gain,
-                "state": nav.state.value,
-                "processing_s": processing,
-                "camera_latency_s": link.camera_latency_s,
-            }
-            self._store_unacked(link, older_than=now - self._ack_wait_s(link))
-            if nav.state in (NavState.ARRIVED, NavState.UNREACHABLE) and before != nav.state:
-                self._end_run(link, nav.state.value)
+        self.metrics.gain.set(msg.gain)
+        self._offer(link, msg)
+        link.record_processing(msg.seq, time.perf_counter() - t_recv)
+        self._store_overdue(link, time.time())
 
-    def _send(
-        self,
-        link: UGVLink,
-        command: Command | None,
-        t_capture: float | None = None,
-        now: float | None = None,
-    ) -> int:
-        """Number ``command`` (None: a stop) and offer it to the UGV; its seq."""
-        now = time.time() if now is None else now
-        # Commands are numbered here, not by the camera's frame number: a camera that
-        # reconnects (or a forged frame) must not make the UGV's intake see old numbers.
-        link.command_seq += 1
-        seq = link.command_seq
-        msg = CommandMsg(
-            seq=seq,
-            t_capture=now if t_capture is None else t_capture,
-            t_sent=now,
-            linear_x=0.0 if command is None else command.linear_x,
-            angular_z=0.0 if command is None else command.angular_z,
-            gain=link.gain if command is None else command.gain,
-            ack_seq=None if link.last_ack is None else link.last_ack[0],
-            t_ack_recv=None if link.last_ack is None else link.last_ack[1],
-        )
-        link.last_command = msg
+    def _offer(self, link: UGVLink, msg: CommandMsg) -> None:
         if link.sender is not None:
-            link.sent[seq] = now
-            while len(link.sent) > SENT_LOG:
-                link.sent.popitem(last=False)
             # Newest wins: a command still unsent when the next frame's is ready is
             # worthless, so it is replaced rather than queued.
             link.sender.put_latest("cmd", encode_json(msg))
             self.metrics.commands.inc()
-        return seq
 
     async def watch_links(self, timeout_s: float = FRAME_TIMEOUT_S) -> None:
         """Four times per ``timeout_s``: store the samples whose acknowledgement never
@@ -779,7 +536,7 @@ class ServerRuntime:
             await asyncio.sleep(timeout_s / 4)
             now = time.time()
             for link in self.ugvs.values():
-                self._store_unacked(link, older_than=now - self._ack_wait_s(link))
+                self._store_overdue(link, now)
             self.finish_runs()
             self._prune_links()
             if time.monotonic() - self.last_frame > timeout_s:
@@ -800,35 +557,14 @@ class ServerRuntime:
             self.metrics.camera_clock_offset.set(clock.offset_s)
 
     def on_ack(self, link: UGVLink, ack: AckMsg) -> None:
-        now = time.time()
-        sent = link.sent.pop(ack.seq, None)
-        if sent is not None:
-            link.last_ack = (ack.seq, now)
         if not ack.accepted:
             self.metrics.rejected.inc()
-            link.rejected += 1
-        link.command_age_s = ack.age_s
-        self._judge_link(link, ack)
-        if sent is not None:
-            link.clock.add(sent, ack.t_recv, ack.t_apply, now)
-            link.rtt_s = now - sent
+        sample = link.on_ack(ack, time.time())
+        if link.rtt_s is not None:
             self.metrics.rtt.set(link.rtt_s)
-            if link.navigator.gsm is not None:
-                link.navigator.gsm.on_rtt(link.rtt_s)
-        if link.last_command is not None and ack.seq == link.last_command.seq:
-            link.loop_delay_s = link.clock.to_local(ack.t_apply) - link.last_command.t_capture
+        if link.loop_delay_s is not None:
             self.metrics.loop_delay.set(link.loop_delay_s)
-        if ack.true_x is not None and ack.true_y is not None and ack.true_theta is not None:
-            link.true_pose = (ack.true_x, ack.true_y, ack.true_theta)
-        sample = link.unacked.pop(ack.seq, None)
         if sample is not None:
-            sample.update(
-                rtt_s=None if sent is None else now - sent,
-                loop_delay_s=link.clock.to_local(ack.t_apply) - sample["t_capture"],
-                true_x=ack.true_x,
-                true_y=ack.true_y,
-                true_theta=ack.true_theta,
-            )
             self.store.add_sample(sample)
-            if self.closing:
+            if any(lk.closing for lk in self.ugvs.values()):
                 self.finish_runs()

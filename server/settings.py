@@ -8,6 +8,8 @@ from pathlib import Path
 from pydantic import AliasChoices, Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from shared.drive import MAX_WHEEL_ACCEL, MAX_WHEEL_SPEED, MOTOR_LAG_S, TRACK_M, DriveParams
+
 
 class ServerSettings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="ISPACE_SERVER_", extra="ignore")
@@ -30,6 +32,27 @@ class ServerSettings(BaseSettings):
     predict: bool = True  # and predict the pose across the measured delay
     telemetry_status_hz: float = Field(10.0, gt=0, le=60)
     telemetry_frame_hz: float = Field(5.0, gt=0, le=30)
+    # /metrics is open by default, for scrapers; true makes it need the bearer token, as
+    # /api does.
+    metrics_token: bool = False
+    # A WebSocket peer (UGV, camera, dashboard) whose socket takes no message for this
+    # long is closed and forgotten: its messages are only offered to it, never awaited
+    # by the frame loop, so this bounds what a stalled peer holds, not the loop's time.
+    peer_send_timeout_s: float = Field(2.0, gt=0, le=60)
+    # The UGVs' drive, as the controller saturates to it and the GSM predicts it: the
+    # reference UGV's unless a real one differs (shared.drive).
+    ugv_track_m: float = Field(TRACK_M, gt=0)
+    ugv_max_wheel_speed: float = Field(MAX_WHEEL_SPEED, gt=0)
+    ugv_max_wheel_accel: float = Field(MAX_WHEEL_ACCEL, gt=0)
+    ugv_motor_lag_s: float = Field(MOTOR_LAG_S, ge=0)
+
+    def drive(self) -> DriveParams:
+        return DriveParams(
+            track_m=self.ugv_track_m,
+            max_wheel_speed=self.ugv_max_wheel_speed,
+            max_wheel_accel=self.ugv_max_wheel_accel,
+            motor_lag_s=self.ugv_motor_lag_s,
+        )
 
 
 def load_settings(**overrides: object) -> ServerSettings:

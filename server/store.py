@@ -20,6 +20,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from server.session import SampleRecord
 from shared.errors import IspaceError
 
 log = logging.getLogger("ispace.store")
@@ -132,8 +133,8 @@ class RunStore:
                 for row in cur.fetchall()
             ]
 
-    def add_sample(self, sample: dict[str, Any]) -> None:
-        row = tuple(sample.get(c) for c in SAMPLE_COLUMNS)
+    def add_sample(self, sample: SampleRecord) -> None:
+        row = tuple(getattr(sample, c) for c in SAMPLE_COLUMNS)
         with self._pending_lock:
             self._pending.append(row)
 

@@ -28,6 +28,7 @@ from enum import StrEnum
 from pydantic import BaseModel, ConfigDict, Field
 
 from shared.clock import ClockSync
+from shared.wire import AckMsg, CommandMsg
 
 EXCHANGES_KEPT = 64  # commands whose acknowledgement may still be echoed back
 
@@ -92,6 +93,32 @@ class CommandIntake:
         self.current = cmd
         self._accepted_at = now
         return Verdict.ACCEPTED
+
+    def take(
+        self, cmd: CommandMsg, now: float, true_pose: tuple[float, float, float] | None = None
+    ) -> AckMsg:
+        """Judge a command from the wire that arrived at ``now`` and acknowledge it at
+        once: the acknowledgement to send back, with the (simulated) true pose."""
+        verdict = self.offer(
+            VelocityCommand(
+                cmd.seq, cmd.t_sent, cmd.linear_x, cmd.angular_z, cmd.ack_seq, cmd.t_ack_recv
+            ),
+            now,
+        )
+        self.acknowledged(cmd.seq, now)
+        age = self.last_age_s
+        x, y, theta = true_pose if true_pose is not None else (None, None, None)
+        return AckMsg(
+            seq=cmd.seq,
+            t_recv=now,
+            t_apply=now,
+            accepted=verdict == Verdict.ACCEPTED,
+            verdict=verdict.value,
+            age_s=None if age is None else max(-1e6, min(1e6, age)),
+            true_x=x,
+            true_y=y,
+            true_theta=theta,
+        )
 
     def acknowledged(self, seq: int, t_ack: float) -> None:
         """The acknowledgement of command ``seq`` left at ``t_ack`` (our clock)."""

@@ -23,7 +23,7 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from shared.errors import IspaceError
 from shared.wire import AckMsg, CommandMsg, PoseMsg, decode_json, encode_json
-from ugv_client.intake import CommandIntake, IntakeParams, VelocityCommand, Verdict
+from ugv_client.intake import CommandIntake, IntakeParams, Verdict
 from ugv_client.kinematics import DiffDrive
 
 log = logging.getLogger("ispace.ugv")
@@ -94,35 +94,16 @@ class SimulatedUGV:
 
     # -- the link to the server -----------------------------------------------------
     def accept(self, cmd: CommandMsg) -> AckMsg:
-        """Judge a command and acknowledge it; call :meth:`acknowledged` once the
-        acknowledgement is sent."""
-        t_recv = time.time()
-        verdict = self.intake.offer(
-            VelocityCommand(
-                cmd.seq, cmd.t_sent, cmd.linear_x, cmd.angular_z, cmd.ack_seq, cmd.t_ack_recv
-            ),
-            t_recv,
-        )
-        if verdict == Verdict.STALE:
+        """Judge a command and acknowledge it (with the true pose, for scoring)."""
+        ack = self.intake.take(cmd, time.time(), self.body.state.pose)
+        if ack.verdict == Verdict.STALE.value:
             log.warning(
                 "refused command %d: it may be %.2f s old, over the %.2f s limit",
                 cmd.seq,
-                self.intake.last_age_s,
+                ack.age_s,
                 self.settings.max_age_s,
             )
-        s = self.body.state
-        age = self.intake.last_age_s
-        return AckMsg(
-            seq=cmd.seq,
-            t_recv=t_recv,
-            t_apply=time.time(),
-            accepted=verdict == Verdict.ACCEPTED,
-            verdict=verdict.value,
-            age_s=None if age is None else max(-1e6, min(1e6, age)),
-            true_x=s.x,
-            true_y=s.y,
-            true_theta=s.theta,
-        )
+        return ack
 
     async def link(self) -> None:
         uri = f"{self.settings.server.rstrip('/')}/ws/ugv/{self.settings.id}"
@@ -141,9 +122,7 @@ class SimulatedUGV:
                         log.warning("bad message from the server: %s", err)
                         continue
                     if isinstance(msg, CommandMsg):
-                        ack = self.accept(msg)
-                        await ws.send(encode_json(ack))
-                        self.intake.acknowledged(ack.seq, ack.t_apply)
+                        await ws.send(encode_json(self.accept(msg)))
                     else:
                         log.info("server says: %s", msg)
                 # The server closed the link cleanly: nothing more will come.

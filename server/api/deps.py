@@ -6,6 +6,7 @@ import hmac
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, WebSocket, status
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from server.runtime import ServerRuntime
 
@@ -31,9 +32,21 @@ def bearer(value: str | None) -> str | None:
     return None
 
 
-def require_token(request: Request) -> None:
+# Declares the scheme in the OpenAPI document (components.securitySchemes, and `security`
+# on every operation that depends on it). auto_error=False: FastAPI's own refusal would be
+# a 403 or a {"detail": ...} body; the refusal below keeps our {error, detail} shape.
+BEARER = HTTPBearer(
+    auto_error=False,
+    scheme_name="bearerToken",
+    description="The server's token, as given in ISPACE_TOKEN: `Authorization: Bearer <token>`.",
+)
+Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]
+
+
+def require_token(request: Request, credentials: Credentials) -> None:
     runtime: ServerRuntime = request.app.state.runtime
-    if not token_ok(runtime.settings.token, bearer(request.headers.get("authorization"))):
+    presented = credentials.credentials if credentials is not None else None
+    if not token_ok(runtime.settings.token, presented):
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,
             "a valid bearer token is required (Authorization: Bearer $ISPACE_TOKEN)",
@@ -41,6 +54,8 @@ def require_token(request: Request) -> None:
         )
 
 
+# Applied to whole routers (every /api route, and /metrics where configured), not per
+# route: a route added later cannot forget it.
 AuthDep = Depends(require_token)
 
 

@@ -5,10 +5,18 @@ from typing import Annotated, Any
 from fastapi import APIRouter, HTTPException, Path, Query
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.api.deps import AuthDep, RuntimeDep
+from server.api.deps import RuntimeDep
+from server.api.errors import error_responses
 
-router = APIRouter(prefix="/api/ugvs", tags=["ugvs"])
-UGVId = Annotated[str, Path(pattern=r"^[A-Za-z0-9_-]{1,32}$")]
+# Under /api: the token dependency is the parent router's (server.app).
+router = APIRouter(prefix="/ugvs", tags=["ugvs"])
+UGVId = Annotated[
+    str, Path(pattern=r"^[A-Za-z0-9_-]{1,32}$", description="a UGV's id", examples=["ugv1"])
+]
+# A UGV's status is the runtime's dictionary (UGVLink.status), which the dashboard and the
+# telemetry stream share and which grows with the runtime: documented as an object rather
+# than a model that would drop a field added there.
+Status = dict[str, Any]
 
 
 class GoalIn(BaseModel):
@@ -21,29 +29,57 @@ class GoalIn(BaseModel):
     y: float = Field(allow_inf_nan=False, ge=-1e4, le=1e4)
 
 
-@router.post("/{ugv_id}/goal", status_code=202, dependencies=[AuthDep])
+class Point(BaseModel):
+    x: float
+    y: float
+
+
+class GoalAccepted(BaseModel):
+    run_id: int
+    state: str = Field(description="the navigation state, e.g. navigating")
+    goal: Point
+    path_length_m: float
+    path_points: int
+
+
+class Plan(BaseModel):
+    version: int
+    planner: str = Field(description="the planner's class, e.g. HarmonicPlan")
+    goal: Point
+    path: list[list[float]] = Field(description="the ideal path, [x, y] in meters")
+    arrows: list[list[float]] = Field(
+        description="the field's direction every `step` cells, [x, y, dx, dy]"
+    )
+
+
+@router.post(
+    "/{ugv_id}/goal",
+    status_code=202,
+    response_model=GoalAccepted,
+    responses=error_responses(400, 404, 409, 422, 500, 503),
+)
 async def set_goal(ugv_id: UGVId, goal: GoalIn, runtime: RuntimeDep) -> dict[str, Any]:
-    """Plan to the goal and start navigating: 409 if unreachable, 422 if off the map or
-    inside an obstacle."""
+    """Plan to the goal and start navigating: 409 if unreachable (or the UGV is not seen
+    yet), 422 if off the map or inside an obstacle, 404 for a UGV that never connected."""
     return await runtime.set_goal(ugv_id, (goal.x, goal.y))
 
 
-@router.delete("/{ugv_id}/goal", dependencies=[AuthDep])
-def stop(ugv_id: UGVId, runtime: RuntimeDep) -> dict[str, Any]:
+@router.delete("/{ugv_id}/goal", responses=error_responses(404))
+def stop(ugv_id: UGVId, runtime: RuntimeDep) -> Status:
     return runtime.cancel(ugv_id)
 
 
-@router.get("/{ugv_id}")
-def status(ugv_id: UGVId, runtime: RuntimeDep) -> dict[str, Any]:
+@router.get("/{ugv_id}", responses=error_responses(404))
+def status(ugv_id: UGVId, runtime: RuntimeDep) -> Status:
     return runtime.link(ugv_id).status()
 
 
-@router.get("/{ugv_id}/plan")
+@router.get("/{ugv_id}/plan", responses=error_responses(404))
 def plan(
     ugv_id: UGVId,
     runtime: RuntimeDep,
     step: Annotated[int, Query(ge=4, le=64, description="arrow spacing, px")] = 12,
-) -> dict[str, Any]:
+) -> Plan:
     """The current plan: its ideal path (meters) and, for a harmonic field, the guidance
     direction at every ``step``-th cell (the paper's Fig. 5 arrows) as (x, y, dx, dy)."""
     link = runtime.link(ugv_id)
@@ -65,10 +101,10 @@ def plan(
                         [round(x, 3), round(y, 3), round(float(dc), 3), round(float(-dr), 3)]
                     )
     gx, gy = plan_.goal_xy
-    return {
-        "version": link.plan_version,
-        "planner": type(plan_).__name__,
-        "goal": {"x": gx, "y": gy},
-        "path": [[round(float(x), 4), round(float(y), 4)] for x, y in path],
-        "arrows": arrows,
-    }
+    return Plan(
+        version=link.plan_version,
+        planner=type(plan_).__name__,
+        goal=Point(x=gx, y=gy),
+        path=[[round(float(x), 4), round(float(y), 4)] for x, y in path],
+        arrows=arrows,
+    )

@@ -5,15 +5,63 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 from fastapi import APIRouter, HTTPException, Request, Response
+from pydantic import BaseModel, Field
 
-from server.api.deps import AuthDep, RuntimeDep
+from server.api.deps import RuntimeDep
+from server.api.errors import error_responses
 from shared.errors import BadImage
 
-router = APIRouter(prefix="/api/workspace", tags=["workspace"])
+# Under /api: the token dependency is the parent router's (server.app).
+router = APIRouter(prefix="/workspace", tags=["workspace"])
 IMAGE_TYPES = {"image/png", "image/jpeg"}
+BINARY = {"schema": {"type": "string", "format": "binary"}}
 
 
-@router.put("", dependencies=[AuthDep])
+class PNGResponse(Response):
+    # As the response_class of a route, it documents the 200 body as image/png.
+    media_type = "image/png"
+
+
+# response_class alone documents image/png with no schema; this says it is binary, and
+# that a missing workspace is a 404 with the usual error body.
+IMAGE_RESPONSES: dict[int | str, dict[str, Any]] = {
+    200: {"description": "A PNG image", "content": {"image/png": BINARY}},
+    **error_responses(404),
+}
+
+
+class UploadSummary(BaseModel):
+    width_px: int
+    height_px: int
+    resolution_m: float = Field(description="the side of a pixel, in meters")
+    obstacle_fraction: float
+    free_fraction: float = Field(description="free after growing obstacles by the robot")
+
+
+class WorkspaceInfo(BaseModel):
+    version: int = Field(description="changes whenever a new workspace is uploaded")
+    width_px: int
+    height_px: int
+    resolution_m: float
+    size_m: list[float] = Field(description="[width, height] in meters")
+    uploaded: bool = Field(description="obstacles from an upload, not the camera's frame")
+    has_map: bool
+
+
+@router.put(
+    "",
+    response_model=UploadSummary,
+    responses=error_responses(400, 409, 413, 415, 422, 500),
+    # The route reads the raw body itself (to cap it while it streams), so FastAPI
+    # cannot see it: describe it here.
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "description": "An image of the empty workspace, as the camera sees it",
+            "content": {kind: BINARY for kind in sorted(IMAGE_TYPES)},
+        }
+    },
+)
 async def upload(request: Request, runtime: RuntimeDep) -> dict[str, Any]:
     """Upload an empty-workspace image (PNG or JPEG): edges, obstacles and the field's
     factorization are computed from it. A bad upload leaves the previous one in place."""
@@ -32,14 +80,14 @@ async def upload(request: Request, runtime: RuntimeDep) -> dict[str, Any]:
     return await runtime.upload_workspace(bytes(body))
 
 
-def _png(image: np.ndarray) -> Response:
+def _png(image: np.ndarray) -> PNGResponse:
     ok, data = cv2.imencode(".png", image)
     if not ok:
         raise BadImage("could not encode the image")
-    return Response(data.tobytes(), media_type="image/png")
+    return PNGResponse(data.tobytes())
 
 
-@router.get("")
+@router.get("", response_model=WorkspaceInfo, responses=error_responses(404))
 def info(runtime: RuntimeDep) -> dict[str, Any]:
     """The workspace's geometry (to map pixels to meters) and its version, which changes
     whenever a new workspace is uploaded."""
@@ -56,8 +104,8 @@ OVERLAY_COLOURS = {
 }
 
 
-@router.get("/overlay/{layer}.png")
-def overlay(layer: Literal["edges", "obstacles"], runtime: RuntimeDep) -> Response:
+@router.get("/overlay/{layer}.png", response_class=PNGResponse, responses=IMAGE_RESPONSES)
+def overlay(layer: Literal["edges", "obstacles"], runtime: RuntimeDep) -> PNGResponse:
     """A transparent PNG to draw over the camera frame: the edge map or the obstacle map
     (true obstacles opaque, the growth by the robot's radius translucent)."""
     obstacles = _obstacles(runtime)
@@ -73,14 +121,14 @@ def overlay(layer: Literal["edges", "obstacles"], runtime: RuntimeDep) -> Respon
     return _png(image)
 
 
-@router.get("/edges.png")
-def edges(runtime: RuntimeDep) -> Response:
+@router.get("/edges.png", response_class=PNGResponse, responses=IMAGE_RESPONSES)
+def edges(runtime: RuntimeDep) -> PNGResponse:
     obstacles = _obstacles(runtime)
     return _png(obstacles.edges.astype(np.uint8) * 255)
 
 
-@router.get("/field.png")
-def field(runtime: RuntimeDep) -> Response:
+@router.get("/field.png", response_class=PNGResponse, responses=IMAGE_RESPONSES)
+def field(runtime: RuntimeDep) -> PNGResponse:
     """The obstacle map with HPF direction arrows and, with a goal, the reference path."""
     obstacles = _obstacles(runtime)
     scale = 3

@@ -68,6 +68,8 @@ def test_page_loads_without_errors_and_the_live_frame_updates(tab, live, shots):
     assert float(shown[1]) == pytest.approx(start_x, abs=0.02)
     assert float(shown[2]) == pytest.approx(start_y, abs=0.02)
     assert "/#token" not in page.url and "token" not in page.url  # kept out of the bar
+    # The overlays come from /api with the token (fetched, shown from blob: URLs).
+    page.locator("#workspace[data-overlays]").wait_for(state="attached", timeout=10_000)
     for layer in ("edges", "obstacles", "arrows"):
         page.check(f'[data-layer="{layer}"]')
     page.screenshot(path=shots / "loaded.png")
@@ -105,7 +107,8 @@ def test_a_click_sets_a_goal_the_ugv_moves_and_the_run_is_listed(tab, live, shot
     assert "m/s" in tab.field("speed") and "cm" in tab.field("error")
     page.screenshot(path=shots / "navigating.png")
     page.locator("#state", has_text="arrived").wait_for(timeout=90_000)
-    run_id = live.status()["run_id"] or max(r["run_id"] for r in live.http.get("/api/runs").json())
+    runs = live.http.get("/api/runs", headers=live.auth).json()
+    run_id = live.status()["run_id"] or max(r["run_id"] for r in runs)
     row = page.locator(f'#runs tr[data-run="{run_id}"]')
     row.filter(has_text="arrived").wait_for(timeout=10_000)
     assert re.search(r"\d+\.\d+ / \d+\.\d+", row.inner_text())  # error mean / max, cm

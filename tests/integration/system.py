@@ -98,9 +98,14 @@ class System:
         wait_until(lambda: self.http.get(url).status_code == 200, 30, f"the {name} proxy")
         return f"ws://127.0.0.1:{listen}", url
 
-    def start_ugv(self, token: str | None = None, server: str | None = None) -> None:
+    def start_ugv(
+        self, token: str | None = None, server: str | None = None, **settings: str
+    ) -> None:
+        """The UGV; ``settings`` are its ISPACE_UGV_* settings, by lower-case name."""
         x, y, theta = self.start_pose
-        env = dict(self.env, ISPACE_TOKEN=token) if token is not None else None
+        env = dict(self.env, **{f"ISPACE_UGV_{k.upper()}": v for k, v in settings.items()})
+        if token is not None:
+            env["ISPACE_TOKEN"] = token
         self.spawn(
             "ugv",
             "ugv",
@@ -138,7 +143,7 @@ class System:
 
     def wait_seen(self) -> None:
         def seen():
-            r = self.http.get("/api/ugvs/ugv1")
+            r = self.http.get("/api/ugvs/ugv1", headers=self.auth)
             return r.status_code == 200 and r.json()["connected"] and r.json()["pose"]
 
         wait_until(seen, 60, "the server to see and reach the UGV")
@@ -158,14 +163,15 @@ class System:
         return r.json()
 
     def metric(self, name: str) -> float:
-        """One unlabelled value from the server's Prometheus /metrics."""
-        for line in self.http.get("/metrics").text.splitlines():
+        """One value from the server's Prometheus /metrics: ``name`` may carry labels,
+        as in ``ispace_peers_closed_total{peer="ugv",reason="too_slow"}``."""
+        for line in self.http.get("/metrics", headers=self.auth).text.splitlines():
             if line.startswith(name + " "):
                 return float(line.split()[1])
         raise KeyError(name)
 
     def status(self) -> dict:
-        return self.http.get("/api/ugvs/ugv1").json()
+        return self.http.get("/api/ugvs/ugv1", headers=self.auth).json()
 
     def truth(self) -> dict | None:
         """The UGV's true pose and twist, read from its own endpoint."""

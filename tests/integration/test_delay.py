@@ -40,7 +40,7 @@ def test_goal_reached_without_collision_under_injected_delay(system, loop_delay_
     )
     status = system.status()
     assert status["state"] == "arrived", status
-    run = completed_run(system.http, run_id)
+    run = completed_run(system.http, run_id, headers=system.auth)
     assert run["end_state"] == "arrived"
     samples = run["samples"]
     truth = [(s["true_x"], s["true_y"]) for s in samples if s["true_x"] is not None]
@@ -66,8 +66,19 @@ def test_goal_reached_without_collision_under_injected_delay(system, loop_delay_
     assert offset == pytest.approx(CAMERA_CLOCK_AHEAD_S, abs=0.02 + leg_jitter_s)
 
 
-def test_stale_commands_are_rejected_by_the_ugv_and_it_stops(system):
-    _, ugv_ctl = start_delayed(system, 0.1)
+def test_commands_older_than_the_ugvs_limit_are_refused_for_as_long_as_the_delay_lasts(
+    system,
+):
+    """The hostile review: the UGV took minus the smallest of its last 64 delays as the
+    server's clock, so under +1.5 s it refused 63 commands, then from 5.9 s drove on
+    1.55 s-old ones. Now the age is a bound on the server's clock (NTP over the
+    commands and their acknowledgements), and "refused" never slides back."""
+    system.start_server()
+    ugv_ws, ugv_ctl = system.start_proxy("netem-ugv", 0.05)
+    system.start_ugv(server=ugv_ws, max_age_s="1.0")
+    system.start_camera()
+    system.wait_seen()
+    assert system.upload().status_code == 200
     system.set_goal()
     wait_until(lambda: abs(system.truth()["linear_x"]) > 0.05, 30, "the UGV to move")
     assert system.status()["commands_rejected"] == 0
@@ -77,14 +88,24 @@ def test_stale_commands_are_rejected_by_the_ugv_and_it_stops(system):
         body = {"upstream_to_client": {"delay": {"delay_s": delay_s}}}
         assert system.http.post(ugv_ctl, json=body).status_code == 200
 
-    # Commands now arrive 1.5 s later than the link's usual 0.05 s: the UGV refuses them
-    # (its limit is 1 s over the usual), says so in each acknowledgement, and its watchdog
-    # stops it although commands keep coming.
-    server_to_ugv(1.55)
-    wait_until(lambda: system.status()["commands_rejected"] > 5, 15, "stale commands")
+    server_to_ugv(1.55)  # +1.5 s, all of it on the command link, raised mid-run
+    wait_until(
+        lambda: system.status()["state"] == "link_too_slow", 15, "the server to say why"
+    )
+    status = system.status()
+    assert "ISPACE_UGV_MAX_AGE_S" in status["error"] and status["command_age_s"] >= 1.5
     wait_until(lambda: abs(system.truth()["linear_x"]) < 0.005, 5, "the UGV to stop")
-    assert system.metric("ispace_commands_rejected_total") > 5
+    # Watch for 8 s, past the 5.9 s at which the old filter slid back to executing.
+    rejected = system.status()["commands_rejected"]
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 8.0:
+        truth = system.truth()
+        assert abs(truth["linear_x"]) < 0.005 and abs(truth["angular_z"]) < 0.01
+        assert system.status()["state"] == "link_too_slow"
+        time.sleep(0.25)
+    assert system.status()["commands_rejected"] > rejected + 8 * 15 * 0.7
     server_to_ugv(0.05)
+    wait_until(lambda: system.status()["state"] == "navigating", 20, "the run to go on")
     wait_until(lambda: abs(system.truth()["linear_x"]) > 0.05, 20, "the UGV to go on")
 
 

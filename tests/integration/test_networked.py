@@ -35,13 +35,15 @@ def test_upload_goal_arrive_and_estimate_matches_truth(system):
     assert r.status_code == 202, r.text
     run_id = r.json()["run_id"]
     wait_until(lambda: system.status()["state"] == "arrived", 60, "arrival")
-    run = completed_run(system.http, run_id)
+    run = completed_run(system.http, run_id, headers=system.auth)
     assert run["end_state"] == "arrived"
     samples = [s for s in run["samples"] if s["true_x"] is not None and s["est_x"] is not None]
     assert len(samples) > 20
     worst = max(math.hypot(s["est_x"] - s["true_x"], s["est_y"] - s["true_y"]) for s in samples)
     assert worst < 0.02
-    csv_text = system.http.get(f"/api/runs/{run_id}", params={"format": "csv"}).text
+    csv_text = system.http.get(
+        f"/api/runs/{run_id}", params={"format": "csv"}, headers=system.auth
+    ).text
     assert (
         csv_text.startswith("run_id,t,seq")
         and len(csv_text.splitlines()) == len(run["samples"]) + 1
@@ -71,14 +73,17 @@ def test_without_the_token_nothing_mutates_and_nothing_drives(system):
             ws.recv(timeout=5)
         assert info.value.rcvd.code == 1008
     time.sleep(1.0)
-    assert system.http.get("/api/ugvs/ugv1").status_code == 404  # the UGV never got in
+    assert system.http.get("/api/ugvs/ugv1").status_code == 401  # reads need it too
+    assert system.http.get("/api/runs").status_code == 401
+    never_got_in = system.http.get("/api/ugvs/ugv1", headers=system.auth)
+    assert never_got_in.status_code == 404
     assert stopped(system)
 
 
 def test_bad_uploads_and_goals_get_reasons_and_keep_the_workspace(system):
     system.start_all()
     assert system.upload().status_code == 200
-    before = system.http.get("/api/workspace/edges.png").content
+    before = system.http.get("/api/workspace/edges.png", headers=system.auth).content
     a = system.auth
     png = {**a, "Content-Type": "image/png"}
     assert (
@@ -106,8 +111,8 @@ def test_bad_uploads_and_goals_get_reasons_and_keep_the_workspace(system):
     big = system.http.put("/api/workspace", content=b"\0" * (9 * 1024 * 1024), headers=png)
     assert big.status_code == 413
     for bad_id in ("0", "9223372036854775808", "-9223372036854775809", "x"):
-        assert system.http.get(f"/api/runs/{bad_id}").status_code == 422
-    assert system.http.get("/api/workspace/edges.png").content == before
+        assert system.http.get(f"/api/runs/{bad_id}", headers=a).status_code == 422
+    assert system.http.get("/api/workspace/edges.png", headers=a).content == before
     goal = "/api/ugvs/ugv1/goal"
     off = system.http.post(goal, json={"x": 9.0, "y": 1.0}, headers=a)
     assert off.status_code == 422 and "off the" in off.json()["detail"]
@@ -278,25 +283,27 @@ def test_dashboard_endpoints_explain_what_is_missing_or_wrong(system):
     assert page.status_code == 200 and "ispace-nav" in page.text
     assert system.http.get("/static/app.js").status_code == 200
     for url in ("/api/workspace", "/api/workspace/overlay/edges.png"):
-        r = system.http.get(url)
+        r = system.http.get(url, headers=system.auth)
         assert r.status_code == 404 and "upload one" in r.json()["detail"]
-    assert system.http.get("/api/workspace/overlay/secrets.png").status_code == 422
+    secrets = system.http.get("/api/workspace/overlay/secrets.png", headers=system.auth)
+    assert secrets.status_code == 422
     assert system.http.get("/static/../server/settings.py").status_code == 404
     system.start_ugv()
     system.start_camera()
     system.wait_seen()
-    info = system.http.get("/api/workspace").json()
+    info = system.http.get("/api/workspace", headers=system.auth).json()
     assert info["width_px"] == 320 and info["uploaded"] is False and info["has_map"]
-    overlay = system.http.get("/api/workspace/overlay/obstacles.png")
+    overlay = system.http.get("/api/workspace/overlay/obstacles.png", headers=system.auth)
     assert overlay.status_code == 200 and overlay.content[:4] == b"\x89PNG"
-    r = system.http.get("/api/ugvs/ugv1/plan")
+    r = system.http.get("/api/ugvs/ugv1/plan", headers=system.auth)
     assert r.status_code == 404 and "set a goal" in r.json()["detail"]
     assert r.json()["error"] == "not_found"
-    assert system.http.get("/api/ugvs/ugv1/plan?step=1").status_code == 422
+    assert system.http.get("/api/ugvs/ugv1/plan?step=1", headers=system.auth).status_code == 422
     assert system.upload().json()["width_px"] == 320
-    assert system.http.get("/api/workspace").json()["version"] == info["version"] + 1
+    again = system.http.get("/api/workspace", headers=system.auth).json()
+    assert again["version"] == info["version"] + 1
     system.set_goal()
-    plan = system.http.get("/api/ugvs/ugv1/plan?step=16").json()
+    plan = system.http.get("/api/ugvs/ugv1/plan?step=16", headers=system.auth).json()
     assert plan["planner"] == "HarmonicPlan" and len(plan["path"]) > 50
     assert 100 < len(plan["arrows"]) <= 20 * 15
     _, _, dx, dy = plan["arrows"][0]

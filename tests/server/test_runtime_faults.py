@@ -12,6 +12,7 @@ from server.runtime import ServerRuntime
 from server.settings import ServerSettings
 from shared.wire import AckMsg
 from tests.server.live_runtime import LiveRuntime
+from tests.server.records import record
 
 GOAL = (3.7, 2.0)
 
@@ -151,10 +152,10 @@ def test_runs_left_open_by_a_dead_server_are_closed_as_interrupted(tmp_path):
     run_id = first.store.start_run("ugv1", GOAL, (0.3, 0.3, 0.0))
     t0 = time.time()
     for k in range(5):
+        x = 0.3 + 0.01 * k
         first.store.add_sample(
-            {"run_id": run_id, "t": t0 + 0.1 * k, "seq": k, "true_x": 0.3 + 0.01 * k,
-             "true_y": 0.3, "est_x": 0.3 + 0.01 * k, "est_y": 0.3, "state": "navigating"}
-        )  # fmt: skip
+            record(run_id, t0 + 0.1 * k, seq=k, true_x=x, true_y=0.3, est_x=x, est_y=0.3)
+        )
     first.store.flush()
     first.store.close()  # as a kill -9 leaves it: the run never ended
     second = ServerRuntime(settings)

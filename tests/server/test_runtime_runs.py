@@ -48,14 +48,14 @@ def test_acknowledgements_after_arrival_still_reach_the_run(tmp_path):
 
 def test_a_run_is_completed_without_acks_once_they_are_overdue(tmp_path):
     async def main():
-        runtime, _, run_id = await arrive(tmp_path)
+        runtime, link, run_id = await arrive(tmp_path)
         try:
             runtime.finish_runs()
             assert runtime.store.run(run_id)["end_state"] is None  # not overdue yet
-            runtime.closing[0].deadline = time.time() - 1.0
+            link.closing[0].deadline = time.time() - 1.0
             runtime.finish_runs()
             run = runtime.store.run(run_id)
-            assert run["end_state"] == "arrived" and not runtime.closing
+            assert run["end_state"] == "arrived" and not link.closing
             samples = runtime.store.samples(run_id)
             assert samples and all(s["true_x"] is None for s in samples)  # kept, untrue
             assert run["metrics"]["scored_on"] == "estimate"

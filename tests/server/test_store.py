@@ -3,19 +3,21 @@ import sqlite3
 import pytest
 
 from server.store import SAMPLE_COLUMNS, RunStore, StoreUnavailable
+from tests.server.records import record
 
 
 def test_samples_round_trip_with_every_column(tmp_path):
     store = RunStore(tmp_path / "runs.sqlite3", flush_interval_s=0.05)
     try:
         run = store.start_run("ugv1", (3.7, 2.0), (0.3, 0.3, 0.0))
-        sample = {c: float(i) for i, c in enumerate(SAMPLE_COLUMNS)}
-        sample.update(run_id=run, state="navigating", seq=4)
+        values = {c: float(i) for i, c in enumerate(SAMPLE_COLUMNS)}
+        values.update(run_id=run, state="navigating", seq=4)
+        sample = record(**values)
         store.add_sample(sample)
         store.end_run(run, "arrived", {"final": {"distance_to_goal_m": 0.01}})
         stored = store.samples(run)
         assert len(stored) == 1
-        assert stored[0]["camera_latency_s"] == sample["camera_latency_s"]
+        assert stored[0]["camera_latency_s"] == sample.camera_latency_s
         assert stored[0]["state"] == "navigating"
     finally:
         store.close()
@@ -41,7 +43,7 @@ def test_a_store_from_an_older_server_gains_the_new_columns(tmp_path):
     try:
         old = store.samples(1)
         assert old[0]["t"] == 1.5 and old[0]["camera_latency_s"] is None
-        store.add_sample({"run_id": 1, "t": 2.0, "camera_latency_s": 0.05})
+        store.add_sample(record(1, 2.0, camera_latency_s=0.05))
         store.flush()
         assert store.samples(1)[-1]["camera_latency_s"] == 0.05
     finally:
@@ -55,7 +57,7 @@ def test_a_locked_file_keeps_the_samples_until_it_is_free(tmp_path):
         other = sqlite3.connect(tmp_path / "runs.sqlite3", isolation_level=None)
         other.execute("BEGIN IMMEDIATE")  # another process holds the write lock
         for i in range(5):
-            store.add_sample({"run_id": run, "t": float(i), "seq": i})
+            store.add_sample(record(run, float(i), seq=i))
         with pytest.raises(StoreUnavailable, match=r"runs\.sqlite3"):
             store.flush()
         with pytest.raises(StoreUnavailable, match="run store"):

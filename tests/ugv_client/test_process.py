@@ -24,7 +24,6 @@ def drive(
     echo, verdicts = None, []
     for seq in range(first, first + n):
         ack = ugv.accept(command(seq, time.time() + ahead_s - down_s, echo))
-        ugv.intake.acknowledged(ack.seq, ack.t_apply)
         echo = (ack.seq, ack.t_apply + ahead_s)
         verdicts.append(ack.verdict)
     return verdicts

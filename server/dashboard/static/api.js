@@ -35,20 +35,28 @@ export class Api {
     this.token = token;
   }
 
+  /** fetch() with the token: every route under /api needs it. */
+  async send(method, path, { headers = {}, body } = {}) {
+    try {
+      return await fetch(path, {
+        method,
+        headers: { ...headers, Authorization: `Bearer ${this.token}` },
+        body,
+      });
+    } catch (err) {
+      throw new ApiError(0, "network", `cannot reach the server (${err.message})`);
+    }
+  }
+
   async request(method, path, { json, body, contentType } = {}) {
-    const headers = { Authorization: `Bearer ${this.token}` };
+    const headers = {};
     if (json !== undefined) {
       headers["Content-Type"] = "application/json";
       body = JSON.stringify(json);
     } else if (contentType) {
       headers["Content-Type"] = contentType;
     }
-    let response;
-    try {
-      response = await fetch(path, { method, headers, body });
-    } catch (err) {
-      throw new ApiError(0, "network", `cannot reach the server (${err.message})`);
-    }
+    const response = await this.send(method, path, { headers, body });
     const text = await response.text();
     let data = null;
     try {
@@ -56,15 +64,30 @@ export class Api {
     } catch {
       data = { detail: text };
     }
-    if (!response.ok) {
-      const detail = data && typeof data.detail === "string" ? data.detail : response.statusText;
-      throw new ApiError(response.status, data && data.error, detail);
-    }
+    if (!response.ok) throw refusal(response, data);
     return data;
   }
 
   get(path) {
     return this.request("GET", path);
+  }
+
+  /**
+   * An image from /api as a Blob. An <img src> cannot send the token, so images are
+   * fetched with it and shown from blob: URLs (URL.createObjectURL).
+   */
+  async image(path) {
+    const response = await this.send("GET", path);
+    if (!response.ok) {
+      let data = null;
+      try {
+        data = await response.json();
+      } catch {
+        // not the usual JSON error body: the status text says enough
+      }
+      throw refusal(response, data);
+    }
+    return response.blob();
   }
 
   setGoal(ugv, x, y) {
@@ -78,6 +101,12 @@ export class Api {
   upload(file) {
     return this.request("PUT", "/api/workspace", { body: file, contentType: file.type });
   }
+}
+
+/** The server's error body ({error, detail}) as an ApiError. */
+function refusal(response, data) {
+  const detail = data && typeof data.detail === "string" ? data.detail : response.statusText;
+  return new ApiError(response.status, data && data.error, detail);
 }
 
 const POLICY_VIOLATION = 1008;

@@ -61,6 +61,8 @@ $("#token-form").addEventListener("submit", () => {
 function start(token) {
   if (state.telemetry) state.telemetry.close();
   state.api = new Api(token);
+  view.fetchImage = (path) => state.api.image(path);
+  view.overlayKey = null; // fetch the overlays again, with this token
   state.telemetry = new Telemetry(token, {
     onOpen: () => setConnection(true),
     onClose: () => setConnection(false),

@@ -22,7 +22,11 @@ export class WorkspaceView {
     this.layers = new Set(["frame", "path", "estimate", "truth", "reference"]);
     this.workspace = null; // {width_px, height_px, resolution_m, version}
     this.frame = null; // ImageBitmap
-    this.overlays = {}; // layer -> HTMLImageElement
+    this.overlays = {}; // layer -> HTMLImageElement showing a blob: URL
+    this.fetchImage = null; // path -> Promise<Blob>, with the token (set by the app)
+    this.overlayKey = null; // the workspace the overlays show
+    this.overlayLoading = null; // the workspace whose overlays are being fetched
+    this.overlayRetryAt = 0;
     this.plan = null; // {path, arrows, goal}
     this.ugv = null; // status of the selected UGV
     this.estimate = [];
@@ -37,8 +41,6 @@ export class WorkspaceView {
   }
 
   setWorkspace(ws) {
-    const changed = !this.workspace || this.workspace.version !== ws.version
-      || this.workspace.width_px !== ws.width_px || this.workspace.has_map !== ws.has_map;
     this.workspace = ws;
     const w = ws.width_px * SCALE;
     const h = ws.height_px * SCALE;
@@ -46,15 +48,43 @@ export class WorkspaceView {
       this.canvas.width = w;
       this.canvas.height = h;
     }
-    if (changed && ws.has_map) {
-      for (const layer of ["edges", "obstacles"]) {
-        const img = new Image();
-        img.onload = () => this.invalidate();
-        img.src = `/api/workspace/overlay/${layer}.png?v=${ws.version}-${ws.uploaded}`;
-        this.overlays[layer] = img;
-      }
+    const key = `${ws.version}-${ws.uploaded}-${ws.width_px}`;
+    const due = performance.now() >= this.overlayRetryAt;
+    if (ws.has_map && this.fetchImage && due && key !== this.overlayKey
+      && key !== this.overlayLoading) {
+      this.loadOverlays(key);
     }
     this.dirty = true;
+  }
+
+  /** Fetch the edge and obstacle overlays of workspace `key` (status messages come at
+   * 10 Hz: a failed fetch waits a little before the next status tries again). */
+  async loadOverlays(key) {
+    this.overlayLoading = key;
+    const layers = ["edges", "obstacles"];
+    let blobs;
+    try {
+      blobs = await Promise.all(
+        layers.map((layer) => this.fetchImage(`/api/workspace/overlay/${layer}.png?v=${key}`)),
+      );
+    } catch {
+      this.overlayRetryAt = performance.now() + 2000;
+      return;
+    } finally {
+      if (this.overlayLoading === key) this.overlayLoading = null;
+    }
+    const latest = this.workspace;
+    if (latest && `${latest.version}-${latest.uploaded}-${latest.width_px}` !== key) return;
+    layers.forEach((layer, i) => {
+      const img = new Image();
+      img.onload = () => this.invalidate();
+      img.src = URL.createObjectURL(blobs[i]);
+      const old = this.overlays[layer];
+      if (old) URL.revokeObjectURL(old.src); // no longer drawn: free the image data
+      this.overlays[layer] = img;
+    });
+    this.overlayKey = key;
+    this.canvas.dataset.overlays = key; // for the browser tests: which workspace is shown
   }
 
   setLayer(layer, on) {

@@ -1,0 +1,395 @@
+"""One UGV's control session, sans-I/O: the glue between the Navigator and the wire.
+
+The server's runtime and the virtual-time harness both drive this class, so that every
+experiment is about the glue the server runs. It touches no socket, store or clock:
+every method that needs the time takes ``now`` (seconds on the server's clock).
+
+Calling contract:
+
+* :meth:`Session.on_frame` for each camera frame returns the numbered
+  :class:`CommandMsg` to send (None: the GSM dropped the frame, send nothing). Each
+  command echoes the newest acknowledgement, so that the UGV can put the server's
+  clock on its own (``ugv_client.intake``).
+* :meth:`Session.on_ack` for each acknowledgement returns the run's
+  :class:`SampleRecord` it completes, to store (None if none).
+* :meth:`Session.overdue` returns samples whose acknowledgement did not come in time:
+  store them without truth.
+* Runs: :meth:`start_run` once a goal's run is recorded; the session ends the run by
+  itself when the Navigator arrives or gives up (the end-of-run rule, in
+  :meth:`_after_frame`), and :meth:`end_run` ends it for outside reasons (a new goal,
+  a cancel, a new map). An ended run waits for its last acknowledgements;
+  :meth:`ready_runs` hands over each run whose samples are all in (or waited long
+  enough), with those samples; call :meth:`run_closed` once it is stored, or
+  :meth:`retry_later` if the store could not take it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from server.navigator import Command, LinkTooSlow, Navigator, NavState
+from server.planning.interfaces import Plan
+from server.planning.path_error import distance_to_path
+from shared.clock import ClockSync
+from shared.wire import AckMsg, CommandMsg
+
+SENT_LOG = 64  # commands whose send time is kept for their acknowledgement
+ACK_WAIT_S = 0.5  # a sample waits this long for its ack; then it is stored without truth
+ACK_WAIT_MAX_S = 2.0
+STORE_RETRY_S = 1.0  # a run the store could not complete is tried again this much later
+SPEED_SMOOTHING_S = 0.3
+LINK_VERDICTS = 3  # acknowledgements in a row that make a link too slow, or fast again
+# The states in which a run ends by itself: the Navigator arrived or gave up.
+ENDING_STATES = frozenset({NavState.ARRIVED, NavState.UNREACHABLE})
+
+
+@dataclass(slots=True)
+class SampleRecord:
+    """One control step of a run: what the server estimated and sent, and (from the
+    command's acknowledgement) what truly happened. The run store's row."""
+
+    run_id: int
+    t: float  # when the command was sent
+    seq: int
+    t_capture: float  # of the frame it answers (for the loop delay, not stored)
+    est_x: float | None
+    est_y: float | None
+    est_theta: float | None
+    linear_x: float
+    angular_z: float
+    gain: float
+    state: str
+    camera_latency_s: float | None
+    processing_s: float | None = None  # frame received to command sent (the shell's)
+    loop_delay_s: float | None = None
+    rtt_s: float | None = None
+    true_x: float | None = None
+    true_y: float | None = None
+    true_theta: float | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass
+class ClosingRun:
+    """A run that has ended but whose last commands are still in flight: their samples
+    wait for their acknowledgements (the true pose) until ``deadline``."""
+
+    run_id: int
+    state: str
+    reference: npt.NDArray[np.float64] | None
+    final: dict[str, Any]
+    deadline: float
+    retry_at: float = -math.inf  # after the store failed to take it
+
+
+@dataclass
+class Session:
+    """The server's view of one UGV: see the module docstring for the contract."""
+
+    ugv_id: str
+    navigator: Navigator
+    run_id: int | None = None
+    sent: OrderedDict[int, float] = field(default_factory=OrderedDict)
+    rtt_s: float | None = None
+    loop_delay_s: float | None = None
+    last_command: CommandMsg | None = None
+    true_pose: tuple[float, float, float] | None = None
+    gain: float = 1.0
+    rejected: int = 0  # commands the UGV refused (stale or out of order)
+    camera_latency_s: float | None = None
+    # the UGV's clock, from each command and its acknowledgement (an NTP exchange)
+    clock: ClockSync = field(default_factory=ClockSync)
+    # samples waiting for their command's acknowledgement, by seq
+    unacked: OrderedDict[int, SampleRecord] = field(default_factory=OrderedDict)
+    closing: list[ClosingRun] = field(default_factory=list)
+    speed_mps: float | None = None  # from successive pose estimates, smoothed
+    command_seq: int = 0  # the number of the last command sent
+    # The newest acknowledgement (seq, when it arrived): echoed in every command.
+    last_ack: tuple[int, float] | None = None
+    stale_in_a_row: int = 0  # acknowledgements refusing commands as too old ...
+    fresh_in_a_row: int = 0  # ... and accepting them, to tell a slow link from a blip
+    command_age_s: float | None = None  # the UGV's bound on the newest command's age
+    plan_version: int = 0
+    _last_seen: tuple[float, float, float] | None = None  # (t_capture, x, y)
+    _plan_cache: tuple[Plan, npt.NDArray[np.float64]] | None = None
+
+    # -- frames in, commands out ------------------------------------------------------
+    def on_frame(
+        self,
+        image: npt.NDArray[np.uint8],
+        frame_seq: int,
+        t_capture: float,
+        now: float,
+        source: int = 0,
+    ) -> CommandMsg | None:
+        """The command for this frame, numbered; None when the GSM dropped the frame."""
+        nav = self.navigator
+        before = nav.state
+        self.camera_latency_s = now - t_capture
+        command = nav.on_frame(image, frame_seq, t_capture, now=now, source=source)
+        if command is None:
+            return None
+        self._observe_pose(t_capture)
+        self.gain = command.gain
+        msg = self._number(command, t_capture, now)
+        if self.run_id is not None:
+            pose = nav.pose
+            # The sample waits (briefly) for this command's acknowledgement, which carries
+            # the simulated UGV's true pose at the moment it applied the command: scoring
+            # then compares estimate and truth at (nearly) the same instant.
+            self.unacked[msg.seq] = SampleRecord(
+                run_id=self.run_id,
+                t=now,
+                seq=msg.seq,
+                t_capture=t_capture,
+                est_x=pose.x if pose else None,
+                est_y=pose.y if pose else None,
+                est_theta=pose.theta if pose else None,
+                linear_x=msg.linear_x,
+                angular_z=msg.angular_z,
+                gain=msg.gain,
+                state=nav.state.value,
+                camera_latency_s=self.camera_latency_s,
+            )
+        self._after_frame(before, now)
+        return msg
+
+    def stop_command(self, now: float) -> CommandMsg:
+        """A numbered zero command: to stop the UGV at once (its camera is gone)."""
+        return self._number(None, now, now)
+
+    def record_processing(self, seq: int, processing_s: float) -> None:
+        """The shell's measure of frame received to command sent, for the sample."""
+        sample = self.unacked.get(seq)
+        if sample is not None:
+            sample.processing_s = processing_s
+
+    def _number(self, command: Command | None, t_capture: float, now: float) -> CommandMsg:
+        # Commands are numbered here, not by the camera's frame number: a camera that
+        # reconnects (or a forged frame) must not make the UGV's intake see old numbers.
+        self.command_seq += 1
+        msg = CommandMsg(
+            seq=self.command_seq,
+            t_capture=t_capture,
+            t_sent=now,
+            linear_x=0.0 if command is None else command.linear_x,
+            angular_z=0.0 if command is None else command.angular_z,
+            gain=self.gain if command is None else command.gain,
+            ack_seq=None if self.last_ack is None else self.last_ack[0],
+            t_ack_recv=None if self.last_ack is None else self.last_ack[1],
+        )
+        self.last_command = msg
+        if self.navigator.link_up:
+            self.sent[msg.seq] = now
+            while len(self.sent) > SENT_LOG:
+                self.sent.popitem(last=False)
+        return msg
+
+    def _after_frame(self, before: NavState, now: float) -> None:
+        """The end-of-run rule: a run ends when the Navigator arrives or gives up."""
+        state = self.navigator.state
+        if self.run_id is not None and state in ENDING_STATES and state != before:
+            self.end_run(state.value, now)
+
+    # -- acknowledgements in, samples out ---------------------------------------------
+    def on_ack(self, ack: AckMsg, now: float) -> SampleRecord | None:
+        """Take the UGV's acknowledgement; the sample it completes, if any."""
+        sent = self.sent.pop(ack.seq, None)
+        if sent is not None:
+            self.last_ack = (ack.seq, now)
+            self.clock.add(sent, ack.t_recv, ack.t_apply, now)
+            self.rtt_s = now - sent
+            if self.navigator.gsm is not None:
+                self.navigator.gsm.on_rtt(self.rtt_s)
+        if not ack.accepted:
+            self.rejected += 1
+        self.command_age_s = ack.age_s
+        self._judge_link(ack)
+        if self.last_command is not None and ack.seq == self.last_command.seq:
+            self.loop_delay_s = self.clock.to_local(ack.t_apply) - self.last_command.t_capture
+        if ack.true_x is not None and ack.true_y is not None and ack.true_theta is not None:
+            self.true_pose = (ack.true_x, ack.true_y, ack.true_theta)
+        sample = self.unacked.pop(ack.seq, None)
+        if sample is None:
+            return None
+        sample.rtt_s = None if sent is None else now - sent
+        sample.loop_delay_s = self.clock.to_local(ack.t_apply) - sample.t_capture
+        sample.true_x, sample.true_y, sample.true_theta = ack.true_x, ack.true_y, ack.true_theta
+        return sample
+
+    def _judge_link(self, ack: AckMsg) -> None:
+        """A link whose commands the UGV keeps refusing as too old is too slow to drive
+        on; a few accepted in a row make it usable again (one odd ack changes nothing)."""
+        if ack.verdict == "stale":
+            self.stale_in_a_row, self.fresh_in_a_row = self.stale_in_a_row + 1, 0
+        elif ack.accepted:
+            self.stale_in_a_row, self.fresh_in_a_row = 0, self.fresh_in_a_row + 1
+        nav = self.navigator
+        if self.stale_in_a_row >= LINK_VERDICTS and nav.link_too_slow is None:
+            age = "" if ack.age_s is None else f" may be {ack.age_s:.2f} s old and"
+            nav.on_link_too_slow(
+                LinkTooSlow(
+                    f"the UGV refuses the commands: they{age} are older than its limit "
+                    "(ISPACE_UGV_MAX_AGE_S); it stays stopped until the link is faster"
+                )
+            )
+        elif self.fresh_in_a_row >= LINK_VERDICTS and nav.link_too_slow is not None:
+            nav.on_link_fast()
+
+    def ack_wait_s(self) -> float:
+        """How long a sample waits for its acknowledgement: a little longer than a round
+        trip, so that under injected delay samples still get their truth; never so long
+        that a kill loses much."""
+        return min(ACK_WAIT_MAX_S, max(ACK_WAIT_S, 1.5 * (self.rtt_s or 0.0)))
+
+    def overdue(self, now: float) -> list[SampleRecord]:
+        """Samples whose acknowledgement has not come in time: to store without truth."""
+        older_than = now - self.ack_wait_s()
+        out = []
+        while self.unacked:
+            seq, sample = next(iter(self.unacked.items()))
+            if sample.t > older_than:
+                break
+            del self.unacked[seq]
+            out.append(sample)
+        return out
+
+    # -- runs -------------------------------------------------------------------------
+    def start_run(self, run_id: int) -> None:
+        self.run_id = run_id
+
+    def end_run(self, state: str, now: float) -> None:
+        """End the run (if one is under way) as ``state``; it is handed over by
+        :meth:`ready_runs` once its commands in flight are acknowledged."""
+        if self.run_id is None:
+            return
+        self.closing.append(
+            ClosingRun(
+                run_id=self.run_id,
+                state=state,
+                reference=self.reference_path(),
+                final=self.status(),
+                deadline=now + self.ack_wait_s(),
+            )
+        )
+        self.run_id = None
+
+    def ready_runs(
+        self, now: float, force: bool = False
+    ) -> list[tuple[ClosingRun, list[SampleRecord]]]:
+        """Ended runs ready to be stored, each with its last samples (removed from
+        those waiting): when every sample is acknowledged, at the deadline, or now
+        with ``force``."""
+        out = []
+        for run in self.closing:
+            waiting = [seq for seq, s in self.unacked.items() if s.run_id == run.run_id]
+            if not force and (now < run.retry_at or (waiting and now < run.deadline)):
+                continue
+            out.append((run, [self.unacked.pop(seq) for seq in waiting]))
+        return out
+
+    def run_closed(self, run: ClosingRun) -> None:
+        self.closing.remove(run)
+
+    def retry_later(self, run: ClosingRun, now: float) -> None:
+        run.retry_at = now + STORE_RETRY_S
+
+    @property
+    def pending(self) -> bool:
+        """Whether anything is under way: a run, or samples and runs not yet stored."""
+        return self.run_id is not None or bool(self.unacked) or bool(self.closing)
+
+    # -- what the session knows ---------------------------------------------------------
+    def _observe_pose(self, t_capture: float) -> None:
+        """Update the speed estimate from the newest pose (an EMA over ~0.3 s)."""
+        pose = self.navigator.pose
+        if pose is None:
+            self._last_seen = None
+            return
+        if self._last_seen is not None:
+            t0, x0, y0 = self._last_seen
+            dt = t_capture - t0
+            if dt > 1e-3:
+                speed = math.hypot(pose.x - x0, pose.y - y0) / dt
+                a = min(1.0, dt / SPEED_SMOOTHING_S)
+                self.speed_mps = (
+                    speed
+                    if self.speed_mps is None
+                    else (self.speed_mps + a * (speed - self.speed_mps))
+                )
+        self._last_seen = (t_capture, pose.x, pose.y)
+
+    def cache_reference(self, plan: Plan, path: npt.NDArray[np.float64]) -> None:
+        self._plan_cache = (plan, path)
+        self.plan_version += 1
+
+    def reference_path(self) -> npt.NDArray[np.float64] | None:
+        """The current plan's ideal path (computed once per plan)."""
+        plan = self.navigator.plan
+        if plan is None:
+            return None
+        if self._plan_cache is None or self._plan_cache[0] is not plan:
+            self.cache_reference(plan, plan.reference_path())
+        assert self._plan_cache is not None
+        return self._plan_cache[1]
+
+    def distance_error_m(self) -> float | None:
+        path, pose = self.reference_path(), self.navigator.pose
+        if path is None or pose is None or len(path) == 0:
+            return None
+        return distance_to_path((pose.x, pose.y), path)
+
+    def status(self) -> dict[str, Any]:
+        nav = self.navigator
+        pose = nav.pose
+        goal = nav.goal_xy
+        cmd = self.last_command
+        return {
+            "id": self.ugv_id,
+            "connected": nav.link_up,
+            "state": nav.state.value,
+            "pose": None if pose is None else {"x": pose.x, "y": pose.y, "theta": pose.theta},
+            "goal": None if goal is None else {"x": goal[0], "y": goal[1]},
+            "distance_to_goal_m": None
+            if pose is None or goal is None
+            else math.hypot(pose.x - goal[0], pose.y - goal[1]),
+            "last_command": None if cmd is None else cmd.model_dump(),
+            "rtt_s": self.rtt_s,
+            "loop_delay_s": self.loop_delay_s,
+            "gain": self.gain,
+            "commands_rejected": self.rejected,
+            "command_age_s": self.command_age_s,
+            "camera_latency_s": self.camera_latency_s,
+            "ugv_clock_offset_s": self.clock.offset_s,
+            "estimated_loop_delay_s": (nav.gsm.loop_delay_s if nav.gsm is not None else None),
+            "run_id": self.run_id,
+            "error": str(nav.last_error) if nav.last_error is not None else None,
+            "speed_mps": self.speed_mps,
+            "distance_error_m": self.distance_error_m(),
+            "plan_version": self.plan_version if self.reference_path() is not None else None,
+            "reference": self._reference(),
+            "true_pose": None
+            if self.true_pose is None
+            else dict(zip(("x", "y", "theta"), self.true_pose, strict=True)),
+        }
+
+    def _reference(self) -> dict[str, Any] | None:
+        """Where the controller is steering: the reference point and its look-ahead."""
+        out = self.navigator.last_output
+        if out is None or self.navigator.state != NavState.NAVIGATING:
+            return None
+        return {
+            "x": out.reference_xy[0],
+            "y": out.reference_xy[1],
+            "steps": out.steps,
+            "lookahead_m": out.lookahead_m,
+            "curvature": out.curvature,
+        }

@@ -1,0 +1,152 @@
+"""Hostile and failing peers against the real processes: a peer that never reads, a
+server and a camera killed mid-run, and a run a crash left open."""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from websockets.client import ClientProtocol
+from websockets.sync.client import connect
+from websockets.uri import parse_uri
+
+from server.demo import completed_run
+from tests.integration.system import System, wait_until
+
+pytestmark = pytest.mark.integration
+STOPPED_MPS = 0.005
+
+
+class StalledPeer:
+    """A token holder that opens a WebSocket with a 4 KB receive buffer and then never
+    reads, while it sends ``rate`` bad messages a second (each draws an error reply)."""
+
+    def __init__(self, url: str, token: str, rate: float = 90.0) -> None:
+        self.protocol = ClientProtocol(parse_uri(url))
+        self.sock = socket.socket()
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        uri = parse_uri(url)
+        self.sock.connect((uri.host, uri.port))
+        request = self.protocol.connect()
+        request.headers["Authorization"] = f"Bearer {token}"
+        self.protocol.send_request(request)
+        self._flush()
+        response = b""
+        while b"\r\n\r\n" not in response:  # the handshake is the last thing it reads
+            response += self.sock.recv(1)
+        self.protocol.receive_data(response)
+        assert b" 101 " in response.split(b"\r\n")[0], response
+        self.rate = rate
+        self.sent = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spam, daemon=True)
+        self._thread.start()
+
+    def _flush(self) -> None:
+        for chunk in self.protocol.data_to_send():
+            self.sock.sendall(chunk)
+
+    def _spam(self) -> None:
+        while not self._stop.wait(1.0 / self.rate):
+            self.protocol.send_text(b'{"type": "nonsense", "pad": "' + b"x" * 3000 + b'"}')
+            try:
+                self._flush()
+            except OSError:  # the server closed us
+                return
+            self.sent += 1
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self.sock.close()
+
+
+def run_time(system: System) -> float:
+    """Set the scene's goal and wait for the arrival; the run's duration (from its
+    record, so the test's polling adds nothing)."""
+    run_id = system.set_goal()["run_id"]
+    wait_until(lambda: system.status()["state"] == "arrived", 90, "the arrival", interval=0.2)
+    return float(completed_run(system.http, run_id, headers=system.auth)["metrics"]["duration_s"])
+
+
+def test_a_stalled_peer_costs_the_fleet_nothing(tmp_path: Path) -> None:
+    """The hostile review: a peer on /ws/ugv/stall that never reads froze every UGV's
+    commands after ~10 s (the frame loop awaited its send), and ugv1 went ugv_lost."""
+    durations = {}
+    for stalled in (False, True):
+        (tmp_path / f"stalled-{stalled}").mkdir()
+        system = System(tmp_path / f"stalled-{stalled}")
+        peers: list[StalledPeer] = []
+        try:
+            system.start_all()
+            assert system.upload().status_code == 200
+            if stalled:
+                peers = [
+                    StalledPeer(f"{system.ws}/ws/ugv/stall", system.token),
+                    StalledPeer(f"{system.ws}/ws/telemetry", system.token, rate=5.0),
+                ]
+            durations[stalled] = run_time(system)
+            if stalled:
+                assert peers[0].sent > 500  # it kept at it for the whole run
+                # The dashboard peer is sent frames: its socket filled and it was closed.
+                closed = 'ispace_peers_closed_total{peer="telemetry",reason="too_slow"}'
+                wait_until(
+                    lambda s=system, name=closed: s.metric(name) >= 1, 30, "the peer's close"
+                )
+                assert system.status()["state"] == "arrived"
+        finally:
+            for peer in peers:
+                peer.close()
+            system.close()
+    assert durations[True] == pytest.approx(durations[False], rel=0.15, abs=1.0)
+
+
+def speed_after(system: System, kill: str, after_s: float = 0.5) -> tuple[float, float]:
+    """Kill ``kill`` mid-run; (how long the UGV took to stand still, its speed
+    ``after_s`` after the kill), both from the UGV's own pose stream."""
+    with connect(f"ws://127.0.0.1:{system.truth_port}", open_timeout=2, proxy=None) as truth:
+        system.kill(kill)
+        t_kill = time.time()  # after the process is gone: if anything, shortens the wait
+        stop_s, speed = None, None
+        while True:
+            pose = json.loads(truth.recv(timeout=2))
+            moving = abs(pose["linear_x"]) >= STOPPED_MPS or abs(pose["angular_z"]) >= 0.01
+            if stop_s is None and not moving:
+                stop_s = pose["t"] - t_kill
+            if speed is None and pose["t"] >= t_kill + after_s:
+                speed = abs(pose["linear_x"])
+            if stop_s is not None and speed is not None:
+                return stop_s, speed
+            assert pose["t"] < t_kill + 5.0, "the UGV did not stop"
+
+
+def test_server_killed_mid_run_stops_the_ugv_at_once_and_the_run_ends_interrupted(system):
+    system.start_all()
+    system.upload()
+    run_id = system.set_goal()["run_id"]
+    wait_until(lambda: abs(system.truth()["linear_x"]) > 0.1, 30, "the UGV to move")
+    time.sleep(1.0)
+    stop_s, speed = speed_after(system, "server")
+    # Before: still at 0.17-0.20 m/s 0.5 s after the kill (the watchdog's 0.5 s, then
+    # braking). Now the closed link stops it: braking alone, at 1 m/s^2 through the
+    # 0.1 s motor lag, from at most 0.5 m/s.
+    assert speed < STOPPED_MPS and stop_s < 0.45
+    system.start_server()
+    run = system.http.get(f"/api/runs/{run_id}", headers=system.auth).json()
+    assert run["end_state"] == "interrupted" and run["ended_at"] is not None
+    assert run["metrics"]["samples"] > 10 and run["metrics"]["driven_m"] > 0.1
+
+
+def test_camera_killed_mid_run_stops_the_ugv_at_once(system):
+    system.start_all()
+    system.upload()
+    system.set_goal()
+    wait_until(lambda: abs(system.truth()["linear_x"]) > 0.1, 30, "the UGV to move")
+    stop_s, speed = speed_after(system, "camera")
+    # Before: ~1 s to a standstill (the frame timeout, then the watchdog).
+    assert speed < STOPPED_MPS and stop_s < 0.45
+    assert system.status()["state"] == "ugv_lost"
