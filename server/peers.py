@@ -33,8 +33,19 @@ class PeerSocket(Protocol):
     async def send_bytes(self, data: bytes) -> None: ...
 
 
-class PeerTooSlow(Exception):
+class PeerDropped(Exception):
+    """The server gave up on the peer; ``kind`` names why, for the metrics."""
+
+    def __init__(self, reason: str, kind: str) -> None:
+        super().__init__(reason)
+        self.kind = kind
+
+
+class PeerTooSlow(PeerDropped):
     """The peer did not take a message within the send deadline."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason, "too_slow")
 
 
 class TokenBucket:
@@ -81,6 +92,7 @@ class Outbox:
         self._errors = TokenBucket(errors_per_s, error_burst)
         self._wake = asyncio.Event()
         self.closed = False
+        self._dropped: PeerDropped | None = None
         self.sent = 0
         self.dropped = 0  # overwritten, or did not fit
         self.errors_suppressed = 0  # error replies not sent because of the rate limit
@@ -116,6 +128,11 @@ class Outbox:
         self._slots.clear()
         self._fifo.clear()
         self._wake.set()
+
+    def drop(self, reason: str, kind: str) -> None:
+        """Give up on the peer: the pump raises PeerDropped, and its endpoint closes it."""
+        self._dropped = PeerDropped(reason, kind)
+        self.close()
 
     def peek(self, slot: str) -> Payload | None:
         """What waits in ``slot`` (None if nothing)."""
@@ -155,3 +172,5 @@ class Outbox:
                     f"the peer took no message for {self.send_timeout_s:g} s"
                 ) from None
             self.sent += 1
+        if self._dropped is not None:
+            raise self._dropped

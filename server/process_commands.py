@@ -62,6 +62,7 @@ def run_server(args: argparse.Namespace) -> int:
     from server.app import create_app
     from server.settings import load_settings
     from server.store import RunStore
+    from server.ws_protocol import BoundedWebSocketProtocol
     from shared.wire import MAX_FRAME_BYTES
 
     settings = load_settings(**_given(args, host="host", port="port", db_path="db"))
@@ -76,7 +77,7 @@ def run_server(args: argparse.Namespace) -> int:
         port=settings.port,
         ws_max_size=MAX_FRAME_BYTES + 64,
         log_level="warning",
-        ws="websockets-sansio",
+        ws=BoundedWebSocketProtocol,
     )
     return 0
 

@@ -50,6 +50,7 @@ class Sender(Protocol):
     offering never waits, so no peer can hold the loop up."""
 
     def put_latest(self, slot: str, data: str) -> None: ...
+    def drop(self, reason: str, kind: str) -> None: ...
 
 
 class NotReady(IspaceError):
@@ -521,6 +522,20 @@ class ServerRuntime:
         link.record_processing(msg.seq, time.perf_counter() - t_recv)
         self._store_overdue(link, time.time())
 
+    def _drop_if_silent(self, link: UGVLink, now: float) -> None:
+        """Give up on a UGV connection that acknowledges none of its commands: whatever
+        holds it (a stalled reader, a wedged process), the UGV it claims to be is not
+        being driven, and its socket should not hold commands for minutes."""
+        limit = self.settings.ugv_ack_timeout_s
+        silent = link.silent_s(now)
+        if link.sender is not None and silent > limit:
+            link.sender.drop(
+                f"no acknowledgement for {silent:.1f} s (ISPACE_SERVER_UGV_ACK_TIMEOUT_S is "
+                f"{limit:g} s): a UGV acknowledges every command",
+                "no_ack",
+            )
+            link.awaiting_ack_since = None  # dropped once; the endpoint now closes it
+
     def _offer(self, link: UGVLink, msg: CommandMsg) -> None:
         if link.sender is not None:
             # Newest wins: a command still unsent when the next frame's is ready is
@@ -537,6 +552,7 @@ class ServerRuntime:
             now = time.time()
             for link in self.ugvs.values():
                 self._store_overdue(link, now)
+                self._drop_if_silent(link, now)
             self.finish_runs()
             self._prune_links()
             if time.monotonic() - self.last_frame > timeout_s:

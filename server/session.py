@@ -117,6 +117,9 @@ class Session:
     stale_in_a_row: int = 0  # acknowledgements refusing commands as too old ...
     fresh_in_a_row: int = 0  # ... and accepting them, to tell a slow link from a blip
     command_age_s: float | None = None  # the UGV's bound on the newest command's age
+    # When the oldest command sent since the last acknowledgement went out: a UGV
+    # acknowledges every command, so a long silence means it takes none of them.
+    awaiting_ack_since: float | None = None
     plan_version: int = 0
     _last_seen: tuple[float, float, float] | None = None  # (t_capture, x, y)
     _plan_cache: tuple[Plan, npt.NDArray[np.float64]] | None = None
@@ -188,6 +191,8 @@ class Session:
         )
         self.last_command = msg
         if self.navigator.link_up:
+            if self.awaiting_ack_since is None:
+                self.awaiting_ack_since = now
             self.sent[msg.seq] = now
             while len(self.sent) > SENT_LOG:
                 self.sent.popitem(last=False)
@@ -205,6 +210,7 @@ class Session:
         sent = self.sent.pop(ack.seq, None)
         if sent is not None:
             self.last_ack = (ack.seq, now)
+            self.awaiting_ack_since = None
             self.clock.add(sent, ack.t_recv, ack.t_apply, now)
             self.rtt_s = now - sent
             if self.navigator.gsm is not None:
@@ -243,6 +249,10 @@ class Session:
             )
         elif self.fresh_in_a_row >= LINK_VERDICTS and nav.link_too_slow is not None:
             nav.on_link_fast()
+
+    def silent_s(self, now: float) -> float:
+        """How long commands have gone unacknowledged (0 when none is waiting)."""
+        return 0.0 if self.awaiting_ack_since is None else now - self.awaiting_ack_since
 
     def ack_wait_s(self) -> float:
         """How long a sample waits for its acknowledgement: a little longer than a round

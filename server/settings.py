@@ -39,6 +39,9 @@ class ServerSettings(BaseSettings):
     # long is closed and forgotten: its messages are only offered to it, never awaited
     # by the frame loop, so this bounds what a stalled peer holds, not the loop's time.
     peer_send_timeout_s: float = Field(2.0, gt=0, le=60)
+    # A UGV acknowledges every command; one that acknowledges none for this long is
+    # dropped. Twice the largest round trip the system is designed for (2.5 s).
+    ugv_ack_timeout_s: float = Field(5.0, gt=0, le=600)
     # The UGVs' drive, as the controller saturates to it and the GSM predicts it: the
     # reference UGV's unless a real one differs (shared.drive).
     ugv_track_m: float = Field(TRACK_M, gt=0)

@@ -13,7 +13,7 @@ from typing import Any
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from server.api.deps import websocket_token_ok
-from server.peers import Outbox, PeerTooSlow
+from server.peers import Outbox, PeerDropped
 from server.runtime import ServerRuntime, UGVBusy
 from server.telemetry import TelemetryClient
 from shared.clock import ClockSync
@@ -115,14 +115,15 @@ async def _converse(
 ) -> None:
     """Run a peer's sender (``outbox.pump``) beside its receiver and any ``others``
     until one ends. A peer that does not take its messages within the outbox's
-    deadline is closed (1008, with the reason) and counted in ``/metrics``."""
+    deadline, or that the runtime gives up on, is closed (1008, with the reason) and
+    counted in ``/metrics``."""
     tasks = [asyncio.ensure_future(outbox.pump()), *(asyncio.ensure_future(o) for o in others)]
     try:
         done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
         failed = tasks[0] in done and not tasks[0].cancelled() and tasks[0].exception()
-        if isinstance(failed, PeerTooSlow):
-            runtime.metrics.peers_closed.labels(peer=peer, reason="too_slow").inc()
-            await _close(ws, POLICY_VIOLATION, f"too slow: {failed}")
+        if isinstance(failed, PeerDropped):
+            runtime.metrics.peers_closed.labels(peer=peer, reason=failed.kind).inc()
+            await _close(ws, POLICY_VIOLATION, str(failed))
     finally:
         outbox.close()
         for task in tasks:

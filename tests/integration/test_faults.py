@@ -23,7 +23,9 @@ STOPPED_MPS = 0.005
 
 class StalledPeer:
     """A token holder that opens a WebSocket with a 4 KB receive buffer and then never
-    reads, while it sends ``rate`` bad messages a second (each draws an error reply)."""
+    reads, while it sends ``rate`` messages a second: every other one bad (each draws
+    an error reply), the others harmless, so that it is never "too many bad messages
+    in a row" and the server must live with it."""
 
     def __init__(self, url: str, token: str, rate: float = 90.0) -> None:
         self.protocol = ClientProtocol(parse_uri(url))
@@ -44,15 +46,18 @@ class StalledPeer:
         self.sent = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spam, daemon=True)
-        self._thread.start()
+        if rate > 0:
+            self._thread.start()
 
     def _flush(self) -> None:
         for chunk in self.protocol.data_to_send():
             self.sock.sendall(chunk)
 
     def _spam(self) -> None:
+        harmless = b'{"type": "error", "code": "x", "message": "' + b"x" * 900 + b'"}'
+        bad = b'{"type": "nonsense", "pad": "' + b"x" * 3000 + b'"}'
         while not self._stop.wait(1.0 / self.rate):
-            self.protocol.send_text(b'{"type": "nonsense", "pad": "' + b"x" * 3000 + b'"}')
+            self.protocol.send_text(bad if self.sent % 2 else harmless)
             try:
                 self._flush()
             except OSError:  # the server closed us
@@ -61,7 +66,8 @@ class StalledPeer:
 
     def close(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=2)
+        if self._thread.is_alive():
+            self._thread.join(timeout=2)
         self.sock.close()
 
 
@@ -87,16 +93,17 @@ def test_a_stalled_peer_costs_the_fleet_nothing(tmp_path: Path) -> None:
             if stalled:
                 peers = [
                     StalledPeer(f"{system.ws}/ws/ugv/stall", system.token),
-                    StalledPeer(f"{system.ws}/ws/telemetry", system.token, rate=5.0),
+                    StalledPeer(f"{system.ws}/ws/telemetry", system.token, rate=0.0),
                 ]
             durations[stalled] = run_time(system)
             if stalled:
-                assert peers[0].sent > 500  # it kept at it for the whole run
-                # The dashboard peer is sent frames: its socket filled and it was closed.
-                closed = 'ispace_peers_closed_total{peer="telemetry",reason="too_slow"}'
-                wait_until(
-                    lambda s=system, name=closed: s.metric(name) >= 1, 30, "the peer's close"
-                )
+                # Neither was let to hold anything for long: the one posing as a UGV
+                # acknowledged no command, the dashboard's socket filled with frames.
+                for peer, reason in (("ugv", "no_ack"), ("telemetry", "too_slow")):
+                    name = f'ispace_peers_closed_total{{peer="{peer}",reason="{reason}"}}'
+                    wait_until(
+                        lambda s=system, n=name: s.metric(n) >= 1, 30, f"the {peer} close"
+                    )
                 assert system.status()["state"] == "arrived"
         finally:
             for peer in peers:
@@ -131,10 +138,10 @@ def test_server_killed_mid_run_stops_the_ugv_at_once_and_the_run_ends_interrupte
     wait_until(lambda: abs(system.truth()["linear_x"]) > 0.1, 30, "the UGV to move")
     time.sleep(1.0)
     stop_s, speed = speed_after(system, "server")
-    # Before: still at 0.17-0.20 m/s 0.5 s after the kill (the watchdog's 0.5 s, then
-    # braking). Now the closed link stops it: braking alone, at 1 m/s^2 through the
-    # 0.1 s motor lag, from at most 0.5 m/s.
-    assert speed < STOPPED_MPS and stop_s < 0.45
+    # Before: still at 0.17-0.20 m/s 0.5 s after the kill, still ~0.95 s to stand
+    # (the watchdog's 0.5 s, then braking). Now the closed link stops it at once: braking
+    # alone, the 0.1 s motor lag with the 1 m/s^2 cap, ~0.45 s from 0.2 m/s to 5 mm/s.
+    assert speed < STOPPED_MPS and stop_s < 0.6
     system.start_server()
     run = system.http.get(f"/api/runs/{run_id}", headers=system.auth).json()
     assert run["end_state"] == "interrupted" and run["ended_at"] is not None
@@ -148,5 +155,5 @@ def test_camera_killed_mid_run_stops_the_ugv_at_once(system):
     wait_until(lambda: abs(system.truth()["linear_x"]) > 0.1, 30, "the UGV to move")
     stop_s, speed = speed_after(system, "camera")
     # Before: ~1 s to a standstill (the frame timeout, then the watchdog).
-    assert speed < STOPPED_MPS and stop_s < 0.45
+    assert speed < STOPPED_MPS and stop_s < 0.6
     assert system.status()["state"] == "ugv_lost"

@@ -24,6 +24,9 @@ class Outbox:
     def put_latest(self, slot: str, data: str) -> None:
         self.sent.append(data)
 
+    def drop(self, reason: str, kind: str) -> None:
+        self.dropped = (reason, kind)
+
 
 class LiveRuntime:
     def __init__(self, tmp: Path, scene: str = "several-boxes", **settings: object) -> None:

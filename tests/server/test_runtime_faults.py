@@ -260,3 +260,20 @@ def test_a_second_upload_while_one_is_processed_is_refused(make_live):
         await live.runtime.upload_workspace(png)  # and then it is taken
 
     asyncio.run(main())
+
+
+def test_a_ugv_connection_that_acknowledges_nothing_is_dropped(make_live):
+    async def main():
+        live = make_live(ugv_ack_timeout_s=0.2)
+        link = await navigating(live)
+        x, y, _ = live.scene.start
+        await live.frame_at(x, y)
+        live.runtime.on_ack(link, ack(last_command(live)["seq"]))  # alive so far
+        live.runtime._drop_if_silent(link, time.time() + 0.15)
+        assert not hasattr(live.outbox, "dropped")
+        await live.frame_at(x, y)  # then silence
+        live.runtime._drop_if_silent(link, time.time() + 0.3)
+        reason, kind = live.outbox.dropped
+        assert kind == "no_ack" and "no acknowledgement" in reason
+
+    asyncio.run(main())
