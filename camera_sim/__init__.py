@@ -1,1 +1,1 @@
-"""The simulated overhead camera: scene rendering and capture (coming in issue 3)."""
+"""The simulated overhead camera: scene rendering and the capture loop that streams frames."""

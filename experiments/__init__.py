@@ -1,1 +1,1 @@
-"""The virtual-time harness and the paper's experiments (coming in issues 3 and 4)."""
+"""The virtual-time harness and the paper's experiments, with their CSV and plots."""

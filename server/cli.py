@@ -10,7 +10,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from experiments import calibrate_gsm, experiment_command, netem_command, simulate_command
+from experiments import calibrate_gsm, experiment_command, simulate_command
+from netem import command as netem_command
 from server import demo, plan_command, process_commands
 from shared.errors import IspaceError
 

@@ -573,7 +573,7 @@ class ServerRuntime:
             self.metrics.camera_clock_offset.set(clock.offset_s)
 
     def on_ack(self, link: UGVLink, ack: AckMsg) -> None:
-        if not ack.accepted:
+        if not ack.accepted and ack.verdict != "unsynced":
             self.metrics.rejected.inc()
         sample = link.on_ack(ack, time.time())
         if link.rtt_s is not None:

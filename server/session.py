@@ -215,7 +215,9 @@ class Session:
             self.rtt_s = now - sent
             if self.navigator.gsm is not None:
                 self.navigator.gsm.on_rtt(self.rtt_s)
-        if not ack.accepted:
+        if not ack.accepted and ack.verdict != "unsynced":
+            # Refused as stale or out of order; a command refused before the UGV knew
+            # our clock (the first of a connection) says nothing about the link.
             self.rejected += 1
         self.command_age_s = ack.age_s
         self._judge_link(ack)

@@ -18,6 +18,8 @@ CORE = [
     "ugv_client/kinematics.py",
     "ugv_client/intake.py",
     "experiments/harness.py",
+    "netem/units.py",
+    "netem/schedule.py",
 ]
 FORBIDDEN = {"asyncio", "fastapi", "starlette", "uvicorn", "websockets", "socket"}
 

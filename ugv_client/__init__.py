@@ -1,1 +1,1 @@
-"""The simulated UGV: differential-drive kinematics and command intake (coming in issue 3)."""
+"""The simulated UGV: differential-drive kinematics, command intake and its process."""

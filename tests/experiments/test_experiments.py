@@ -1,10 +1,15 @@
 import csv
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
 from experiments.catalog import EXPERIMENTS, compare_report, delay_report, mean_sd
 from experiments.experiment_command import run_experiments
 from experiments.runner import COLUMNS
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
@@ -83,3 +88,15 @@ def test_delay_summary_quotes_the_paper_points(tmp_path):
 def test_mean_sd():
     assert mean_sd([1.0, 3.0]) == (2.0, pytest.approx(1.4142, rel=1e-3))
     assert mean_sd([2.0]) == (2.0, 0.0)
+
+
+def test_the_catalog_loads_matplotlib_only_to_plot():
+    # In a fresh interpreter: this test process may have plotted already.
+    probe = (
+        "import sys, experiments.catalog, experiments.plots, experiments.experiment_command;"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'matplotlib'))"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, check=True
+    )
+    assert done.stdout.strip() == "[]"

@@ -101,7 +101,7 @@ def test_bad_uploads_and_goals_get_reasons_and_keep_the_workspace(system):
         + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr))
     )
     r = system.http.put("/api/workspace", content=bomb, headers=png)
-    assert r.status_code == 400 and "declares" in r.json()["detail"]
+    assert r.status_code == 400 and "100000x100000" in r.json()["detail"]
     assert (
         system.http.put(
             "/api/workspace", content=b"GIF89a", headers={**a, "Content-Type": "image/gif"}
@@ -162,15 +162,19 @@ def test_hostile_websocket_messages_leave_others_unaffected(system):
         assert "binary" in next_error(cam)["message"]
         cam.send(b"ISF1" + b"\0" * 40)
         assert next_error(cam)["message"]
-    # Broken frames between good clock-sync replies are still broken frames in a row.
+    # Broken frames between good clock-sync replies are still broken frames in a row;
+    # and however many there are, they draw a few error replies a second, not one each.
     with connect(system.ws + "/ws/camera", proxy=None, additional_headers=system.auth) as cam:
+        errors = 0
         with pytest.raises(ConnectionClosed) as info:
             for _ in range(30):
                 t = time.time()
                 cam.send(json.dumps({"type": "sync", "t1": t, "t2": t, "t3": t}))
                 cam.send(b"ISF1" + b"\0" * 40)
-                next_error(cam)
+            while True:
+                errors += json.loads(cam.recv(timeout=5))["type"] == "error"
         assert info.value.rcvd is not None and info.value.rcvd.code == 1003
+        assert 1 <= errors <= 8
     # The real UGV is connected as ugv1: a second client with its id gets nothing.
     with connect(system.ws + "/ws/ugv/ugv1", proxy=None, additional_headers=system.auth) as ws:
         with pytest.raises(ConnectionClosed) as info:

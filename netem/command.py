@@ -18,13 +18,12 @@ import asyncio
 import sys
 from typing import Any, get_args
 
-from experiments.netem_proxy import (
-    MAX_PROXY_CONNECTIONS,
-    ControlServer,
+from netem.proxy import MAX_PROXY_CONNECTIONS, NetemProxy
+from netem.units import (
     DirectionConfig,
     Endpoint,
-    NetemProxy,
     ProxyConfig,
+    format_address,
     parse_duration,
     parse_endpoint,
     parse_percentage,
@@ -136,6 +135,10 @@ async def _serve(
     max_connections: int,
 ) -> None:
     """Run until interrupted (Ctrl-C cancels this, and the proxies close cleanly)."""
+    # Imported here, not at the top: FastAPI and uvicorn are only needed once the proxy
+    # runs, so ``ispace netem --help`` and option errors stay quick.
+    from netem.control import ControlServer
+
     proxy = NetemProxy(
         config,
         listen_host=listen[0],
@@ -146,18 +149,14 @@ async def _serve(
     async with proxy, ControlServer(proxy, control[0], control[1]) as api:
         up = config.upstream
         print(
-            f"netem: listening on {_address(proxy.listen_host, proxy.listen_port)} "
-            f"-> {_address(up.host, up.port)}, control {api.url}",
+            f"netem: listening on {format_address(proxy.listen_host, proxy.listen_port)} "
+            f"-> {format_address(up.host, up.port)}, control {api.url}",
             flush=True,
         )
         await asyncio.Event().wait()
 
 
-def _address(host: str, port: int) -> str:
-    return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
-
-
-if __name__ == "__main__":  # pragma: no cover - a convenience until cli.py wires it in
+if __name__ == "__main__":  # pragma: no cover - run as ``python -m netem.command``
     parser = argparse.ArgumentParser(prog="netem")
     register(parser.add_subparsers(dest="command", required=True))
     parsed = parser.parse_args(["netem", *sys.argv[1:]])
