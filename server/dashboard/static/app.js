@@ -6,7 +6,7 @@ import { RollingChart } from "./chart.js";
 import { WorkspaceView } from "./view.js";
 
 const $ = (sel) => document.querySelector(sel);
-const ACTIVE = new Set(["planning", "navigating", "ugv_lost"]);
+const ACTIVE = new Set(["planning", "navigating", "ugv_lost", "link_too_slow"]);
 
 const view = new WorkspaceView($("#workspace"));
 const charts = {
