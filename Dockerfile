@@ -9,6 +9,7 @@ COPY ugv_client ./ugv_client
 COPY camera_sim ./camera_sim
 COPY experiments ./experiments
 COPY netem ./netem
+COPY ispace_cli ./ispace_cli
 COPY docker/netem-entrypoint.sh /usr/local/bin/netem-entrypoint
 # /data is the run store's volume: created here, owned by the user the server runs as,
 # so that a new named volume takes that owner (an empty one would be root's).

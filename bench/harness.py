@@ -16,8 +16,8 @@ import time
 from camera_sim.camera import Camera
 from camera_sim.scenes import DEFAULT_SCENE, scene_by_name
 from experiments.harness import RunConfig, run
-from server.vision.images import decode_image
 from server.vision.localize import localize
+from shared.images import decode_image
 
 
 def main() -> None:

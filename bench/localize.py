@@ -18,8 +18,8 @@ import numpy as np
 
 from camera_sim.camera import Camera
 from camera_sim.scenes import DEFAULT_SCENE, scene_by_name
-from server.vision.images import decode_image
 from server.vision.localize import LocalizerParams, localize
+from shared.images import decode_image
 
 
 def main() -> None:

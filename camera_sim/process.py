@@ -2,7 +2,10 @@
 
 It follows the UGV's true pose (from the UGV's own truth endpoint), renders at 15 fps
 and sends each frame to the server. The newest frame wins: while a send is still in
-flight, new frames are dropped, never queued. Both links reconnect with backoff.
+flight, new frames are dropped, never queued. Both links reconnect with backoff, except
+when the server refuses the token: no retry can cure that, so the camera stops with the
+reason. ``save_empty_frame`` writes the scene's empty workspace, as this camera sees it,
+to a file (``ispace camera --save-frame PATH``).
 """
 
 from __future__ import annotations
@@ -13,14 +16,17 @@ import logging
 import time
 from pathlib import Path
 
-from pydantic import AliasChoices, Field
+import cv2
+from pydantic import AliasChoices, Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from camera_sim.camera import Camera
 from camera_sim.scenes import DEFAULT_SCENE, Pose, Scene, scene_by_name, user_workspace
-from shared.errors import IspaceError
+from shared.errors import InvalidParameter, IspaceError, UnreadableInput
+from shared.images import decode_image
+from shared.startup import close_refused_for_good, handshake_refused_for_good, websocket_base
 from shared.wire import PoseMsg, SyncMsg, decode_json, encode_frame, encode_json
 
 log = logging.getLogger("ispace.camera")
@@ -40,17 +46,62 @@ class CameraSettings(BaseSettings):
         0.0, description="simulate a camera clock this far ahead of the server's (s)"
     )
 
+    @field_validator("server")
+    @classmethod
+    def _server_base(cls, value: str) -> str:
+        return websocket_base(value, "--server")
+
+    @field_validator("ugv_truth")
+    @classmethod
+    def _truth_base(cls, value: str) -> str:
+        return websocket_base(value, "--ugv-truth")
+
+
+MAX_WORKSPACE_FILE_BYTES = 64 * 1024 * 1024
+FRAME_SUFFIXES = {".png": ".png", ".jpg": ".jpg", ".jpeg": ".jpg"}
+
+
+def read_file(path: Path, limit: int = MAX_WORKSPACE_FILE_BYTES) -> bytes:
+    """A workspace image's bytes; UnreadableInput, with the reason, when there are none."""
+    try:
+        size = path.stat().st_size
+        if size > limit:
+            raise UnreadableInput(f"{path}: the file is {size} bytes; the limit is {limit}")
+        return path.read_bytes()
+    except FileNotFoundError as exc:
+        raise UnreadableInput(f"{path}: no such file") from exc
+    except IsADirectoryError as exc:
+        raise UnreadableInput(f"{path}: is a directory, not an image") from exc
+    except OSError as exc:
+        raise UnreadableInput(f"{path}: cannot be read ({exc.strerror or exc})") from exc
+
 
 def load_scene(settings: CameraSettings) -> Scene:
     if settings.workspace is None:
         return scene_by_name(settings.scene)
-    from server.maps import read_bytes
-    from server.vision.images import decode_image
-
-    image = decode_image(read_bytes(settings.workspace))
+    image = decode_image(read_file(settings.workspace))
     return user_workspace(
         settings.workspace.stem, image, None, (4.0, 3.0), (0.3, 0.3, 0.0), (3.7, 2.7)
     )
+
+
+def save_empty_frame(settings: CameraSettings, path: Path) -> tuple[int, int]:
+    """Write the empty workspace (no UGV in view) as this camera sees it, to ``path``
+    (PNG or JPEG, by its suffix): the image to upload as the workspace. Returns the
+    image's (width, height) in pixels."""
+    suffix = FRAME_SUFFIXES.get(path.suffix.lower())
+    if suffix is None:
+        raise InvalidParameter(f"--save-frame: {path} must end in .png, .jpg or .jpeg")
+    image = Camera(load_scene(settings), seed=settings.seed).frame(None)
+    ok, data = cv2.imencode(suffix, image)
+    if not ok:
+        raise InvalidParameter(f"--save-frame: the frame could not be encoded as {suffix}")
+    try:
+        path.write_bytes(data.tobytes())
+    except OSError as exc:
+        raise UnreadableInput(f"{path}: cannot be written ({exc.strerror or exc})") from exc
+    height, width = image.shape[:2]
+    return width, height
 
 
 class CameraProcess:
@@ -99,9 +150,17 @@ class CameraProcess:
                     try:
                         await self._stream_to(ws)
                     except ConnectionClosed as closed:
+                        if closed.rcvd is not None and close_refused_for_good(
+                            closed.rcvd.code, closed.rcvd.reason
+                        ):
+                            raise token_refused(uri, closed.rcvd.reason) from None
                         log.warning("server link closed (%s); reconnecting", closed)
                         continue
             except (InvalidStatus, OSError, TimeoutError) as exc:
+                if isinstance(exc, InvalidStatus) and handshake_refused_for_good(
+                    exc.response.status_code
+                ):
+                    raise token_refused(uri, str(exc)) from None
                 log.warning("cannot reach the server (%s); retrying", exc)
                 await asyncio.sleep(0.5)
 
@@ -159,6 +218,13 @@ class CameraProcess:
 
     async def run(self) -> None:
         await asyncio.gather(self.follow_truth(), self.stream())
+
+
+def token_refused(uri: str, reason: str) -> InvalidParameter:
+    """A refusal no retry can cure: the process ends with it (``ispace camera`` exits 2)."""
+    return InvalidParameter(
+        f"the server at {uri} refused this camera's token (ISPACE_TOKEN): {reason or 'no reason'}"
+    )
 
 
 def main(settings: CameraSettings) -> None:

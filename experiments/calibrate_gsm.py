@@ -6,8 +6,10 @@ the lowest cost wins. The cost, per run, averaged over scenes and seeds:
 
     cost = mean_error_cm + 0.25 * max_error_cm + 0.05 * time_s + 100 * (collided or not arrived)
 
-so a collision or a failure outweighs any accuracy or speed. The table is written as
-package data (``server/control/gsm_table.json``) with the command that made it.
+so a collision or a failure outweighs any accuracy or speed. The table is written, with
+the command that made it, to ``./gsm_table.json`` unless ``--out`` says otherwise: the
+table the server loads is package data (``server/control/gsm_table.json``), replaced only
+when that path is given explicitly.
 """
 
 from __future__ import annotations
@@ -24,12 +26,13 @@ import server.control
 from experiments.catalog import is_true
 from experiments.runner import RunSpec, run_specs
 from server.control.gsm import GainSchedule
-from shared.errors import InvalidParameter
+from shared.errors import InvalidParameter, UnreadableInput
 
 DELAYS = (0.0, 0.3, 0.6, 0.9, 1.2, 1.5)
 GAINS = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
 SCENES = ("several-boxes", "cluttered-room")
-TABLE = Path(server.control.__file__).parent / "gsm_table.json"
+TABLE = Path(server.control.__file__).parent / "gsm_table.json"  # what the server loads
+DEFAULT_OUT = Path("gsm_table.json")
 
 
 def cost(row: dict[str, Any]) -> float:
@@ -43,16 +46,38 @@ def cost(row: dict[str, Any]) -> float:
 
 
 def register(sub: Any) -> None:
-    p = sub.add_parser("calibrate-gsm", help="compute the GSM gain table (virtual-time sweep)")
-    p.add_argument("--out", type=Path, default=TABLE, help=f"table path (default {TABLE})")
-    p.add_argument("--seeds", type=int, default=1)
-    p.add_argument("--workers", type=int, default=2)
+    p = sub.add_parser(
+        "calibrate-gsm",
+        help="compute the GSM gain table (virtual-time sweep)",
+        description=(
+            "Compute the Gain Scheduler Middleware's table offline: for each loop delay "
+            f"({', '.join(f'{d:g}' for d in DELAYS)} s) run every gain "
+            f"({', '.join(f'{g:g}' for g in GAINS)}) on the scenes {', '.join(SCENES)} in "
+            "virtual time and keep the gain of lowest cost (mean error + 0.25 x max error "
+            "+ 0.05 x time + 100 per failure). It writes a new table; the server keeps "
+            f"loading its packaged one ({TABLE}) unless you pass that path to --out."
+        ),
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=DEFAULT_OUT,
+        metavar="PATH",
+        help=f"where to write the table (default ./{DEFAULT_OUT}; give {TABLE} to replace "
+        "the table the server loads)",
+    )
+    p.add_argument(
+        "--seeds", type=int, default=1, help="seeds per delay, gain and scene (default 1)"
+    )
+    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.set_defaults(run=run_command)
 
 
 def run_command(args: argparse.Namespace) -> int:
     if args.seeds < 1 or args.workers < 1:
         raise InvalidParameter("--seeds and --workers must be at least 1")
+    if not args.out.parent.is_dir():  # found now, not after the sweep
+        raise UnreadableInput(f"--out: the folder {str(args.out.parent)!r} does not exist")
     specs = [
         RunSpec("calibrate-gsm", scene, delay_s=d, gsm="fixed", fixed_gain=g, seed=s,
                 jitter_s=0.1 * d, max_time_s=240.0)
@@ -84,7 +109,10 @@ def run_command(args: argparse.Namespace) -> int:
             "costs": costs,
         },
     )
-    args.out.write_text(schedule.to_json() + "\n")
+    try:
+        args.out.write_text(schedule.to_json() + "\n")
+    except OSError as exc:
+        raise UnreadableInput(f"{args.out}: cannot be written ({exc.strerror or exc})") from exc
     for d, g in zip(DELAYS, best, strict=True):
         print(f"delay {d:.1f} s -> gain {g}")
     print(f"wrote {args.out}")

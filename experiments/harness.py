@@ -16,6 +16,7 @@ from __future__ import annotations
 import heapq
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Any
@@ -30,9 +31,11 @@ from server.control.quadratic import Controller, QuadraticCurveController, Quadr
 from server.navigator import Navigator, NavigatorParams, NavState, PlannerFactory
 from server.planning.hpf import HarmonicPlanner
 from server.planning.path_error import distance_to_path
-from server.vision.images import decode_image
+from server.session import SampleRecord, Session
 from shared.delay import DelayModel, DelaySpec, Distribution, OrderedLink
-from ugv_client.intake import CommandIntake, IntakeParams, VelocityCommand
+from shared.images import decode_image
+from shared.wire import AckMsg, CommandMsg
+from ugv_client.intake import CommandIntake, IntakeParams
 from ugv_client.kinematics import DiffDrive, UGVParams
 
 PHYSICS_STEP_S = 0.01
@@ -91,6 +94,8 @@ class RunResult:
     reference_path: npt.NDArray[np.float64]
     trajectory: npt.NDArray[np.float64]
     samples: list[Sample]
+    # The run as the server's session recorded it (truth from the acknowledgements).
+    records: list[SampleRecord] = field(default_factory=list)
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -107,7 +112,9 @@ class RunResult:
 
 
 class Kind(IntEnum):
-    # Order breaks ties at equal times: commands land before the next frame is taken.
+    # Order breaks ties at equal times: the goal is set before the frame it is set at,
+    # and commands land before the next frame is taken.
+    GOAL = -1
     COMMAND = 0
     ACK = 1
     FRAME = 2
@@ -141,166 +148,263 @@ def run(config: RunConfig, controller: Controller | None = None) -> RunResult:
 
     ``controller`` replaces the one ``config.controller`` describes (to instrument it).
     """
-    wall0 = time.perf_counter()
-    scene = config.scene
-    start = config.start or scene.start
-    goal = config.goal_xy or scene.goal_xy
-    half = DelaySpec(
-        delay_s=config.delay_s / 2,
-        jitter_s=config.jitter_s / 2,
-        correlation=config.correlation,
-        distribution=config.distribution,
-    )
-    camera_link = OrderedLink(DelayModel(half, config.seed * 7 + 1))
-    command_link = OrderedLink(DelayModel(half, config.seed * 7 + 2))
-    ack_link = OrderedLink(DelayModel(half, config.seed * 7 + 3))  # the same link, back
-    camera = Camera(scene, config.camera, seed=config.seed)
-    body = DiffDrive(start, config.ugv, seed=config.seed)
-    intake = CommandIntake(config.intake)
-    limits = config.controller.for_drive(config.ugv)  # the controller saturates to the UGV
-    navigator = Navigator(
-        scene.geometry,
+    return Simulation(config, controller).run()
+
+
+def navigator_for(config: RunConfig, controller: Controller | None = None) -> Navigator:
+    """The Navigator a server would run for this UGV: its controller saturated to the
+    UGV's drive, and the GSM predicting that drive."""
+    limits = config.controller.for_drive(config.ugv)
+    gsm = None
+    if config.gsm is not None:
+        gsm = GainScheduler(config.gsm_schedule, config.gsm, limits, drive_model(config.ugv))
+    return Navigator(
+        config.scene.geometry,
         controller or QuadraticCurveController(limits),
         NavigatorParams(make_planner=config.make_planner),
-        gsm=GainScheduler(
-            config.gsm_schedule, config.gsm, limits, drive_model(config.ugv)
+        gsm=gsm,
+    )
+
+
+class Simulation:
+    """One run on the virtual clock: an event queue and one method per kind of event.
+
+    The server's side is the deployed :class:`server.session.Session` (numbering,
+    acknowledgements, samples, the end of a run) around the Navigator; the UGV's is its
+    deployed :class:`ugv_client.intake.CommandIntake` (the clock it shares with the
+    server, the stale-command filter, the watchdog). Only the links, the camera and the
+    physics are simulated.
+
+    As in a deployment, the UGV is connected before it is given a goal: the loop runs
+    idle from a few round trips before t = 0, so that the UGV knows the server's clock
+    (it moves only on commands it knows to be fresh) and the server has measured the
+    link when the goal is set, at t = 0. Everything reported is from t = 0 on.
+    """
+
+    RUN_ID = 1
+
+    def __init__(self, config: RunConfig, controller: Controller | None = None) -> None:
+        self.config = config
+        self.wall0 = time.perf_counter()
+        scene = config.scene
+        self.start = config.start or scene.start
+        half = DelaySpec(
+            delay_s=config.delay_s / 2,
+            jitter_s=config.jitter_s / 2,
+            correlation=config.correlation,
+            distribution=config.distribution,
         )
-        if config.gsm is not None
-        else None,
-    )
-    sent_at: dict[int, float] = {}
-    navigator.set_goal(goal)
-    clearance = Clearance(scene, config.ugv.radius_m)
+        self.camera_link = OrderedLink(DelayModel(half, config.seed * 7 + 1))
+        self.command_link = OrderedLink(DelayModel(half, config.seed * 7 + 2))
+        self.ack_link = OrderedLink(DelayModel(half, config.seed * 7 + 3))  # the same link
+        self.camera = Camera(scene, config.camera, seed=config.seed)
+        self.body = DiffDrive(self.start, config.ugv, seed=config.seed)
+        self.intake = CommandIntake(config.intake)
+        self.navigator = navigator_for(config, controller)
+        self.session = Session("ugv1", self.navigator)
+        self.goal_set = False
+        self.clearance = Clearance(scene, config.ugv.radius_m)
+        self.queue: list[tuple[float, int, int, Any]] = []
+        self._counter = 0
+        self.t_phys = 0.0
+        self.path_length = 0.0
+        self.min_clear = self.clearance(self.start[0], self.start[1])
+        self.collided = self.min_clear < 0
+        self.trajectory = [(self.start[0], self.start[1])]
+        self.samples: list[Sample] = []
+        self.records: list[SampleRecord] = []  # the session's, as the server stores them
+        self.commands: list[CommandMsg] = []  # as sent on the wire
+        self.reference: npt.NDArray[np.float64] | None = None
+        self.end_time: float | None = None
+        self.unreachable_since: float | None = None
+        self.frame_period = 1.0 / config.camera.fps
+        self._outcome: RunResult | None = None
+        # Idle frames before the goal: a round trip (with its jitter) and two frames.
+        loop_s = config.delay_s + 3 * config.jitter_s
+        warmup = math.ceil(loop_s / self.frame_period) + 2
+        self.t_phys = -warmup * self.frame_period
+        self.push(self.t_phys, Kind.CAMERA, 0)
+        self.push(0.0, Kind.GOAL, config.goal_xy or scene.goal_xy)
 
-    queue: list[tuple[float, int, int, Any]] = []
-    counter = 0
+    def push(self, t: float, kind: Kind, payload: Any) -> None:
+        self._counter += 1
+        heapq.heappush(self.queue, (t, int(kind), self._counter, payload))
 
-    def push(t: float, kind: Kind, payload: Any) -> None:
-        nonlocal counter
-        counter += 1
-        heapq.heappush(queue, (t, int(kind), counter, payload))
-
-    push(0.0, Kind.CAMERA, 0)
-    t_phys = 0.0
-    path_length = 0.0
-    min_clear = clearance(start[0], start[1])
-    collided = min_clear < 0
-    trajectory = [(start[0], start[1])]
-    samples: list[Sample] = []
-    reference: npt.NDArray[np.float64] | None = None
-    end_time: float | None = None
-    unreachable_since: float | None = None
-    frame_period = 1.0 / config.camera.fps
-
-    def advance_to(t_end: float) -> None:
-        nonlocal t_phys, path_length, min_clear, collided
-        while t_phys < t_end - 1e-12 and not collided:
-            step_end = min(t_end, t_phys + PHYSICS_STEP_S)
-            expiry = intake.expires_at()
-            if t_phys < expiry < step_end:
-                step_end = expiry  # the watchdog stops the UGV mid-step
-            v, w = intake.twist(t_phys)
-            x0, y0 = body.state.x, body.state.y
-            body.advance(step_end - t_phys, v, w)
-            t_phys = step_end
-            x1, y1 = body.state.x, body.state.y
-            path_length += math.hypot(x1 - x0, y1 - y0)
-            trajectory.append((x1, y1))
-            c = clearance(x1, y1)
-            min_clear = min(min_clear, c)
-            if c < 0:
-                collided = True
-
-    while queue:
-        t, kind, _, payload = heapq.heappop(queue)
-        if t > config.max_time_s:
-            break
-        advance_to(t)
-        if collided:
-            end_time = t_phys
-            break
-        if kind == Kind.CAMERA:
-            seq = payload
-            push(camera_link.arrival(t), Kind.FRAME, (seq, t, camera.jpeg(body.state.pose)))
-            push(t + frame_period, Kind.CAMERA, seq + 1)
-        elif kind == Kind.FRAME:
-            seq, t_capture, jpeg = payload
-            command = navigator.on_frame(decode_image(jpeg), seq, t_capture, now=t)
-            if command is None:
-                continue  # the GSM dropped a stale frame: nothing is sent
-            job = navigator.next_job()
-            if job is not None:
-                navigator.plan_finished(job.run())
-                if navigator.plan is not None:
-                    reference = navigator.plan.reference_path()
-            error = None
-            if reference is not None and navigator.state == NavState.NAVIGATING:
-                error = distance_to_path((body.state.x, body.state.y), reference)
-            est = navigator.pose
-            out = navigator.last_output
-            samples.append(
-                Sample(
-                    t,
-                    body.state.pose,
-                    (est.x, est.y, est.theta) if est is not None else None,
-                    command.linear_x,
-                    command.angular_z,
-                    out.steps if out is not None else 0,
-                    error,
-                    navigator.state.value,
-                    command.gain,
-                )
-            )
-            sent_at[command.seq] = t
-            push(
-                command_link.arrival(t),
-                Kind.COMMAND,
-                VelocityCommand(command.seq, t, command.linear_x, command.angular_z),
-            )
-            if navigator.state == NavState.ARRIVED:
-                end_time = t
-                break
-            if navigator.state == NavState.UNREACHABLE:
-                unreachable_since = unreachable_since if unreachable_since is not None else t
-                if t - unreachable_since >= config.settle_s:
-                    end_time = t
-                    break
-            if navigator.state == NavState.IDLE and navigator.last_error is not None:
-                end_time = t
-                break
-        elif kind == Kind.COMMAND:
-            intake.offer(payload, t)
-            push(ack_link.arrival(t), Kind.ACK, payload.seq)
-        else:
-            t_sent = sent_at.pop(payload, None)
-            if t_sent is not None and navigator.gsm is not None:
-                navigator.gsm.on_rtt(t - t_sent)
-
-    errors = [s.distance_error_m for s in samples if s.distance_error_m is not None]
-    stats = (
-        {
-            "mean": 100 * float(np.mean(errors)),
-            "median": 100 * float(np.median(errors)),
-            "max": 100 * float(np.max(errors)),
+    def run(self) -> RunResult:
+        """Process events until the run is over; then let the last acknowledgements in
+        (the server completes a run once they are), and return the outcome."""
+        handlers: dict[Kind, Callable[[float, Any], None]] = {
+            Kind.GOAL: self.on_goal,
+            Kind.CAMERA: self.on_camera,
+            Kind.FRAME: self.on_frame,
+            Kind.COMMAND: self.on_command,
+            Kind.ACK: self.on_ack,
         }
-        if errors
-        else {"mean": 0.0, "median": 0.0, "max": 0.0}
-    )
-    state = navigator.state
-    error_text = str(navigator.last_error) if navigator.last_error is not None else None
-    if state == NavState.UGV_LOST or (state not in (NavState.IDLE, NavState.UNREACHABLE)):
-        error_text = error_text if state == NavState.UGV_LOST else None
-    return RunResult(
-        arrived=state == NavState.ARRIVED,
-        collided=collided,
-        time_s=end_time if end_time is not None else min(t_phys, config.max_time_s),
-        path_length_m=path_length,
-        distance_error_cm=stats,
-        min_clearance_cm=100 * min_clear,
-        final_state="collided" if collided else state.value,
-        wall_s=time.perf_counter() - wall0,
-        error=error_text,
-        reference_path=reference if reference is not None else np.zeros((0, 2)),
-        trajectory=np.array(trajectory),
-        samples=samples,
-    )
+        while self.queue:
+            t, kind, _, payload = heapq.heappop(self.queue)
+            if self._outcome is None and t > self.config.max_time_s:
+                break
+            if self._outcome is not None:
+                if kind in (Kind.CAMERA, Kind.FRAME) or not self.session.closing:
+                    continue  # the run is over: only what is in flight still counts
+                if t > self.session.closing[0].deadline:
+                    break
+            self.advance_to(t)
+            if self.collided and self._outcome is None:
+                self.end_time = self.t_phys
+                self._finish()
+                break
+            handlers[Kind(kind)](t, payload)
+            self._store_ready(t)
+        if self._outcome is None:
+            self._finish()
+        self._store_ready(math.inf, force=True)
+        assert self._outcome is not None
+        self._outcome.records = self.records
+        return self._outcome
+
+    # -- events ---------------------------------------------------------------------
+    def advance_to(self, t_end: float) -> None:
+        while self.t_phys < t_end - 1e-12 and not self.collided:
+            step_end = min(t_end, self.t_phys + PHYSICS_STEP_S)
+            expiry = self.intake.expires_at()
+            if self.t_phys < expiry < step_end:
+                step_end = expiry  # the watchdog stops the UGV mid-step
+            v, w = self.intake.twist(self.t_phys)
+            x0, y0 = self.body.state.x, self.body.state.y
+            self.body.advance(step_end - self.t_phys, v, w)
+            self.t_phys = step_end
+            if self._outcome is not None or not self.goal_set:
+                continue  # before the goal and after the end: physics only
+            x1, y1 = self.body.state.x, self.body.state.y
+            self.path_length += math.hypot(x1 - x0, y1 - y0)
+            self.trajectory.append((x1, y1))
+            c = self.clearance(x1, y1)
+            self.min_clear = min(self.min_clear, c)
+            if c < 0:
+                self.collided = True
+
+    def on_goal(self, t: float, goal: tuple[float, float]) -> None:
+        """Set the goal and, as the server does, plan at once from the pose last seen
+        (before any frame, the plan waits for the first)."""
+        self.navigator.set_goal(goal)
+        self.goal_set = True
+        self._plan()
+
+    def _plan(self) -> None:
+        navigator = self.navigator
+        job = navigator.next_job()
+        if job is None:
+            return
+        navigator.plan_finished(job.run())
+        if navigator.plan is not None:
+            self.reference = self.session.reference_path()
+            self.session.start_run(self.RUN_ID)  # as the server does once a plan is ready
+
+    def on_camera(self, t: float, seq: int) -> None:
+        jpeg = self.camera.jpeg(self.body.state.pose)
+        self.push(self.camera_link.arrival(t), Kind.FRAME, (seq, t, jpeg))
+        self.push(t + self.frame_period, Kind.CAMERA, seq + 1)
+
+    def on_frame(self, t: float, payload: tuple[int, float, bytes]) -> None:
+        seq, t_capture, jpeg = payload
+        navigator, session = self.navigator, self.session
+        command = session.on_frame(decode_image(jpeg), seq, t_capture, t)
+        if command is None:
+            return  # the GSM dropped a stale frame: nothing is sent
+        self._plan()
+        if self.goal_set:
+            self._sample(t, command)
+        self.commands.append(command)
+        self.push(self.command_link.arrival(t), Kind.COMMAND, command)
+        state = navigator.state
+        if state == NavState.ARRIVED:
+            self.end_time = t
+            self._finish()
+        elif state == NavState.UNREACHABLE:
+            if self.unreachable_since is None:
+                self.unreachable_since = t
+            if t - self.unreachable_since >= self.config.settle_s:
+                self.end_time = t
+                self._finish()
+        elif state == NavState.IDLE and navigator.last_error is not None:
+            self.end_time = t
+            self._finish()
+
+    def on_command(self, t: float, command: CommandMsg) -> None:
+        ack = self.intake.take(command, t, self.body.state.pose)
+        self.push(self.ack_link.arrival(t), Kind.ACK, ack)
+
+    def on_ack(self, t: float, ack: AckMsg) -> None:
+        record = self.session.on_ack(ack, t)
+        if record is not None:
+            self.records.append(record)
+
+    # -- what is kept ---------------------------------------------------------------
+    def _sample(self, t: float, command: CommandMsg) -> None:
+        """The simulation's own record of the step: the truth at the frame (which only
+        a simulation knows), beside what the server estimated and sent."""
+        navigator, body = self.navigator, self.body
+        error = None
+        if self.reference is not None and navigator.state == NavState.NAVIGATING:
+            error = distance_to_path((body.state.x, body.state.y), self.reference)
+        est = navigator.pose
+        out = navigator.last_output
+        self.samples.append(
+            Sample(
+                t,
+                body.state.pose,
+                (est.x, est.y, est.theta) if est is not None else None,
+                command.linear_x,
+                command.angular_z,
+                out.steps if out is not None else 0,
+                error,
+                navigator.state.value,
+                command.gain,
+            )
+        )
+
+    def _store_ready(self, now: float, force: bool = False) -> None:
+        session = self.session
+        for sample in session.overdue(now):
+            self.records.append(sample)
+        for run, samples in session.ready_runs(now, force):
+            self.records.extend(samples)
+            session.run_closed(run)
+
+    def _finish(self) -> None:
+        """The outcome, as of now: what happens after (the last acknowledgements) only
+        completes the session's records."""
+        config = self.config
+        errors = [s.distance_error_m for s in self.samples if s.distance_error_m is not None]
+        stats = (
+            {
+                "mean": 100 * float(np.mean(errors)),
+                "median": 100 * float(np.median(errors)),
+                "max": 100 * float(np.max(errors)),
+            }
+            if errors
+            else {"mean": 0.0, "median": 0.0, "max": 0.0}
+        )
+        state = self.navigator.state
+        last_error = self.navigator.last_error
+        error_text = str(last_error) if last_error is not None else None
+        if state == NavState.UGV_LOST or (state not in (NavState.IDLE, NavState.UNREACHABLE)):
+            error_text = error_text if state == NavState.UGV_LOST else None
+        self.session.end_run(state.value, self.t_phys)
+        self._outcome = RunResult(
+            arrived=state == NavState.ARRIVED,
+            collided=self.collided,
+            time_s=self.end_time
+            if self.end_time is not None
+            else min(self.t_phys, config.max_time_s),
+            path_length_m=self.path_length,
+            distance_error_cm=stats,
+            min_clearance_cm=100 * self.min_clear,
+            final_state="collided" if self.collided else state.value,
+            wall_s=time.perf_counter() - self.wall0,
+            error=error_text,
+            reference_path=self.reference if self.reference is not None else np.zeros((0, 2)),
+            trajectory=np.array(self.trajectory),
+            samples=self.samples,
+        )

@@ -20,8 +20,8 @@ from camera_sim.camera import Camera
 from camera_sim.scenes import scene_by_name
 from experiments.catalog import MAIN_SCENE
 from experiments.harness import RunConfig, run
+from experiments.launcher import LocalSystem, completed_run
 from server.control.gsm import GsmOptions
-from server.demo import LocalSystem, completed_run
 from server.maps import image_map
 from server.navigator import ACTIVE_STATES
 from server.planning.hpf import HarmonicPlanner

@@ -2,7 +2,12 @@
 
 ispace simulate [--scene NAME | --workspace IMG [--truth-mask MASK]]
                 [--start X,Y,THETA_DEG] [--goal X,Y] [--delay S]
-                [--lookahead fixed:N | dynamic] [--seed N] [--json] [--plot OUT.png]
+                [--lookahead fixed:N | dynamic] [--gsm VARIANT] [--seed N] [--json]
+                [--plot OUT.png]
+
+By default it runs the loop as the server does (``--gsm`` defaults to what the
+server's settings default to: GSM with prediction), so that a simulated run and a
+networked one are of the same loop.
 """
 
 from __future__ import annotations
@@ -22,8 +27,9 @@ from experiments.runner import GSM_VARIANTS
 from server.control.gsm import GsmOptions
 from server.control.quadratic import QuadraticParams
 from server.maps import read_bytes
-from server.vision.images import decode_image
+from server.settings import ServerSettings
 from shared.errors import GoalOutOfBounds, InvalidParameter, StartOccupied, StartOutOfBounds
+from shared.images import decode_image
 from ugv_client.kinematics import UGVParams
 
 
@@ -41,7 +47,13 @@ def register(sub: Any) -> None:
     )
     src.add_argument("--workspace", type=Path, help="your own workspace image (PNG/JPEG)")
     p.add_argument("--truth-mask", type=Path, help="grayscale image, non-zero = obstacle")
-    p.add_argument("--workspace-size", type=_floats(2, "x"), default=(4.0, 3.0), metavar="XxY")
+    p.add_argument(
+        "--workspace-size",
+        type=_floats(2, "x"),
+        default=(4.0, 3.0),
+        metavar="XxY",
+        help="the workspace image's extent in meters (default 4.0x3.0)",
+    )
     p.add_argument("--start", type=_floats(3, ","), help="X,Y,THETA_DEG (default: the scene's)")
     p.add_argument("--goal", type=_floats(2, ","), help="X,Y (default: the scene's)")
     # Half the loop delay goes on each link, and a link takes at most 60 s.
@@ -55,21 +67,36 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--gsm",
         choices=["off", *GSM_VARIANTS],
-        default="off",
-        help="Gain Scheduler Middleware variant (default off)",
+        default=SERVER_GSM,
+        help=f"Gain Scheduler Middleware variant (default {SERVER_GSM}, as the server runs)",
     )
-    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument(
+        "--seed", type=_seed, default=0, help="seed of the camera, UGV and delay noise (default 0)"
+    )
     p.add_argument(
         "--max-time",
         type=_number(0.0, 86_400.0, open_low=True),
         default=120.0,
-        help="give up after this, s",
+        help="give up after this, s of simulated time (default 120)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(
         "--plot", type=_writable_path, help="draw the ideal and actual paths to this PNG"
     )
     p.set_defaults(run=run_command)
+
+
+def server_gsm() -> str:
+    """The GSM variant the server runs with its default settings: with ``gsm`` off it
+    runs none, whatever ``predict`` says; with it on, prediction as ``predict`` says."""
+    fields = ServerSettings.model_fields
+    schedule, predict = bool(fields["gsm"].default), bool(fields["predict"].default)
+    if not schedule:
+        return "off"
+    return next(name for name, parts in GSM_VARIANTS.items() if parts == (True, predict))
+
+
+SERVER_GSM = server_gsm()
 
 
 def _number(low: float, high: float, open_low: bool = False) -> Any:
@@ -224,7 +251,7 @@ def _human(
         f"scene     {scene.name}: start ({start[0]:.2f}, {start[1]:.2f}) m at "
         f"{math.degrees(start[2]):.0f} deg, goal ({goal[0]:.2f}, {goal[1]:.2f}) m",
         f"network   {args.delay:.2f} s added loop delay (half on each link), "
-        f"look-ahead {args.lookahead}, seed {args.seed}",
+        f"look-ahead {args.lookahead}, GSM {args.gsm}, seed {args.seed}",
         f"outcome   {s['final_state']}" + (f": {s['error']}" if s["error"] else ""),
         f"time      {s['time_s']:.2f} s simulated in {s['wall_s']:.2f} s of wall time",
         f"path      {s['path_length_m']:.2f} m driven; ideal path {_length(ref):.2f} m",

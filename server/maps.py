@@ -12,11 +12,11 @@ import numpy as np
 import numpy.typing as npt
 
 from server.vision.edges import EdgeParams, detect_edges
-from server.vision.images import decode_image
 from server.vision.obstacles import ObstacleMap, ObstacleParams, build_obstacle_map
 from shared.errors import BadImage, BadMap, UnreadableInput
 from shared.geometry import GridGeometry
 from shared.gridmap import parse_octile_map
+from shared.images import decode_image
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 

@@ -31,6 +31,8 @@ from server.control.quadratic import (
     QuadraticCurveController,
     Twist,
 )
+from server.errors import InvalidTransition, UGVLinkDown
+from server.errors import LinkTooSlow as LinkTooSlow  # the session imports it from here
 from server.planning.hpf import HarmonicPlanner
 from server.planning.interfaces import Plan, Planner
 from server.vision.localize import PoseEstimate, UGVNotFound, localize
@@ -89,26 +91,6 @@ TRANSITIONS: dict[tuple[NavState, Event], NavState] = {
     (S.UNREACHABLE, E.GOAL_SET): S.PLANNING,
     **{(state, E.CANCEL): S.IDLE for state in NavState},
 }
-
-
-class UGVLinkDown(IspaceError):
-    """The UGV's command link is down: nothing sent would reach it."""
-
-    code = "ugv_link_down"
-
-
-class LinkTooSlow(IspaceError):
-    """The UGV refuses the commands as older than its limit: the link is too slow to
-    drive on. The UGV stays stopped until commands arrive fresh enough again."""
-
-    code = "link_too_slow"
-
-
-class InvalidTransition(IspaceError):
-    """An event that the current state does not accept: a bug in the caller."""
-
-    fault = "local"
-    code = "invalid_transition"
 
 
 @dataclass(frozen=True, slots=True)

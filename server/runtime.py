@@ -12,6 +12,7 @@ import itertools
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -21,20 +22,29 @@ from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
 from server.control.gsm import DriveModel, GainScheduler, GsmOptions
 from server.control.quadratic import QuadraticCurveController, QuadraticParams
+from server.errors import (
+    GoalCancelled,
+    NotReady,
+    StoreUnavailable,
+    UGVBusy,
+    UnknownUGV,
+    WorkspaceBusy,
+    WorkspaceReplaced,
+)
 from server.navigator import ACTIVE_STATES, Navigator, NavState, PlanResult
 from server.planning.goal_check import goal_cell, map_cell
 from server.planning.hpf import HarmonicPlanner
 from server.run_summary import summarize
 from server.session import Session
 from server.settings import ServerSettings
-from server.store import RunStore, StoreUnavailable
+from server.store import RunStore
 from server.telemetry import TelemetryHub
 from server.vision.edges import detect_edges
-from server.vision.images import declared_size, decode_image
 from server.vision.obstacles import ObstacleMap, build_obstacle_map
 from shared.clock import ClockSync
-from shared.errors import BadImage, IspaceError
+from shared.errors import BadImage
 from shared.geometry import GridGeometry
+from shared.images import declared_size, decode_image
 from shared.wire import AckMsg, CommandMsg, SyncMsg, WireError, decode_frame, encode_json
 
 log = logging.getLogger("ispace.server")
@@ -51,38 +61,6 @@ class Sender(Protocol):
 
     def put_latest(self, slot: str, data: str) -> None: ...
     def drop(self, reason: str, kind: str) -> None: ...
-
-
-class NotReady(IspaceError):
-    """The request needs something the server does not have yet (a camera frame)."""
-
-    code = "not_ready"
-
-
-class UnknownUGV(IspaceError):
-    code = "unknown_ugv"
-
-
-class UGVBusy(IspaceError):
-    code = "ugv_busy"
-
-
-class GoalCancelled(IspaceError):
-    """A goal cancelled (Stop) before its plan was ready."""
-
-    code = "goal_cancelled"
-
-
-class WorkspaceBusy(IspaceError):
-    """Another workspace image is being processed: one at a time keeps memory bounded."""
-
-    code = "workspace_busy"
-
-
-class WorkspaceReplaced(IspaceError):
-    """The run ended because a new workspace image replaced the map it was planned on."""
-
-    code = "workspace_replaced"
 
 
 @dataclass
@@ -151,8 +129,11 @@ class Metrics:
 
 
 class ServerRuntime:
-    def __init__(self, settings: ServerSettings) -> None:
+    def __init__(self, settings: ServerSettings, clock: Callable[[], float] = time.time) -> None:
         self.settings = settings
+        # The server's clock (wall time: it is compared with the camera's and the
+        # UGV's); a test may drive the runtime on another.
+        self.clock = clock
         self.store = RunStore(settings.db_path, settings.flush_interval_s)
         self.metrics = Metrics()
         self.geometry: GridGeometry | None = None
@@ -187,7 +168,7 @@ class ServerRuntime:
 
     def close(self) -> None:
         for link in self.ugvs.values():
-            link.end_run("server_stopped", time.time())
+            link.end_run("server_stopped", self.clock())
         try:
             self.finish_runs(force=True)
         finally:
@@ -235,7 +216,7 @@ class ServerRuntime:
         self.workspace_version += 1
         for link in self.ugvs.values():
             running = link.run_id is not None
-            link.end_run("workspace_replaced", time.time())
+            link.end_run("workspace_replaced", self.clock())
             link.navigator = self._new_navigator(keep=link.navigator)
             if link.sender is None:
                 link.navigator.on_link_down()
@@ -332,7 +313,7 @@ class ServerRuntime:
         if nav.pose is None or nav.obstacles is None:
             raise NotReady("the UGV has not been seen by the camera yet; try again shortly")
         goal_cell(nav.obstacles.free, nav.geometry, goal)  # refused: the current run goes on
-        link.end_run("replaced", time.time())
+        link.end_run("replaced", self.clock())
         nav.set_goal(goal)
         job = nav.next_job()
         assert job is not None
@@ -374,7 +355,7 @@ class ServerRuntime:
 
     def cancel(self, ugv_id: str) -> dict[str, Any]:
         link = self.link(ugv_id)
-        link.end_run("cancelled", time.time())
+        link.end_run("cancelled", self.clock())
         link.navigator.cancel()
         return link.status()
 
@@ -386,7 +367,7 @@ class ServerRuntime:
     def finish_runs(self, force: bool = False) -> None:
         """Store what ended runs still wait for, then their end state and metrics: when
         every sample is acknowledged, at the deadline, or now with ``force``."""
-        now = time.time()
+        now = self.clock()
         for link in list(self.ugvs.values()):
             for run, samples in link.ready_runs(now, force):
                 for sample in samples:
@@ -421,7 +402,7 @@ class ServerRuntime:
     def telemetry_status(self) -> dict[str, Any]:
         return {
             "type": "status",
-            "t": time.time(),
+            "t": self.clock(),
             "workspace": self.workspace_info(),
             "camera_connected": time.monotonic() - self.last_frame < FRAME_TIMEOUT_S,
             "ugvs": [link.status() for link in self.ugvs.values()],
@@ -447,7 +428,7 @@ class ServerRuntime:
             return
         for link in list(self.ugvs.values()):
             link.navigator.on_frames_stopped()
-            self._offer(link, link.stop_command(time.time()))
+            self._offer(link, link.stop_command(self.clock()))
         self.publish_telemetry()
 
     async def on_frame(
@@ -461,7 +442,7 @@ class ServerRuntime:
         t_recv = time.perf_counter()
         seq, t_camera, jpeg = decode_frame(data)
         t_capture = clock.to_local(t_camera) if clock is not None else t_camera
-        ahead = t_capture - time.time()
+        ahead = t_capture - self.clock()
         if ahead > MAX_CAPTURE_AHEAD_S:
             raise WireError(
                 f"the frame was captured {ahead:.2f} s in the server's future: the camera's "
@@ -512,7 +493,7 @@ class ServerRuntime:
         t_recv: float,
         source: int = 0,
     ) -> None:
-        msg = link.on_frame(image, frame_seq, t_capture, time.time(), source)
+        msg = link.on_frame(image, frame_seq, t_capture, self.clock(), source)
         if link.camera_latency_s is not None:
             self.metrics.camera_latency.set(link.camera_latency_s)
         if msg is None:
@@ -520,7 +501,7 @@ class ServerRuntime:
         self.metrics.gain.set(msg.gain)
         self._offer(link, msg)
         link.record_processing(msg.seq, time.perf_counter() - t_recv)
-        self._store_overdue(link, time.time())
+        self._store_overdue(link, self.clock())
 
     def _drop_if_silent(self, link: UGVLink, now: float) -> None:
         """Give up on a UGV connection that acknowledges none of its commands: whatever
@@ -549,7 +530,7 @@ class ServerRuntime:
         died or its link did)."""
         while True:
             await asyncio.sleep(timeout_s / 4)
-            now = time.time()
+            now = self.clock()
             for link in self.ugvs.values():
                 self._store_overdue(link, now)
                 self._drop_if_silent(link, now)
@@ -562,20 +543,20 @@ class ServerRuntime:
 
     # -- clocks ---------------------------------------------------------------------
     def sync_request(self) -> SyncMsg:
-        return SyncMsg(t1=time.time())
+        return SyncMsg(t1=self.clock())
 
     def on_sync(self, reply: SyncMsg, clock: ClockSync) -> None:
         """A camera's answer to :meth:`sync_request`, into its connection's ``clock``."""
         if reply.t2 is None or reply.t3 is None:
             raise WireError("a clock-sync reply needs t2 and t3 (the camera's receive and send)")
-        clock.add(reply.t1, reply.t2, reply.t3, time.time())
+        clock.add(reply.t1, reply.t2, reply.t3, self.clock())
         if clock.offset_s is not None:
             self.metrics.camera_clock_offset.set(clock.offset_s)
 
     def on_ack(self, link: UGVLink, ack: AckMsg) -> None:
         if not ack.accepted and ack.verdict != "unsynced":
             self.metrics.rejected.inc()
-        sample = link.on_ack(ack, time.time())
+        sample = link.on_ack(ack, self.clock())
         if link.rtt_s is not None:
             self.metrics.rtt.set(link.rtt_s)
         if link.loop_delay_s is not None:

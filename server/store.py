@@ -20,19 +20,13 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from server.errors import StoreUnavailable
 from server.session import SampleRecord
-from shared.errors import IspaceError
 
 log = logging.getLogger("ispace.store")
 # How long a write waits for another process's lock on the file before it gives up (the
 # samples stay buffered; a run's start or end fails with StoreUnavailable).
 BUSY_TIMEOUT_S = 0.5
-
-
-class StoreUnavailable(IspaceError):
-    """The run store's file cannot be opened, read or written."""
-
-    code = "store_unavailable"
 
 
 SCHEMA = """

@@ -1,9 +1,13 @@
-"""Typed failures of the navigation system.
+"""Typed failures of the navigation system: the root of the one hierarchy.
 
-Every failure the system can report is one of these classes. They are mapped to HTTP
-status codes, wire error messages and CLI exit codes in one place each, never by
-string matching. ``fault`` says whose fault it is, as h11 does: ``"remote"`` means the
-caller sent something we cannot use (fix the input), ``"local"`` means we failed.
+Every failure the system can report is an :class:`IspaceError`. The ones more than one
+process can meet are here; those only the server reports are in :mod:`server.errors`.
+Each class declares ``code``, the name a program tests (the ``error`` of an HTTP error
+body, the ``code`` of a wire error message), and ``fault``, whose fault it is, as h11
+does: ``"remote"`` means the caller sent something we cannot use (fix the input),
+``"local"`` means we failed. What a class becomes elsewhere is said in one place each,
+never by string matching: its HTTP status and WebSocket close code in the one table
+``server.api.errors.STATUS``; the ``ispace`` command prints it as one line.
 """
 
 from __future__ import annotations
@@ -85,3 +89,15 @@ class UnreadableInput(IspaceError):
     """An input file that is missing or cannot be read."""
 
     code = "unreadable_input"
+
+
+class InvalidUGVId(InvalidParameter):
+    """A UGV id that breaks the one id rule (:mod:`shared.ids`)."""
+
+    code = "invalid_ugv_id"
+
+
+class WireError(IspaceError):
+    """A message that does not follow the wire format (the sender's fault)."""
+
+    code = "bad_message"

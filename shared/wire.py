@@ -17,7 +17,7 @@ from typing import Annotated, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
-from shared.errors import IspaceError
+from shared.errors import WireError as WireError  # defined there, raised here
 
 FRAME_MAGIC = b"ISF1"
 _HEADER = struct.Struct("!4sId")
@@ -25,12 +25,6 @@ FRAME_HEADER_BYTES = _HEADER.size
 MAX_FRAME_BYTES = 2 * 1024 * 1024
 MAX_JSON_BYTES = 4096
 MAX_ABS_TIME_S = 1e10  # a clock reading within ~300 years of 1970
-
-
-class WireError(IspaceError):
-    """A message that does not follow the wire format (the sender's fault)."""
-
-    code = "bad_message"
 
 
 def encode_frame(seq: int, t_capture: float, jpeg: bytes) -> bytes:

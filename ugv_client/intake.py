@@ -31,6 +31,12 @@ from shared.clock import ClockSync
 from shared.wire import AckMsg, CommandMsg
 
 EXCHANGES_KEPT = 64  # commands whose acknowledgement may still be echoed back
+# The absolute limit on a command's age. The system is designed for loop delays up to
+# a 2.5 s round trip (the delay-curve experiment's largest), all of which may be on the
+# command link; the intake's age bound is at most the link's round trip, so 2.5 s of
+# delay plus 0.5 s of jitter and scheduling are admitted, and anything slower leaves
+# the UGV stopped (the server reports link_too_slow).
+MAX_COMMAND_AGE_S = 3.0
 
 
 class IntakeParams(BaseModel):
@@ -38,7 +44,9 @@ class IntakeParams(BaseModel):
 
     cmd_timeout_s: float = Field(0.5, gt=0.0)
     max_age_s: float | None = Field(
-        None, gt=0.0, description="refuse commands that may be older than this (s)"
+        MAX_COMMAND_AGE_S,
+        gt=0.0,
+        description="refuse commands that may be older than this (s); None: no limit",
     )
 
 

@@ -14,35 +14,32 @@ import contextlib
 import logging
 import math
 import time
+from typing import Annotated
 
-from pydantic import AliasChoices, Field
+from pydantic import AfterValidator, AliasChoices, Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 from websockets.asyncio.client import connect
 from websockets.asyncio.server import ServerConnection, serve
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
-from shared.errors import IspaceError
+from shared.errors import InvalidParameter, IspaceError
+from shared.ids import UGV_ID_RULE, check_ugv_id
+from shared.startup import close_refused_for_good, handshake_refused_for_good, websocket_base
 from shared.wire import AckMsg, CommandMsg, PoseMsg, decode_json, encode_json
-from ugv_client.intake import CommandIntake, IntakeParams, Verdict
+from ugv_client.intake import MAX_COMMAND_AGE_S, CommandIntake, IntakeParams, Verdict
 from ugv_client.kinematics import DiffDrive
 
 log = logging.getLogger("ispace.ugv")
 PHYSICS_HZ = 100.0
 TRUTH_HZ = 50.0
 REFUSED_RETRY_S = 1.0
-# The absolute limit on a command's age. The system is designed for loop delays up to
-# a 2.5 s round trip (the delay-curve experiment's largest), all of which may be on the
-# command link; the intake's age bound is at most the link's round trip, so 2.5 s of
-# delay plus 0.5 s of jitter and scheduling are admitted, and anything slower leaves
-# the UGV stopped (the server reports link_too_slow).
-MAX_COMMAND_AGE_S = 3.0
 
 
 class UGVSettings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="ISPACE_UGV_", extra="ignore")
 
     server: str = "ws://127.0.0.1:8000"
-    id: str = "ugv1"
+    id: Annotated[str, AfterValidator(check_ugv_id)] = Field("ugv1", description=UGV_ID_RULE)
     token: str = Field("", validation_alias=AliasChoices("ISPACE_TOKEN", "ISPACE_UGV_TOKEN"))
     truth_host: str = "127.0.0.1"
     truth_port: int = Field(8001, ge=0, le=65535)
@@ -57,6 +54,11 @@ class UGVSettings(BaseSettings):
         le=60,
         description="refuse commands that may be older than this, in s on the server's clock",
     )
+
+    @field_validator("server")
+    @classmethod
+    def _websocket_base(cls, value: str) -> str:
+        return websocket_base(value, "--server")
 
 
 class SimulatedUGV:
@@ -131,9 +133,13 @@ class SimulatedUGV:
                 # A closed link is knowable at once (a dead server's kernel resets the
                 # socket): stop now, not when the watchdog runs out.
                 self.intake.halt()
+                if closed.rcvd is not None and close_refused_for_good(
+                    closed.rcvd.code, closed.rcvd.reason
+                ):
+                    raise token_refused(uri, closed.rcvd.reason) from None
                 log.warning("link to the server closed (%s); reconnecting", closed)
                 if closed.rcvd is not None and closed.rcvd.code == 1008:
-                    # Refused (bad token, or our id taken by a live connection): retry,
+                    # Refused for now (our id taken by a live connection, say): retry,
                     # but slowly; an immediate retry would only be refused again.
                     log.error("the server refused us: %s", closed.rcvd.reason)
                     await asyncio.sleep(REFUSED_RETRY_S)
@@ -157,8 +163,19 @@ class SimulatedUGV:
             try:
                 await self.link()
             except (InvalidStatus, OSError, TimeoutError) as exc:
+                if isinstance(exc, InvalidStatus) and handshake_refused_for_good(
+                    exc.response.status_code
+                ):
+                    raise token_refused(self.settings.server, str(exc)) from None
                 log.warning("cannot reach the server (%s); retrying", exc)
                 await asyncio.sleep(0.5)
+
+
+def token_refused(uri: str, reason: str) -> InvalidParameter:
+    """A refusal no retry can cure: the process ends with it (``ispace ugv`` exits 2)."""
+    return InvalidParameter(
+        f"the server at {uri} refused this UGV's token (ISPACE_TOKEN): {reason or 'no reason'}"
+    )
 
 
 def main(settings: UGVSettings) -> None:

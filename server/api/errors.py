@@ -1,8 +1,14 @@
-"""The one place where typed failures become HTTP status codes."""
+"""The one place where typed failures become HTTP status codes and WebSocket close codes.
+
+:data:`STATUS` maps every class of the hierarchy (:mod:`shared.errors`,
+:mod:`server.errors`) to both; a test walks the hierarchy and fails on a class that is
+not in it. The wire's error messages carry the class's own ``code``.
+"""
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Mapping
+from typing import Any, NamedTuple
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -11,37 +17,81 @@ from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import compile_path
 
-from server.runtime import (
-    GoalCancelled,
-    NotReady,
-    UnknownUGV,
-    WorkspaceBusy,
-    WorkspaceReplaced,
-)
-from server.store import StoreUnavailable
+from server import errors as s
+from server.api.deps import BEARER, require_token
+from server.vision.localize import UGVNotFound
 from shared import errors as e
-from shared.wire import WireError
 
-STATUS: dict[type[e.IspaceError], int] = {
-    e.BadImage: 400,
-    WireError: 400,
-    e.BadMap: 400,
-    e.UnreadableInput: 400,
-    e.InvalidParameter: 422,
-    e.GoalOutOfBounds: 422,
-    e.GoalOccupied: 422,
-    e.StartOutOfBounds: 422,
-    e.StartOccupied: 422,
-    e.NoFreeSpace: 422,
-    e.GoalUnreachable: 409,
-    NotReady: 409,
-    GoalCancelled: 409,
-    WorkspaceReplaced: 409,
-    WorkspaceBusy: 409,  # another upload is being processed: send it again after
-    UnknownUGV: 404,
-    e.SolverFailed: 500,
-    StoreUnavailable: 503,
+# WebSocket close codes (RFC 6455 section 7.4.1, and 1013 from the IANA registry).
+WS_UNSUPPORTED_DATA = 1003  # data the endpoint cannot take: fix what you send
+WS_POLICY_VIOLATION = 1008  # refused by a rule (the token, the id, one connection per UGV)
+WS_INTERNAL_ERROR = 1011  # the server failed
+WS_TRY_AGAIN_LATER = 1013  # a passing condition: the same thing may work later
+
+
+class Codes(NamedTuple):
+    http: int
+    ws_close: int
+
+
+BAD_INPUT = Codes(400, WS_UNSUPPORTED_DATA)
+INVALID = Codes(422, WS_POLICY_VIOLATION)
+CONFLICT = Codes(409, WS_POLICY_VIOLATION)
+NOT_YET = Codes(409, WS_TRY_AGAIN_LATER)
+UNAVAILABLE = Codes(503, WS_TRY_AGAIN_LATER)
+OUR_FAULT = Codes(500, WS_INTERNAL_ERROR)
+
+STATUS: dict[type[e.IspaceError], Codes] = {
+    # input that cannot be used at all
+    e.BadImage: BAD_INPUT,
+    e.WireError: BAD_INPUT,
+    e.BadMap: BAD_INPUT,
+    e.UnreadableInput: BAD_INPUT,
+    # well-formed, but a value out of its range
+    e.InvalidParameter: INVALID,
+    e.InvalidUGVId: INVALID,
+    e.GoalOutOfBounds: INVALID,
+    e.GoalOccupied: INVALID,
+    e.StartOutOfBounds: INVALID,
+    e.StartOccupied: INVALID,
+    e.NoFreeSpace: INVALID,
+    # refused by the current state
+    e.GoalUnreachable: CONFLICT,
+    s.GoalCancelled: CONFLICT,
+    s.WorkspaceReplaced: CONFLICT,
+    # the UGV client reads 1008 as "refused: retry slowly"
+    s.UGVBusy: CONFLICT,
+    # ... for now: send it again shortly
+    s.NotReady: NOT_YET,
+    s.WorkspaceBusy: NOT_YET,  # another upload is being processed
+    UGVNotFound: NOT_YET,  # not in the camera's view (yet)
+    s.UnknownUGV: Codes(404, WS_POLICY_VIOLATION),
+    # the UGV cannot be driven now: its link is down or too slow
+    s.UGVLinkDown: UNAVAILABLE,
+    s.LinkTooSlow: UNAVAILABLE,
+    # the server's own failures
+    s.StoreUnavailable: Codes(503, WS_INTERNAL_ERROR),
+    e.SolverFailed: OUR_FAULT,
+    s.InvalidTransition: OUR_FAULT,
 }
+
+
+def codes_of(err: e.IspaceError) -> Codes:
+    """The entry of the nearest class in ``err``'s ancestry; a class missing from the
+    table (the test forbids it) is treated by whose fault it is."""
+    for cls in type(err).__mro__:
+        if cls in STATUS:
+            return STATUS[cls]
+    return OUR_FAULT if err.fault == "local" else Codes(400, WS_POLICY_VIOLATION)
+
+
+def status_of(err: e.IspaceError) -> int:
+    return codes_of(err).http
+
+
+def close_code_of(err: e.IspaceError) -> int:
+    """The code to close a WebSocket with when ``err`` is why it is closed."""
+    return codes_of(err).ws_close
 
 
 HTTP_CODES = {
@@ -90,27 +140,19 @@ def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     return {code: {"description": WHY[code], "content": content} for code in codes}
 
 
-def status_of(err: e.IspaceError) -> int:
-    for cls in type(err).__mro__:
-        if cls in STATUS:
-            return STATUS[cls]
-    return 500 if err.fault == "local" else 400
-
-
 def install(app: FastAPI) -> None:
     async def handle(request: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, e.IspaceError)
         return JSONResponse({"error": exc.code, "detail": str(exc)}, status_code=status_of(exc))
 
-    async def invalid(request: Request, exc: Exception) -> JSONResponse:
+    async def invalid(request: Request, exc: Exception) -> Response:
         # Say what is wrong without echoing the input back: it may hold NaN, which is
         # not JSON, or be large.
         assert isinstance(exc, RequestValidationError)
-        problems = [
-            f"{'.'.join(str(p) for p in err.get('loc', ()) if p != 'body') or 'body'}: "
-            f"{err.get('msg', 'invalid')}"
-            for err in exc.errors()[:5]
-        ]
+        refused = await token_refusal(request)
+        if refused is not None:
+            return await http_error(request, refused)
+        problems = [problem(err, exc.body) for err in exc.errors()[:5]]
         return JSONResponse(
             {"error": "invalid_request", "detail": "; ".join(problems)}, status_code=422
         )
@@ -118,6 +160,9 @@ def install(app: FastAPI) -> None:
     async def http_error(request: Request, exc: Exception) -> Response:
         # Every error body has the same shape: a code a program can test, and a detail.
         assert isinstance(exc, StarletteHTTPException)
+        if exc.status_code == 400:  # FastAPI's own, for a body it cannot parse
+            refused = await token_refusal(request)
+            exc = refused if refused is not None else exc
         code = HTTP_CODES.get(exc.status_code, "http_error")
         headers = getattr(exc, "headers", None)
         allowed = allowed_methods(request) if exc.status_code == 405 else None
@@ -133,6 +178,46 @@ def install(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, invalid)
     app.add_exception_handler(StarletteHTTPException, http_error)
     document_errors(app)
+
+
+async def token_refusal(request: Request) -> StarletteHTTPException | None:
+    """The 401 for an operation that the OpenAPI document says needs the token, when
+    the request lacks it. FastAPI parses a JSON body before it runs the route's
+    dependencies, so without this a caller without the token would learn from a 422 or
+    400 what the route takes."""
+    method = request.method.lower()
+    secured = False
+    for template, operations in request.app.openapi().get("paths", {}).items():
+        pattern, _, _ = compile_path(template)
+        if pattern.match(request.url.path) and "security" in operations.get(method, {}):
+            secured = True
+    if not secured:
+        return None
+    try:
+        require_token(request, await BEARER(request))
+    except StarletteHTTPException as refused:
+        return refused
+    return None
+
+
+def problem(err: Mapping[str, Any], body: Any) -> str:
+    """One validation error in words: where, and what is wrong there."""
+    if err.get("type") == "json_invalid":
+        return f"the body is not valid JSON: {_json_problem(err, body)}"
+    where = ".".join(str(p) for p in err.get("loc", ()) if p != "body") or "body"
+    return f"{where}: {err.get('msg', 'invalid')}"
+
+
+def _json_problem(err: Mapping[str, Any], body: Any) -> str:
+    """The parser's reason and where it stopped, as a line and column of the body
+    (FastAPI gives the character offset, as the error's location)."""
+    reason = str((err.get("ctx") or {}).get("error") or "it cannot be parsed")
+    pos = next((p for p in reversed(err.get("loc", ())) if isinstance(p, int)), None)
+    if pos is None or not isinstance(body, str) or not 0 <= pos <= len(body):
+        return reason
+    line = body.count("\n", 0, pos) + 1
+    column = pos - body.rfind("\n", 0, pos)
+    return f"{reason} at line {line} column {column}"
 
 
 HTTP_METHODS = {"get", "put", "post", "delete", "options", "head", "patch", "trace"}

@@ -5,6 +5,7 @@ import io
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException, Path, Response
+from pydantic import BaseModel, ConfigDict, Field
 
 from server.api.deps import RuntimeDep
 from server.api.errors import error_responses
@@ -14,12 +15,62 @@ from server.store import SAMPLE_COLUMNS
 router = APIRouter(prefix="/runs", tags=["runs"])
 # SQLite's INTEGER is 64-bit: a larger id cannot name a run.
 RunId = Annotated[int, Path(ge=1, le=2**63 - 1, description="a run's id", examples=[1])]
+
+
 # A run's row and its samples are the store's columns, which grow between releases: the
-# document promises an object, and the routes pass the rows through as they are.
-RUN_JSON = {"schema": {"type": "object", "additionalProperties": True}}
+# models are open (extra="allow"), so a column added to the store is passed through, not
+# dropped, before it is documented here.
+class _Row(BaseModel):
+    model_config = ConfigDict(extra="allow")
 
 
-@router.get("", responses=error_responses(503))
+class RunRow(_Row):
+    run_id: int
+    ugv_id: str
+    goal_x: float | None
+    goal_y: float | None
+    start_x: float | None
+    start_y: float | None
+    start_theta: float | None
+    started_at: float = Field(description="Unix time, s")
+    ended_at: float | None = Field(description="Unix time, s; null while the run goes on")
+    end_state: str | None = Field(description="arrived, unreachable, cancelled, ...")
+    metrics: dict[str, Any] | None = Field(
+        description="the run's end metrics (duration, distance error, ...)"
+    )
+
+
+class RunSummary(RunRow):
+    samples: int = Field(description="how many control steps are stored")
+
+
+class Sample(_Row):
+    """One control step (the store's columns)."""
+
+    run_id: int
+    t: float
+    seq: int | None
+    est_x: float | None
+    est_y: float | None
+    est_theta: float | None
+    linear_x: float | None
+    angular_z: float | None
+    loop_delay_s: float | None
+    rtt_s: float | None
+    gain: float | None
+    true_x: float | None
+    true_y: float | None
+    true_theta: float | None
+    state: str | None
+    processing_s: float | None
+    camera_latency_s: float | None
+
+
+class RunDetail(RunRow):
+    samples: list[Sample]
+
+
+@router.get("", response_model=list[RunSummary], responses=error_responses(503))
 def runs(runtime: RuntimeDep) -> list[dict[str, Any]]:
     """Every stored run, newest first, with its sample count and end metrics."""
     return runtime.store.runs()
@@ -27,14 +78,14 @@ def runs(runtime: RuntimeDep) -> list[dict[str, Any]]:
 
 @router.get(
     "/{run_id}",
+    # JSON or CSV, so the route answers with the row as it is; the document shows it
+    # as a RunDetail (the contract test checks that it is one).
     response_model=None,
     responses={
         200: {
             "description": "The run and its samples (JSON), or its samples as CSV",
-            "content": {
-                "application/json": RUN_JSON,
-                "text/csv": {"schema": {"type": "string"}},
-            },
+            "model": RunDetail,
+            "content": {"text/csv": {"schema": {"type": "string"}}},
         },
         **error_responses(404, 503),
     },

@@ -5,18 +5,14 @@ from typing import Annotated, Any
 from fastapi import APIRouter, HTTPException, Path, Query
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.api.arrows import DEFAULT_STEP, field_arrows
 from server.api.deps import RuntimeDep
 from server.api.errors import error_responses
+from shared.ids import UGV_ID_PATTERN, UGV_ID_RULE
 
 # Under /api: the token dependency is the parent router's (server.app).
 router = APIRouter(prefix="/ugvs", tags=["ugvs"])
-UGVId = Annotated[
-    str, Path(pattern=r"^[A-Za-z0-9_-]{1,32}$", description="a UGV's id", examples=["ugv1"])
-]
-# A UGV's status is the runtime's dictionary (UGVLink.status), which the dashboard and the
-# telemetry stream share and which grows with the runtime: documented as an object rather
-# than a model that would drop a field added there.
-Status = dict[str, Any]
+UGVId = Annotated[str, Path(pattern=UGV_ID_PATTERN, description=UGV_ID_RULE, examples=["ugv1"])]
 
 
 class GoalIn(BaseModel):
@@ -52,6 +48,63 @@ class Plan(BaseModel):
     )
 
 
+# A UGV's status is the runtime's dictionary (UGVLink.status), which the dashboard and the
+# telemetry stream share and which grows with the runtime. The models below document
+# it; they are open (extra="allow"), so that a field added there is passed through, not
+# dropped, before it is documented here.
+class _Open(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+
+class Pose(_Open):
+    x: float
+    y: float
+    theta: float = Field(description="heading, radians counter-clockwise from +x")
+
+
+class OpenPoint(_Open):
+    x: float
+    y: float
+
+
+class Reference(_Open):
+    """Where the controller is steering."""
+
+    x: float
+    y: float
+    steps: int = Field(description="look-ahead steps (delta-L)")
+    lookahead_m: float
+    curvature: float
+
+
+class UGVStatus(_Open):
+    id: str
+    connected: bool = Field(description="whether the UGV's command link is up")
+    state: str = Field(description="the navigation state: idle, planning, navigating, ...")
+    pose: Pose | None = Field(description="the pose estimated from the camera")
+    goal: OpenPoint | None
+    distance_to_goal_m: float | None
+    last_command: dict[str, Any] | None = Field(description="the newest command, as sent")
+    rtt_s: float | None
+    loop_delay_s: float | None
+    gain: float = Field(description="the gain scheduler's gain on the velocities")
+    commands_rejected: int = Field(description="commands the UGV refused (stale, out of order)")
+    command_age_s: float | None
+    camera_latency_s: float | None
+    ugv_clock_offset_s: float | None
+    estimated_loop_delay_s: float | None
+    run_id: int | None
+    error: str | None = Field(description="why the UGV is stopped, for a person")
+    speed_mps: float | None
+    distance_error_m: float | None = Field(description="distance to the ideal path")
+    plan_version: int | None
+    reference: Reference | None
+    true_pose: Pose | None = Field(description="the simulator's true pose, when it is known")
+
+
+Status = dict[str, Any]
+
+
 @router.post(
     "/{ugv_id}/goal",
     status_code=202,
@@ -64,12 +117,13 @@ async def set_goal(ugv_id: UGVId, goal: GoalIn, runtime: RuntimeDep) -> dict[str
     return await runtime.set_goal(ugv_id, (goal.x, goal.y))
 
 
-@router.delete("/{ugv_id}/goal", responses=error_responses(404))
+@router.delete("/{ugv_id}/goal", response_model=UGVStatus, responses=error_responses(404))
 def stop(ugv_id: UGVId, runtime: RuntimeDep) -> Status:
+    """Cancel the goal: the UGV stops. The UGV's status after it."""
     return runtime.cancel(ugv_id)
 
 
-@router.get("/{ugv_id}", responses=error_responses(404))
+@router.get("/{ugv_id}", response_model=UGVStatus, responses=error_responses(404))
 def status(ugv_id: UGVId, runtime: RuntimeDep) -> Status:
     return runtime.link(ugv_id).status()
 
@@ -78,28 +132,21 @@ def status(ugv_id: UGVId, runtime: RuntimeDep) -> Status:
 def plan(
     ugv_id: UGVId,
     runtime: RuntimeDep,
-    step: Annotated[int, Query(ge=4, le=64, description="arrow spacing, px")] = 12,
+    step: Annotated[int, Query(ge=4, le=64, description="arrow spacing, px")] = DEFAULT_STEP,
 ) -> Plan:
     """The current plan: its ideal path (meters) and, for a harmonic field, the guidance
     direction at every ``step``-th cell (the paper's Fig. 5 arrows) as (x, y, dx, dy)."""
     link = runtime.link(ugv_id)
     path = link.reference_path()
     plan_ = link.navigator.plan
-    if path is None or plan_ is None or runtime.geometry is None:
+    geo = runtime.geometry
+    if path is None or plan_ is None or geo is None:
         raise HTTPException(404, f"UGV {ugv_id!r} has no plan: set a goal first")
-    arrows: list[list[float]] = []
-    field = getattr(plan_, "field", None)
-    if field is not None:
-        geo = runtime.geometry
-        directions = field.directions
-        for r in range(step // 2, geo.height, step):
-            for c in range(step // 2, geo.width, step):
-                dr, dc = directions[r, c]
-                if dr or dc:
-                    x, y = geo.pixel_to_world(r, c)
-                    arrows.append(
-                        [round(x, 3), round(y, 3), round(float(dc), 3), round(float(-dr), 3)]
-                    )
+    arrows = []
+    for a in field_arrows(plan_, step):
+        x, y = geo.pixel_to_world(a.row, a.col)
+        # rows grow downward, y grows upward
+        arrows.append([round(x, 3), round(y, 3), round(a.dcol, 3), round(-a.drow, 3)])
     gx, gy = plan_.goal_xy
     return Plan(
         version=link.plan_version,

@@ -7,8 +7,10 @@ import numpy as np
 from fastapi import APIRouter, HTTPException, Request, Response
 from pydantic import BaseModel, Field
 
+from server.api.arrows import field_arrows
 from server.api.deps import RuntimeDep
 from server.api.errors import error_responses
+from server.planning.interfaces import FieldPlan
 from shared.errors import BadImage
 
 # Under /api: the token dependency is the parent router's (server.app).
@@ -139,18 +141,14 @@ def field(runtime: RuntimeDep) -> PNGResponse:
     image = cv2.resize(image, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
     link = next(iter(runtime.ugvs.values()), None)
     plan = link.navigator.plan if link is not None else None
-    field_ = getattr(plan, "field", None)
-    if field_ is not None:
-        for r in range(6, h, 12):
-            for c in range(6, w, 12):
-                dr, dc = field_.directions[r, c]
-                if dr or dc:
-                    p0 = (c * scale, r * scale)
-                    p1 = (int((c + 8 * dc) * scale), int((r + 8 * dr) * scale))
-                    cv2.arrowedLine(image, p0, p1, (200, 80, 20), 1, tipLength=0.3)
-        geo = runtime.geometry
-        assert geo is not None
-        for x, y in plan.reference_path():  # type: ignore[union-attr]
+    if link is not None and isinstance(plan, FieldPlan):
+        for r, c, dr, dc in field_arrows(plan):
+            p0 = (c * scale, r * scale)
+            p1 = (int((c + 8 * dc) * scale), int((r + 8 * dr) * scale))
+            cv2.arrowedLine(image, p0, p1, (200, 80, 20), 1, tipLength=0.3)
+        geo, path = runtime.geometry, link.reference_path()
+        assert geo is not None and path is not None
+        for x, y in path:
             row, col = geo.world_to_pixel(x, y)
             cv2.circle(image, (int(col * scale), int(row * scale)), 1, (255, 255, 255), -1)
     return _png(image)

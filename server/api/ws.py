@@ -13,11 +13,14 @@ from typing import Any
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from server.api.deps import websocket_token_ok
+from server.api.errors import close_code_of
+from server.errors import UGVBusy
 from server.peers import Outbox, PeerDropped
-from server.runtime import ServerRuntime, UGVBusy
+from server.runtime import ServerRuntime
 from server.telemetry import TelemetryClient
 from shared.clock import ClockSync
-from shared.errors import IspaceError
+from shared.errors import InvalidUGVId, IspaceError
+from shared.ids import check_ugv_id
 from shared.wire import AckMsg, ErrorMsg, SyncMsg, WireError, decode_json, encode_json
 
 router = APIRouter()
@@ -190,8 +193,11 @@ async def ugv(ws: WebSocket, ugv_id: str) -> None:
     if not websocket_token_ok(ws):
         await _refuse(ws, "a valid token is required")
         return
-    if not (0 < len(ugv_id) <= 32 and ugv_id.replace("-", "").replace("_", "").isalnum()):
-        await _refuse(ws, "a UGV id is 1-32 letters, digits, - or _")
+    try:
+        check_ugv_id(ugv_id)  # the HTTP routes' rule too: an id that drives can be addressed
+    except InvalidUGVId as err:
+        await ws.accept()
+        await _close(ws, close_code_of(err), str(err))
         return
     runtime: ServerRuntime = ws.app.state.runtime
     await ws.accept()
@@ -199,7 +205,7 @@ async def ugv(ws: WebSocket, ugv_id: str) -> None:
     try:
         link = runtime.ugv_connected(ugv_id, outbox)
     except UGVBusy as err:
-        await _close(ws, POLICY_VIOLATION, str(err))
+        await _close(ws, close_code_of(err), str(err))
         return
 
     async def message(msg: Mapping[str, Any]) -> None:

@@ -5,8 +5,8 @@ import pytest
 
 from camera_sim.camera import Camera, CameraParams, floor_and_obstacles
 from camera_sim.scenes import SCENES, Box, Round, clearance_map, scene_by_name, user_workspace
-from server.vision.images import decode_image
 from shared.errors import InvalidParameter
+from shared.images import decode_image
 
 
 def test_at_least_six_scenes_with_truth():

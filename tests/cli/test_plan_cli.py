@@ -8,7 +8,7 @@ import pytest
 
 from camera_sim.camera import render
 from camera_sim.scenes import several_boxes
-from server.cli import main
+from ispace_cli import main
 from shared.gridmap import format_octile_map
 from shared.mazes import perfect_maze
 from tests import fields
@@ -124,7 +124,7 @@ def test_bad_input_is_one_clear_line(capsys, tmp_path, maze_file, args, message)
 
 def test_real_process_reports_error_without_traceback(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "server.cli", "plan", str(tmp_path / "nope.map"), "--goal", "1,1"],
+        [sys.executable, "-m", "ispace_cli", "plan", str(tmp_path / "nope.map"), "--goal", "1,1"],
         capture_output=True,
         text=True,
         timeout=120,

@@ -5,7 +5,7 @@ import pytest
 
 from camera_sim.camera import Camera
 from camera_sim.scenes import scene_by_name
-from server.cli import main
+from ispace_cli import main
 
 
 def test_json_metrics(capsys):

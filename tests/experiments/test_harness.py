@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from camera_sim.scenes import SCENES, scene_by_name
-from experiments.harness import RunConfig, run
+from experiments.harness import RunConfig, Simulation, run
 
 
 def test_deterministic_for_a_seed():
@@ -33,10 +33,18 @@ def test_barrier_scene_stays_put():
 
 
 def test_delay_shows_in_the_loop():
-    # The first command cannot act before one full loop delay has passed.
+    # The goal is set at t = 0 with frames already in flight (the UGV was connected and
+    # seen before), so the first command that moves the UGV is sent once the first
+    # frame after the goal is in: it cannot act before the command link's half of the
+    # loop delay has passed after that.
     scene = scene_by_name("several-boxes")
-    result = run(RunConfig(scene, delay_s=1.0, max_time_s=3.0))
+    sim = Simulation(RunConfig(scene, delay_s=1.0, max_time_s=3.0))
+    result = sim.run()
     moved = [
         s.t for s in result.samples if np.hypot(s.true_pose[0] - 0.3, s.true_pose[1] - 0.3) > 1e-4
     ]
-    assert moved and moved[0] >= 1.0
+    first = next(c for c in sim.commands if c.linear_x or c.angular_z)
+    assert first.t_sent > 0 and moved and moved[0] >= first.t_sent + 0.5
+    # The estimate the command was made from is a loop delay older than the command:
+    # half of it on the camera link.
+    assert first.t_sent - first.t_capture == pytest.approx(0.5)

@@ -20,7 +20,7 @@ from websockets.sync.client import connect
 
 from camera_sim.camera import Camera
 from camera_sim.scenes import scene_by_name
-from server.demo import netem_args
+from experiments.launcher import netem_args
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -77,7 +77,7 @@ class System:
     def spawn(self, name: str, *args: str, env: dict | None = None) -> subprocess.Popen:
         log = (self.tmp / f"{name}.log").open("ab")
         proc = subprocess.Popen(
-            [sys.executable, "-m", "server.cli", *args],
+            [sys.executable, "-m", "ispace_cli", *args],
             cwd=REPO,
             env=env or self.env,
             stdout=log,

@@ -6,8 +6,8 @@ import time
 import pytest
 
 from experiments.harness import Clearance
+from experiments.launcher import completed_run
 from server.control.gsm import GainSchedule
-from server.demo import completed_run
 from tests.integration.system import System, wait_until
 
 pytestmark = pytest.mark.integration

@@ -14,7 +14,7 @@ from websockets.client import ClientProtocol
 from websockets.sync.client import connect
 from websockets.uri import parse_uri
 
-from server.demo import completed_run
+from experiments.launcher import completed_run
 from tests.integration.system import System, wait_until
 
 pytestmark = pytest.mark.integration
@@ -55,7 +55,11 @@ class StalledPeer:
 
     def _spam(self) -> None:
         harmless = b'{"type": "error", "code": "x", "message": "' + b"x" * 900 + b'"}'
-        bad = b'{"type": "nonsense", "pad": "' + b"x" * 3000 + b'"}'
+        # An unknown key of 990 four-byte characters: the reply names it, so each
+        # message draws a ~4 kB reply, as in the review.
+        bad = (
+            '{"type": "ack", "seq": 1, "t_recv": 1, "t_apply": 1, "' + "\U0001f600" * 990 + '": 1}'
+        ).encode()
         while not self._stop.wait(1.0 / self.rate):
             self.protocol.send_text(bad if self.sent % 2 else harmless)
             try:
@@ -92,7 +96,7 @@ def test_a_stalled_peer_costs_the_fleet_nothing(tmp_path: Path) -> None:
             assert system.upload().status_code == 200
             if stalled:
                 peers = [
-                    StalledPeer(f"{system.ws}/ws/ugv/stall", system.token),
+                    StalledPeer(f"{system.ws}/ws/ugv/stall", system.token, rate=180.0),
                     StalledPeer(f"{system.ws}/ws/telemetry", system.token, rate=0.0),
                 ]
             durations[stalled] = run_time(system)

@@ -11,7 +11,7 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from server.demo import completed_run
+from experiments.launcher import completed_run
 from tests.integration.system import wait_until
 
 pytestmark = pytest.mark.integration
@@ -54,7 +54,16 @@ def test_upload_goal_arrive_and_estimate_matches_truth(system):
 
 def test_without_the_token_nothing_mutates_and_nothing_drives(system):
     system.start_server()
-    system.start_ugv(token="wrong-token")
+    # A UGV and a camera with a wrong token stop at once, with the reason: no retry
+    # could get them in.
+    wrong = dict(system.env, ISPACE_TOKEN="wrong-token")
+    ugv = system.spawn("ugv", "ugv", "--server", system.ws, "--truth-port", "0", env=wrong)
+    camera = system.spawn("camera", "camera", "--server", system.ws, env=wrong)
+    assert ugv.wait(timeout=60) == 2 and camera.wait(timeout=60) == 2
+    for name in ("ugv", "camera"):
+        log = (system.tmp / f"{name}.log").read_text()
+        assert f"ispace {name}: error: the server at {system.ws}" in log, log
+        assert "a valid token is required" in log and "Traceback" not in log
     system.start_camera()
     assert (
         system.http.put(
@@ -77,7 +86,6 @@ def test_without_the_token_nothing_mutates_and_nothing_drives(system):
     assert system.http.get("/api/runs").status_code == 401
     never_got_in = system.http.get("/api/ugvs/ugv1", headers=system.auth)
     assert never_got_in.status_code == 404
-    assert stopped(system)
 
 
 def test_bad_uploads_and_goals_get_reasons_and_keep_the_workspace(system):

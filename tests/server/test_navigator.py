@@ -5,8 +5,8 @@ import pytest
 from camera_sim.camera import Camera
 from camera_sim.scenes import scene_by_name
 from server.navigator import TRANSITIONS, Event, InvalidTransition, Navigator, NavState
-from server.vision.images import decode_image
 from shared.errors import GoalOccupied
+from shared.images import decode_image
 
 
 class Rig:

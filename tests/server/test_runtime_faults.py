@@ -224,7 +224,7 @@ def test_a_jpeg_bomb_camera_frame_is_refused_and_the_ugv_keeps_its_commands(make
 def test_a_frame_unlike_the_workspace_is_refused_before_decoding(make_live, monkeypatch):
     import cv2
 
-    from server.vision import images
+    from shared import images
     from shared.errors import BadImage
     from shared.wire import encode_frame
 

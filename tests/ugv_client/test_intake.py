@@ -1,6 +1,12 @@
 import pytest
 
-from ugv_client.intake import CommandIntake, IntakeParams, VelocityCommand, Verdict
+from ugv_client.intake import (
+    MAX_COMMAND_AGE_S,
+    CommandIntake,
+    IntakeParams,
+    VelocityCommand,
+    Verdict,
+)
 
 
 def cmd(seq, t, v=0.2, w=0.1):
@@ -36,7 +42,7 @@ class Link:
 
 
 def test_newest_command_wins_and_old_ones_are_rejected():
-    intake = CommandIntake()
+    intake = CommandIntake(IntakeParams(max_age_s=None))
     assert intake.offer(cmd(5, 1.0), 1.1) == Verdict.ACCEPTED
     assert intake.offer(cmd(4, 0.9, v=9), 1.2) == Verdict.OUT_OF_ORDER
     assert intake.offer(cmd(5, 1.0, v=9), 1.2) == Verdict.OUT_OF_ORDER
@@ -81,8 +87,6 @@ def test_a_sustained_delay_on_the_command_link_never_slides_back_to_accepted(dow
 
 
 def test_the_default_limit_admits_the_largest_designed_delay():
-    from ugv_client.process import MAX_COMMAND_AGE_S
-
     link = Link(CommandIntake(IntakeParams(max_age_s=MAX_COMMAND_AGE_S)), down_s=2.5)
     assert {link.step()[0] for _ in range(100)} - {Verdict.UNSYNCED} == {Verdict.ACCEPTED}
 
@@ -96,7 +100,7 @@ def test_stale_commands_are_refused_once_synced():
 
 
 def test_watchdog_stops_when_commands_stop():
-    intake = CommandIntake(IntakeParams(cmd_timeout_s=0.5))
+    intake = CommandIntake(IntakeParams(cmd_timeout_s=0.5, max_age_s=None))
     assert intake.twist(0.0) == (0.0, 0.0)
     intake.offer(cmd(1, 0.0), 1.0)
     assert intake.twist(1.4) == (0.2, 0.1)
@@ -105,7 +109,7 @@ def test_watchdog_stops_when_commands_stop():
 
 
 def test_halt_stops_at_once_and_only_a_newer_command_moves_again():
-    intake = CommandIntake(IntakeParams(cmd_timeout_s=0.5))
+    intake = CommandIntake(IntakeParams(cmd_timeout_s=0.5, max_age_s=None))
     intake.offer(cmd(1, 0.0), 1.0)
     intake.halt()  # the link closed
     assert intake.twist(1.01) == (0.0, 0.0)

@@ -5,8 +5,8 @@ import pytest
 
 from camera_sim.camera import Camera, CameraParams
 from camera_sim.scenes import scene_by_name
-from server.vision.images import decode_image
 from server.vision.localize import UGVNotFound, localize
+from shared.images import decode_image
 
 
 def heading_error(a, b):

@@ -1,9 +1,12 @@
 """``ispace plan``: solve the harmonic field of a map and check its guidance.
 
-    ispace plan [MAP] [--goal ROW,COL] [--starts all | R,C;R,C;...] [--repeat N]
-                [--save FIELD.npz] [--json] [--workspace-size 4.0x3.0]
+    ispace plan [MAP] [--goal ROW,COL | --goal-xy X,Y] [--starts all | R,C;R,C;...]
+                [--repeat N] [--save FIELD.npz] [--json] [--workspace-size 4.0x3.0]
 
-Without MAP it plans on a built-in example workspace.
+Without MAP it plans on a built-in example workspace (the camera's rendering of the
+``several-boxes`` scene, which is why this command lives in ``experiments``, above
+both the server and the camera). ``--goal`` is a grid cell, the only unit a ``.map``
+file has; ``--goal-xy`` is in meters, for workspace images.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import numpy.typing as npt
 from camera_sim.camera import render
 from camera_sim.scenes import several_boxes
 from server.maps import LoadedMap, image_map, load_map
+from server.planning.goal_check import map_cell
 from server.planning.hpf import HarmonicField, LaplaceMap
 from shared.errors import InvalidParameter, StartOccupied, StartOutOfBounds, UnreadableInput
 
@@ -41,7 +45,21 @@ def register(sub: Any) -> None:
         type=Path,
         help="a .map file or a workspace image (default: a built-in example workspace)",
     )
-    p.add_argument("--goal", type=parse_cell, help="goal cell ROW,COL (default for the example)")
+    goal = p.add_mutually_exclusive_group()
+    goal.add_argument(
+        "--goal",
+        type=parse_cell,
+        metavar="ROW,COL",
+        help="goal as a grid cell: row and column, from the top left (required with a .map "
+        "file; default for the example: the scene's goal)",
+    )
+    goal.add_argument(
+        "--goal-xy",
+        type=parse_xy,
+        metavar="X,Y",
+        help="goal in meters, x right and y up from the bottom left, as every other command "
+        "takes it (workspace images and the example only: a .map file has no meters)",
+    )
     p.add_argument(
         "--starts",
         default="all",
@@ -70,6 +88,17 @@ def parse_cell(text: str) -> tuple[int, int]:
         return int(parts[0]), int(parts[1])
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected integers ROW,COL, got {text!r}") from None
+
+
+def parse_xy(text: str) -> tuple[float, float]:
+    parts = text.replace(" ", "").split(",")
+    try:
+        x, y = (float(v) for v in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected meters X,Y, got {text!r}") from None
+    if not (np.isfinite(x) and np.isfinite(y)):
+        raise argparse.ArgumentTypeError(f"expected finite meters X,Y, got {text!r}")
+    return x, y
 
 
 def parse_size(text: str) -> tuple[float, float]:
@@ -145,9 +174,17 @@ def run(args: argparse.Namespace) -> int:
     else:
         loaded = load_map(args.map, args.workspace_size)
         source = str(args.map)
-        if args.goal is None:
-            raise InvalidParameter("--goal ROW,COL is required with a MAP")
+        if args.goal is None and args.goal_xy is None:
+            raise InvalidParameter(
+                "--goal ROW,COL (or, for a workspace image, --goal-xy X,Y) is required with a MAP"
+            )
         goal = args.goal
+    if args.goal_xy is not None:
+        if loaded.geometry is None:
+            raise InvalidParameter(
+                "--goal-xy is in meters, and a .map file has none: give --goal ROW,COL"
+            )
+        goal = map_cell(loaded.geometry, args.goal_xy, "goal")
 
     field, timing = solve_timed(loaded.free, goal, args.repeat)
     start_cells = _start_cells(field, starts)

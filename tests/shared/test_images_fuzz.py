@@ -25,8 +25,8 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from server.vision.images import MAX_IMAGE_PIXELS, declared_size, decode_image
 from shared.errors import BadImage
+from shared.images import MAX_IMAGE_PIXELS, declared_size, decode_image
 
 FUZZ = settings(
     derandomize=True,

@@ -1,54 +1,41 @@
-"""``ispace demo``: the whole system as three local processes, driven to one goal.
+"""The launcher of the whole system: server, UGV and camera (and a netem proxy per link
+when there is delay) as local child processes, on free loopback ports with a random
+token. ``ispace demo``, the networked experiments and the integration tests use it.
 
-It starts the server, the UGV and the camera on free loopback ports with a random
-token, uploads the scene's empty workspace, sets the goal, and prints the progress and
-the final metrics. Its children are always stopped, also on Ctrl-C.
+It sits in ``experiments``, above the three process packages, since it starts all
+three (as ``python -m ispace_cli`` subprocesses) and uploads the camera's view of the
+empty workspace. Its children are always stopped: on an error, on Ctrl-C, and on
+SIGTERM once ``stop_on_signals`` is installed.
 """
 
 from __future__ import annotations
 
-import argparse
 import contextlib
-import itertools
 import math
 import os
 import secrets
+import signal
 import socket
 import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 import cv2
 import httpx
 
 from camera_sim.camera import Camera
-from camera_sim.scenes import DEFAULT_SCENE, SCENES, Scene, scene_by_name
-from server.navigator import ACTIVE_STATES
+from camera_sim.scenes import Scene
 from shared.errors import InvalidParameter, SolverFailed
 
-
-def register(sub: Any) -> None:
-    p = sub.add_parser("demo", help="run server, UGV and camera locally and drive to a goal")
-    p.add_argument("--scene", default=DEFAULT_SCENE, help=f"one of {', '.join(SCENES)}")
-    p.add_argument("--goal", default=None, help="X,Y in meters (default: the scene's)")
-    p.add_argument("--timeout", type=float, default=180.0, help="give up after this, s")
-    p.add_argument(
-        "--delay",
-        type=float,
-        default=0.0,
-        help="total added loop delay, s, injected by two netem proxies (half each)",
-    )
-    p.add_argument("--jitter", type=float, default=0.0, help="delay jitter, s (normal)")
-    p.add_argument(
-        "--stay",
-        action="store_true",
-        help="keep everything running after the run, to go on in the dashboard",
-    )
-    p.set_defaults(run=run_demo)
+# A kill, or the terminal closing, must stop the children too; Ctrl-C (SIGINT) already
+# does, as KeyboardInterrupt. None of them may cut a stop short.
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+NOT_WHILE_STOPPING = (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)
 
 
 def free_port() -> int:
@@ -64,17 +51,23 @@ class Children:
         self.procs: list[subprocess.Popen[bytes]] = []
 
     def start(self, args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen[bytes]:
-        out = log.open("wb")
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "server.cli", *args],
-            env=env,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-        )
+        with log.open("wb") as out:  # the child has its own copy of the descriptor
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "ispace_cli", *args],
+                env=env,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+            )
         self.procs.append(proc)
         return proc
 
     def stop(self) -> None:
+        """Terminate every child, then kill any that has not ended within 5 s. A second
+        signal does not interrupt this: stopping half of them would orphan the rest."""
+        with signals_ignored():
+            self._stop()
+
+    def _stop(self) -> None:
         for proc in self.procs:
             if proc.poll() is None:
                 proc.terminate()
@@ -248,69 +241,6 @@ class LocalSystem:
         self.children.stop()
 
 
-def run_demo(args: argparse.Namespace) -> int:
-    scene = scene_by_name(args.scene)
-    goal = scene.goal_xy
-    if args.goal is not None:
-        try:
-            gx, gy = (float(v) for v in args.goal.split(","))
-        except ValueError:
-            raise InvalidParameter(f"--goal must be X,Y, got {args.goal!r}") from None
-        goal = (gx, gy)
-    system = LocalSystem(scene, args.delay, args.jitter)
-    base = system.base
-    try:
-        with system.client() as http:
-            wait_for(lambda: http.get("/healthz").status_code == 200, 30, "the server")
-            print(f"dashboard  {base}/#token={system.token}")
-            print(
-                f"server     {base} (API docs {base}/docs, metrics {base}/metrics; "
-                f"logs in {system.work})"
-            )
-            workspace = system.prepare(http)
-            print(
-                f"workspace  {scene.name}: {100 * workspace['obstacle_fraction']:.1f} % obstacles"
-            )
-            r = http.post(
-                "/api/ugvs/ugv1/goal", json={"x": goal[0], "y": goal[1]}, headers=system.auth
-            )
-            if r.status_code != 202:
-                print(f"goal refused ({r.status_code}): {r.json().get('detail')}", file=sys.stderr)
-                return 2
-            plan = r.json()
-            print(
-                f"goal       ({goal[0]:.2f}, {goal[1]:.2f}) m, path {plan['path_length_m']:.2f} m,"
-                f" run {plan['run_id']}"
-            )
-            t0 = time.monotonic()
-            status: dict[str, Any] = {}
-            while time.monotonic() - t0 < args.timeout:
-                status = http.get("/api/ugvs/ugv1").json()
-                rtt = status["rtt_s"]
-                dist = status["distance_to_goal_m"]
-                print(
-                    f"  {time.monotonic() - t0:5.1f} s  {status['state']:<11} "
-                    f"to goal {dist if dist is None else f'{dist:.2f} m'}  "
-                    f"rtt {'-' if rtt is None else f'{1e3 * rtt:.1f} ms'}  "
-                    f"gain {status['gain']:.2f}",
-                    flush=True,
-                )
-                if status["state"] not in ACTIVE_STATES:
-                    break
-                time.sleep(1.0)
-            done = status.get("state") not in ACTIVE_STATES
-            run = completed_run(http, plan["run_id"], timeout_s=5.0 if done else 0.0)
-            report(run, time.monotonic() - t0)
-            if args.stay:
-                print(f"staying up: the dashboard is {base}/#token={system.token} (Ctrl-C ends)")
-                with contextlib.suppress(KeyboardInterrupt):
-                    while True:
-                        time.sleep(1.0)
-            return 0 if status.get("state") == "arrived" else 1
-    finally:
-        system.stop()
-
-
 def completed_run(
     http: httpx.Client,
     run_id: int,
@@ -327,34 +257,47 @@ def completed_run(
         time.sleep(0.1)
 
 
-def report(run: dict[str, Any], elapsed: float) -> None:
-    samples = [s for s in run["samples"] if s["true_x"] is not None and s["est_x"] is not None]
-    errors = [math.hypot(s["est_x"] - s["true_x"], s["est_y"] - s["true_y"]) for s in samples]
-    path = sum(
-        math.hypot(b["true_x"] - a["true_x"], b["true_y"] - a["true_y"])
-        for a, b in itertools.pairwise(samples)
-    )
-    rtts = sorted(s["rtt_s"] for s in run["samples"] if s["rtt_s"] is not None)
-    metrics = run.get("metrics") or {}
-    print(
-        f"result     {run['end_state'] or 'running'} after {elapsed:.1f} s; "
-        f"{len(run['samples'])} control steps stored"
-    )
-    if samples:
-        print(
-            # The estimate is of the frame's capture; the truth comes with the command's
-            # acknowledgement, a loop delay later: under injected delay the gap is mostly
-            # how far the UGV drove in between, not a localization error.
-            f"path       {path:.2f} m driven; estimate at capture vs truth at apply: mean "
-            f"{100 * sum(errors) / len(errors):.2f} cm, max {100 * max(errors):.2f} cm"
-        )
-    if metrics.get("err_max_cm") is not None:
-        print(
-            f"tracking   distance to the ideal path ({metrics['scored_on']}): mean "
-            f"{metrics['err_mean_cm']:.2f} cm, max {metrics['err_max_cm']:.2f} cm"
-        )
-    if rtts:
-        print(
-            f"network    round trip p50 {1e3 * rtts[len(rtts) // 2]:.1f} ms, "
-            f"max {1e3 * rtts[-1]:.1f} ms"
-        )
+class Stopped(BaseException):
+    """SIGTERM (or SIGHUP) arrived: unwinds like KeyboardInterrupt, through every
+    ``finally`` that stops children, and ends the process with 128 + the signal."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+    @property
+    def exit_status(self) -> int:
+        return 128 + self.signum
+
+
+@contextlib.contextmanager
+def stop_on_signals() -> Iterator[None]:
+    """Turn SIGTERM and SIGHUP into :class:`Stopped` while inside, so that a ``kill``
+    of the launching process stops its children instead of orphaning them (the default
+    action of either ends a process without running its ``finally`` blocks)."""
+
+    def raise_stopped(signum: int, frame: FrameType | None) -> None:
+        raise Stopped(signum)
+
+    previous = {sig: signal.signal(sig, raise_stopped) for sig in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+@contextlib.contextmanager
+def signals_ignored() -> Iterator[None]:
+    """SIGTERM, SIGHUP and SIGINT are ignored inside (in the main thread; in another
+    thread, where Python cannot set handlers, nothing changes)."""
+    try:
+        previous = {sig: signal.signal(sig, signal.SIG_IGN) for sig in NOT_WHILE_STOPPING}
+    except ValueError:  # not the main thread: signals are not ours to set
+        yield
+        return
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

@@ -10,9 +10,9 @@ import cv2
 import numpy as np
 import pytest
 
-from server.vision import images
-from server.vision.images import declared_size, decode_image
+from shared import images
 from shared.errors import BadImage
+from shared.images import declared_size, decode_image
 
 
 def png_bytes(array: np.ndarray[Any, Any]) -> bytes:

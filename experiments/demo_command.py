@@ -1,0 +1,194 @@
+"""``ispace demo``: the whole system as three local processes, driven to one goal.
+
+It checks the goal first, on the same map the server will build from the scene's empty
+workspace, so that a goal off the map or in an obstacle is refused before anything
+starts. Then it starts the server, the UGV and the camera (``experiments.launcher``) on
+free loopback ports with a random token, uploads the empty workspace, sets the goal,
+and prints the progress and the final metrics. Its children are always stopped: at the
+end, on Ctrl-C, and on SIGTERM or SIGHUP.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import itertools
+import math
+import sys
+import time
+from typing import TYPE_CHECKING, Any
+
+from camera_sim.scenes import DEFAULT_SCENE, SCENES, Scene, scene_by_name
+from shared.errors import InvalidParameter
+
+if TYPE_CHECKING:
+    from experiments.launcher import LocalSystem
+
+HELP = "run server, UGV and camera locally and drive to a goal"
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "demo",
+        help=HELP,
+        description=(
+            "Start the server, the UGV and the camera as local processes (on free "
+            "loopback ports, with a random token), upload the scene's empty workspace, "
+            "drive the UGV to the goal and print its progress and the run's metrics. "
+            "The goal is checked before anything starts. Exit status 0 when the UGV "
+            "arrives, 1 when it does not, 2 on a bad option or goal."
+        ),
+    )
+    p.add_argument(
+        "--scene",
+        default=DEFAULT_SCENE,
+        help=f"one of {', '.join(SCENES)} (default {DEFAULT_SCENE})",
+    )
+    p.add_argument(
+        "--goal", default=None, metavar="X,Y", help="goal in meters (default: the scene's)"
+    )
+    p.add_argument(
+        "--timeout", type=float, default=180.0, help="give up after this, s (default 180)"
+    )
+    p.add_argument(
+        "--delay",
+        type=float,
+        default=0.0,
+        help="total added loop delay, s, injected by two netem proxies (half each; default 0)",
+    )
+    p.add_argument("--jitter", type=float, default=0.0, help="delay jitter, s (normal; default 0)")
+    p.add_argument(
+        "--stay",
+        action="store_true",
+        help="keep everything running after the run, to go on in the dashboard",
+    )
+    p.set_defaults(run=run_demo)
+
+
+def parse_goal(text: str) -> tuple[float, float]:
+    try:
+        gx, gy = (float(v) for v in text.split(","))
+    except ValueError:
+        raise InvalidParameter(f"--goal must be X,Y in meters, got {text!r}") from None
+    if not (math.isfinite(gx) and math.isfinite(gy)):
+        raise InvalidParameter(f"--goal must be finite, got {text!r}")
+    return gx, gy
+
+
+def check_goal(scene: Scene, goal: tuple[float, float]) -> None:
+    """Refuse a goal off the map or in an obstacle (or its safety margin), with the
+    server's own rule on the map the server will build from the same image."""
+    from camera_sim.camera import Camera
+    from server.maps import image_map
+    from server.planning.goal_check import goal_cell
+
+    loaded = image_map(Camera(scene).frame(None), scene.geometry.size_m)
+    assert loaded.geometry is not None
+    goal_cell(loaded.free, loaded.geometry, goal)
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    from experiments.launcher import LocalSystem, Stopped, stop_on_signals
+
+    if args.delay < 0 or args.jitter < 0 or not args.timeout > 0:
+        raise InvalidParameter("--delay and --jitter must be >= 0 and --timeout > 0")
+    scene = scene_by_name(args.scene)
+    goal = scene.goal_xy if args.goal is None else parse_goal(args.goal)
+    check_goal(scene, goal)
+    try:
+        with stop_on_signals():
+            system = LocalSystem(scene, args.delay, args.jitter)
+            try:
+                return drive(system, goal, args.timeout, args.stay)
+            finally:
+                system.stop()
+    except Stopped as stopped:
+        print(f"stopped by signal {stopped.signum}; the server, UGV and camera are stopped")
+        return stopped.exit_status
+
+
+def drive(system: LocalSystem, goal: tuple[float, float], timeout_s: float, stay: bool) -> int:
+    from experiments.launcher import completed_run, wait_for
+    from server.navigator import ACTIVE_STATES
+
+    scene, base = system.scene, system.base
+    with system.client() as http:
+        wait_for(lambda: http.get("/healthz").status_code == 200, 30, "the server")
+        print(f"dashboard  {base}/#token={system.token}")
+        print(
+            f"server     {base} (API docs {base}/docs, metrics {base}/metrics; "
+            f"logs in {system.work})",
+            flush=True,
+        )
+        workspace = system.prepare(http)
+        print(f"workspace  {scene.name}: {100 * workspace['obstacle_fraction']:.1f} % obstacles")
+        r = http.post("/api/ugvs/ugv1/goal", json={"x": goal[0], "y": goal[1]}, headers=system.auth)
+        if r.status_code != 202:
+            print(f"goal refused ({r.status_code}): {r.json().get('detail')}", file=sys.stderr)
+            return 2
+        plan = r.json()
+        print(
+            f"goal       ({goal[0]:.2f}, {goal[1]:.2f}) m, path {plan['path_length_m']:.2f} m,"
+            f" run {plan['run_id']}"
+        )
+        t0 = time.monotonic()
+        status: dict[str, Any] = {}
+        while time.monotonic() - t0 < timeout_s:
+            status = http.get("/api/ugvs/ugv1").json()
+            rtt = status["rtt_s"]
+            dist = status["distance_to_goal_m"]
+            print(
+                f"  {time.monotonic() - t0:5.1f} s  {status['state']:<11} "
+                f"to goal {dist if dist is None else f'{dist:.2f} m'}  "
+                f"rtt {'-' if rtt is None else f'{1e3 * rtt:.1f} ms'}  "
+                f"gain {status['gain']:.2f}",
+                flush=True,
+            )
+            if status["state"] not in ACTIVE_STATES:
+                break
+            time.sleep(1.0)
+        done = status.get("state") not in ACTIVE_STATES
+        run = completed_run(http, plan["run_id"], timeout_s=5.0 if done else 0.0)
+        report(run, time.monotonic() - t0)
+        if stay:
+            print(
+                f"staying up: the dashboard is {base}/#token={system.token} (Ctrl-C ends)",
+                flush=True,
+            )
+            with contextlib.suppress(KeyboardInterrupt):
+                while True:
+                    time.sleep(1.0)
+        return 0 if status.get("state") == "arrived" else 1
+
+
+def report(run: dict[str, Any], elapsed: float) -> None:
+    samples = [s for s in run["samples"] if s["true_x"] is not None and s["est_x"] is not None]
+    errors = [math.hypot(s["est_x"] - s["true_x"], s["est_y"] - s["true_y"]) for s in samples]
+    path = sum(
+        math.hypot(b["true_x"] - a["true_x"], b["true_y"] - a["true_y"])
+        for a, b in itertools.pairwise(samples)
+    )
+    rtts = sorted(s["rtt_s"] for s in run["samples"] if s["rtt_s"] is not None)
+    metrics = run.get("metrics") or {}
+    print(
+        f"result     {run['end_state'] or 'running'} after {elapsed:.1f} s; "
+        f"{len(run['samples'])} control steps stored"
+    )
+    if samples:
+        print(
+            # The estimate is of the frame's capture; the truth comes with the command's
+            # acknowledgement, a loop delay later: under injected delay the gap is mostly
+            # how far the UGV drove in between, not a localization error.
+            f"path       {path:.2f} m driven; estimate at capture vs truth at apply: mean "
+            f"{100 * sum(errors) / len(errors):.2f} cm, max {100 * max(errors):.2f} cm"
+        )
+    if metrics.get("err_max_cm") is not None:
+        print(
+            f"tracking   distance to the ideal path ({metrics['scored_on']}): mean "
+            f"{metrics['err_mean_cm']:.2f} cm, max {metrics['err_max_cm']:.2f} cm"
+        )
+    if rtts:
+        print(
+            f"network    round trip p50 {1e3 * rtts[len(rtts) // 2]:.1f} ms, "
+            f"max {1e3 * rtts[-1]:.1f} ms"
+        )

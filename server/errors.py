@@ -1,0 +1,84 @@
+"""The failures only the server reports, in one module (the rest of the hierarchy is in
+:mod:`shared.errors`; ``UGVNotFound`` stays beside the localizer that raises it).
+
+These are pure: nothing here knows HTTP or WebSockets. What each failure becomes on
+the wire, its HTTP status and WebSocket close code, is the one table
+``server.api.errors.STATUS``. The modules that raise them (the runtime, the Navigator,
+the run store) re-export them under their old names.
+"""
+
+from __future__ import annotations
+
+from shared.errors import IspaceError
+
+# -- the runtime: requests that the server's current state refuses --------------------
+
+
+class NotReady(IspaceError):
+    """The request needs something the server does not have yet (a camera frame)."""
+
+    code = "not_ready"
+
+
+class UnknownUGV(IspaceError):
+    """No UGV of that id has connected (or it left and was forgotten)."""
+
+    code = "unknown_ugv"
+
+
+class UGVBusy(IspaceError):
+    """A UGV connection the server will not take: one of that id is connected already,
+    or the server follows as many UGVs as it may."""
+
+    code = "ugv_busy"
+
+
+class GoalCancelled(IspaceError):
+    """A goal cancelled (Stop) before its plan was ready."""
+
+    code = "goal_cancelled"
+
+
+class WorkspaceBusy(IspaceError):
+    """Another workspace image is being processed: one at a time keeps memory bounded."""
+
+    code = "workspace_busy"
+
+
+class WorkspaceReplaced(IspaceError):
+    """The run ended because a new workspace image replaced the map it was planned on."""
+
+    code = "workspace_replaced"
+
+
+# -- the Navigator: the command link ----------------------------------------------
+
+
+class UGVLinkDown(IspaceError):
+    """The UGV's command link is down: nothing sent would reach it."""
+
+    code = "ugv_link_down"
+
+
+class LinkTooSlow(IspaceError):
+    """The UGV refuses the commands as older than its limit: the link is too slow to
+    drive on. The UGV stays stopped until commands arrive fresh enough again."""
+
+    code = "link_too_slow"
+
+
+class InvalidTransition(IspaceError):
+    """An event that the current state does not accept: a bug in the caller."""
+
+    fault = "local"
+    code = "invalid_transition"
+
+
+# -- the run store ------------------------------------------------------------------
+
+
+class StoreUnavailable(IspaceError):
+    """The run store's file cannot be opened, read or written."""
+
+    fault = "local"
+    code = "store_unavailable"
