@@ -25,6 +25,7 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from camera_sim.camera import Camera
 from camera_sim.scenes import DEFAULT_SCENE, Pose, Scene, scene_by_name, user_workspace
 from shared.errors import InvalidParameter, IspaceError, UnreadableInput
+from shared.files import read_input
 from shared.images import decode_image
 from shared.startup import close_refused_for_good, handshake_refused_for_good, websocket_base
 from shared.wire import PoseMsg, SyncMsg, decode_json, encode_frame, encode_json
@@ -61,25 +62,10 @@ MAX_WORKSPACE_FILE_BYTES = 64 * 1024 * 1024
 FRAME_SUFFIXES = {".png": ".png", ".jpg": ".jpg", ".jpeg": ".jpg"}
 
 
-def read_file(path: Path, limit: int = MAX_WORKSPACE_FILE_BYTES) -> bytes:
-    """A workspace image's bytes; UnreadableInput, with the reason, when there are none."""
-    try:
-        size = path.stat().st_size
-        if size > limit:
-            raise UnreadableInput(f"{path}: the file is {size} bytes; the limit is {limit}")
-        return path.read_bytes()
-    except FileNotFoundError as exc:
-        raise UnreadableInput(f"{path}: no such file") from exc
-    except IsADirectoryError as exc:
-        raise UnreadableInput(f"{path}: is a directory, not an image") from exc
-    except OSError as exc:
-        raise UnreadableInput(f"{path}: cannot be read ({exc.strerror or exc})") from exc
-
-
 def load_scene(settings: CameraSettings) -> Scene:
     if settings.workspace is None:
         return scene_by_name(settings.scene)
-    image = decode_image(read_file(settings.workspace))
+    image = decode_image(read_input(settings.workspace, "an image", MAX_WORKSPACE_FILE_BYTES))
     return user_workspace(
         settings.workspace.stem, image, None, (4.0, 3.0), (0.3, 0.3, 0.0), (3.7, 2.7)
     )

@@ -13,7 +13,8 @@ import numpy.typing as npt
 
 from server.vision.edges import EdgeParams, detect_edges
 from server.vision.obstacles import ObstacleMap, ObstacleParams, build_obstacle_map
-from shared.errors import BadImage, BadMap, UnreadableInput
+from shared.errors import BadImage, BadMap
+from shared.files import read_input
 from shared.geometry import GridGeometry
 from shared.gridmap import parse_octile_map
 from shared.images import decode_image
@@ -31,18 +32,8 @@ class LoadedMap:
     obstacles: ObstacleMap | None = None
 
 
-def read_bytes(path: Path, limit: int = 64 * 1024 * 1024) -> bytes:
-    try:
-        size = path.stat().st_size
-        if size > limit:
-            raise UnreadableInput(f"{path}: the file is {size} bytes; the limit is {limit}")
-        return path.read_bytes()
-    except FileNotFoundError as exc:
-        raise UnreadableInput(f"{path}: no such file") from exc
-    except IsADirectoryError as exc:
-        raise UnreadableInput(f"{path}: is a directory, not a map file") from exc
-    except OSError as exc:
-        raise UnreadableInput(f"{path}: cannot be read ({exc.strerror or exc})") from exc
+def read_bytes(path: Path) -> bytes:
+    return read_input(path, "a map file")
 
 
 def load_map(

@@ -27,19 +27,6 @@ class StalledSocket:
         await asyncio.Future()
 
 
-@pytest.fixture
-def make_live(tmp_path):
-    made: list[LiveRuntime] = []
-
-    def make(**settings):
-        made.append(LiveRuntime(tmp_path, **settings))
-        return made[-1]
-
-    yield make
-    for live in made:
-        live.runtime.close()
-
-
 async def navigating(live: LiveRuntime):
     link = await live.start()
     await live.runtime.set_goal("ugv1", GOAL)

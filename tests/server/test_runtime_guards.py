@@ -13,7 +13,7 @@ from server.runtime import GoalCancelled, UGVBusy
 from server.store import StoreUnavailable
 from shared.errors import BadImage, GoalOccupied, GoalOutOfBounds
 from shared.wire import WireError
-from tests.server.live_runtime import LiveRuntime, Outbox
+from tests.server.live_runtime import Outbox
 
 GOAL = (3.7, 2.0)
 IN_OBSTACLE = (0.7, 2.3)
@@ -21,20 +21,6 @@ IN_OBSTACLE = (0.7, 2.3)
 
 def run(coro):
     return asyncio.run(coro)
-
-
-@pytest.fixture
-def make_live(tmp_path):
-    """LiveRuntime(tmp_path, **settings), closed after the test whatever its outcome."""
-    made: list[LiveRuntime] = []
-
-    def make(**settings):
-        made.append(LiveRuntime(tmp_path, **settings))
-        return made[-1]
-
-    yield make
-    for live in made:
-        live.runtime.close()
 
 
 async def navigating(make_live, **settings):
