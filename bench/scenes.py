@@ -22,7 +22,7 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
     delays = [float(d) for d in args.delays.split(",")]
-    gsm = None if args.gsm == "off" else GsmOptions(*GSM_VARIANTS[args.gsm])
+    gsm = None if args.gsm == "off" else GsmOptions.from_variant(GSM_VARIANTS[args.gsm])
     print(f"GSM: {args.gsm}; jitter {100 * args.jitter_fraction:.0f} % of the delay\n")
     print(
         "| scene | delay (s) | outcome | time (s) | mean error (cm) | median (cm) | max (cm) "

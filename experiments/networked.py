@@ -77,7 +77,7 @@ def virtual_run(delay_s: float) -> dict[str, Any]:
             scene_by_name(MAIN_SCENE),
             delay_s=delay_s,
             jitter_s=JITTER_FRACTION * delay_s,
-            gsm=GsmOptions(True, True),
+            gsm=GsmOptions(schedule=True, predict=True),
         )
     ).summary()
     return {

@@ -202,7 +202,7 @@ def run_command(args: argparse.Namespace) -> int:
         raise StartOccupied(
             f"the UGV at ({start[0]:.3f}, {start[1]:.3f}) m would overlap an obstacle or a wall"
         )
-    gsm = None if args.gsm == "off" else GsmOptions(*GSM_VARIANTS[args.gsm])
+    gsm = None if args.gsm == "off" else GsmOptions.from_variant(GSM_VARIANTS[args.gsm])
     result = run(
         RunConfig(
             scene,

@@ -17,11 +17,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import StrEnum
 
 import numpy as np
 import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, Field
 
 from server.control.gsm import GainScheduler
 from server.control.quadratic import (
@@ -137,10 +138,13 @@ class PlanResult:
     error: IspaceError | None
 
 
-@dataclass
-class NavigatorParams:
-    goal_tolerance_m: float = 0.05
-    make_planner: PlannerFactory = field(default=HarmonicPlanner)
+class NavigatorParams(BaseModel):
+    """The Navigator's own parameters (the controller and the GSM have theirs)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=True)
+
+    goal_tolerance_m: float = Field(0.05, gt=0.0, description="goal reached within this")
+    make_planner: PlannerFactory = HarmonicPlanner
 
 
 class Navigator:

@@ -26,7 +26,7 @@ from typing import Any
 
 import numba
 import numpy as np
-from pydantic import Field
+from pydantic import BaseModel, ConfigDict, Field
 
 from server.control.quadratic import QuadraticParams, Twist, saturate
 from shared.drive import DriveParams, wheel_step, wheel_targets
@@ -298,12 +298,18 @@ def _loop(camera_s: float | None, rtt_s: float | None) -> float | None:
     return (camera_s or 0.0) + (rtt_s or 0.0) / 2
 
 
-@dataclass
-class GsmOptions:
+class GsmOptions(BaseModel):
     """Which parts are on: the four variants of ``ispace experiment gsm``."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
 
     schedule: bool = True
     predict: bool = True
+
+    @classmethod
+    def from_variant(cls, variant: tuple[bool, bool]) -> GsmOptions:
+        """From a ``(schedule, predict)`` pair, as ``GSM_VARIANTS`` lists them."""
+        return cls(schedule=variant[0], predict=variant[1])
 
 
 class GainScheduler:

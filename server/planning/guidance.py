@@ -32,7 +32,8 @@ _NEG_INF = -np.inf
 
 @numba.njit(cache=True)
 def _ratio(log_u: FloatGrid, r: int, c: int, lc: float) -> float:
-    """u at (r, c) divided by u at the centre cell; 0 off the grid or where u is 0."""
+    """u at (r, c) divided by u at the centre cell; -1 off the grid or where u is 0 (an
+    obstacle): below every real ratio, which is positive, so such a side never wins."""
     h, w = log_u.shape
     if r < 0 or r >= h or c < 0 or c >= w:
         return -1.0

@@ -107,3 +107,16 @@ def test_obstacle_map_from_first_frame_masks_the_ugv():
     rig.frame((x, y, math.pi / 3))
     cell = rig.scene.geometry.cell_of(*rig.scene.geometry.world_to_pixel(x, y))
     assert rig.nav.obstacles is not None and rig.nav.obstacles.free[cell]
+
+
+def test_navigator_params_are_frozen_and_validated():
+    import pydantic
+    import pytest
+
+    from server.navigator import NavigatorParams
+
+    with pytest.raises(pydantic.ValidationError):
+        NavigatorParams(goal_tolerance_m=0.0)
+    params = NavigatorParams()
+    with pytest.raises(pydantic.ValidationError):
+        params.goal_tolerance_m = 1.0  # type: ignore[misc]

@@ -191,3 +191,15 @@ def test_driven_prediction_matches_the_noise_free_ugv():
     assert math.dist(got[:2], body.state.pose[:2]) < 5e-4
     miss = ideal.predict(seen, 2.0, 2.9, delay)
     assert math.dist(miss[:2], body.state.pose[:2]) > 1e-2
+
+
+def test_gsm_options_are_frozen_and_validated():
+    import pydantic
+    import pytest
+
+    options = GsmOptions(schedule=True, predict=False)
+    with pytest.raises(pydantic.ValidationError):
+        options.predict = True  # type: ignore[misc]
+    with pytest.raises(pydantic.ValidationError):
+        GsmOptions(schedul=True)  # type: ignore[call-arg]
+    assert GsmOptions.from_variant((False, True)) == GsmOptions(schedule=False, predict=True)
