@@ -474,11 +474,13 @@ class ServerRuntime:
         declares another size is refused before any decoding, and a frame of the known
         size is small enough to decode here; before that, the frame may be as large as
         ``max_workspace_pixels``, so it is decoded on a worker thread."""
-        width, height = declared_size(jpeg)
-        self._check_pixels((width, height), "camera frame")
         if self.obstacles is not None and self.geometry is not None:
+            # The common case, on every frame: one header read, inside decode_image (a
+            # workspace's size is within the pixel cap already).
             expected = (self.geometry.width, self.geometry.height)
             return decode_image(jpeg, expected_size=expected)
+        width, height = declared_size(jpeg)
+        self._check_pixels((width, height), "camera frame")
         known = self.frame_shape
         if known is not None and (width, height) == (known[1], known[0]):
             return decode_image(jpeg, expected_size=(width, height))
