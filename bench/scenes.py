@@ -1,4 +1,4 @@
-"""Every built-in scene at several loop delays: the paper's metrics.
+"""Every still built-in scene at several loop delays: the paper's metrics.
 
 python -m bench.scenes [--delays 0.1,0.3,1.2] [--gsm off|gsm|gsm+predict|predict]
                        [--jitter-fraction 0.1] [--seed 0]
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from camera_sim.scenes import SCENES
+from camera_sim.scenes import STILL_SCENES, scene_by_name
 from experiments.harness import RunConfig, run
 from experiments.runner import GSM_VARIANTS
 from server.control.gsm import GsmOptions
@@ -29,10 +29,10 @@ def main() -> None:
         "| min clearance (cm) |"
     )
     print("|---|---:|---|---:|---:|---:|---:|---:|")
-    for name, make in SCENES.items():
+    for name in STILL_SCENES:
         for delay in delays:
             config = RunConfig(
-                make(),
+                scene_by_name(name),
                 delay_s=delay,
                 jitter_s=args.jitter_fraction * delay,
                 gsm=gsm,

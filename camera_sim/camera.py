@@ -16,7 +16,8 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
-from camera_sim.scenes import Pose, Scene, draw_shapes
+from camera_sim.scenes import Box, Pose, Round, Scene, draw_shapes
+from shared.geometry import GridGeometry
 
 UGV_RADIUS_M = 0.10
 # BGR colours of the marking; the localizer looks for exactly these hues.
@@ -26,6 +27,8 @@ _SUPERSAMPLE = 4
 _HALF_TURN = np.linspace(-math.pi / 2, math.pi / 2, 48)
 _FULL_TURN = np.linspace(0.0, 2 * math.pi, 96, endpoint=False)
 _NOISE_POOL = 12
+OBSTACLE_BGR = (70.0, 75.0, 85.0)  # a dark brown-gray
+MOVER_BGR = (60.0, 55.0, 120.0)  # a person's dark red coat: no hue the localizer seeks
 
 
 @lru_cache(maxsize=8192)
@@ -92,7 +95,7 @@ def floor_and_obstacles(
     fine = np.zeros((h * s, w * s), np.uint8)
     draw_shapes(fine, scene.shapes, geo, s, 255)
     alpha = cv2.resize(fine, (w, h), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
-    obstacle = np.array([70.0, 75.0, 85.0], np.float32)  # a dark brown-gray
+    obstacle = np.array(OBSTACLE_BGR, np.float32)
     image = image * (1.0 - alpha[..., None]) + obstacle * alpha[..., None]
     if params.blur_sigma > 0:
         image = cv2.GaussianBlur(image, (0, 0), params.blur_sigma)
@@ -178,10 +181,12 @@ class Camera:
         # Noisy empty frames, ready as uint8: a frame only re-renders the UGV's patch.
         self._noisy = [_to_uint8(self.background + n) for n in self._noise]
 
-    def frame(self, pose: Pose | None) -> npt.NDArray[np.uint8]:
-        """The frame as BGR uint8, before compression (``pose`` None: no UGV in view)."""
+    def frame(self, pose: Pose | None, t_s: float = 0.0) -> npt.NDArray[np.uint8]:
+        """The frame as BGR uint8, before compression (``pose`` None: no UGV in view),
+        with the scene's movers where they are ``t_s`` seconds after the run started."""
         k = int(self._rng.integers(_NOISE_POOL))
         image = self._noisy[k].copy()
+        clean = self._draw_movers(image, k, t_s) if self.scene.movers else self.background
         if pose is None:
             return image
         geo = self.scene.geometry
@@ -193,17 +198,67 @@ class Camera:
         if bottom <= top or right <= left:
             return image
         # Redo this patch from the clean background: UGV, lens blur, then noise.
-        patch = self.background[top:bottom, left:right].copy()
+        patch = clean[top:bottom, left:right].copy()
         draw_ugv(patch, self.scene, pose, self.params.ugv_radius_m, origin=(top, left))
         if self.params.blur_sigma > 0:
             patch = np.asarray(cv2.GaussianBlur(patch, (0, 0), self.params.blur_sigma), np.float32)
         image[top:bottom, left:right] = _to_uint8(patch + self._noise[k][top:bottom, left:right])
         return image
 
-    def jpeg(self, pose: Pose | None) -> bytes:
+    def _draw_movers(
+        self, image: npt.NDArray[np.uint8], k: int, t_s: float
+    ) -> npt.NDArray[np.float32]:
+        """Draw the movers in view into ``image`` (noise pool entry ``k``); returns the
+        clean background with them in it, for the UGV's patch to be drawn over."""
+        geo = self.scene.geometry
+        res = geo.resolution_m
+        pad = 3  # room for the lens blur
+        shapes: list[Box | Round] = []
+        box = [geo.height, geo.width, 0, 0]  # top, left, bottom, right of what they cover
+        for shape in self.scene.movers_at(t_s):
+            hw, hh = (shape.r, shape.r) if isinstance(shape, Round) else (shape.w / 2, shape.h / 2)
+            top = max(int((geo.height * res - shape.y - hh) / res) - pad, 0)
+            left = max(int((shape.x - hw) / res) - pad, 0)
+            bottom = min(int(math.ceil((geo.height * res - shape.y + hh) / res)) + pad, geo.height)
+            right = min(int(math.ceil((shape.x + hw) / res)) + pad, geo.width)
+            if bottom > top and right > left:
+                shapes.append(shape)
+                box = [min(box[0], top), min(box[1], left), max(box[2], bottom), max(box[3], right)]
+        if not shapes:
+            return self.background  # every mover is out of view
+        top, left, bottom, right = box
+        # Draw in the covered region only, at 4x: the shapes moved into its frame.
+        sub = GridGeometry(bottom - top, right - left, res)
+        dx, dy = -left * res, -(geo.height - bottom) * res
+        moved = tuple(
+            Round(m.x + dx, m.y + dy, m.r)
+            if isinstance(m, Round)
+            else Box(m.x + dx, m.y + dy, m.w, m.h)
+            for m in shapes
+        )
+        s = _SUPERSAMPLE
+        fine = np.zeros((sub.height * s, sub.width * s), np.uint8)
+        draw_shapes(fine, moved, sub, s, 255)
+        alpha = cv2.resize(fine, (sub.width, sub.height), interpolation=cv2.INTER_AREA)
+        alpha = alpha.astype(np.float32) / 255.0
+        clean = self.background.copy()
+        patch = clean[top:bottom, left:right]
+        patch *= 1.0 - alpha[..., None]
+        patch += alpha[..., None] * np.array(MOVER_BGR, np.float32)
+        if self.params.blur_sigma > 0:
+            blurred = cv2.GaussianBlur(patch, (0, 0), self.params.blur_sigma)
+            clean[top:bottom, left:right] = blurred
+        image[top:bottom, left:right] = _to_uint8(
+            clean[top:bottom, left:right] + self._noise[k][top:bottom, left:right]
+        )
+        return clean
+
+    def jpeg(self, pose: Pose | None, t_s: float = 0.0) -> bytes:
         """The frame JPEG-encoded at the camera's quality: what goes over the wire."""
         ok, data = cv2.imencode(
-            ".jpg", self.frame(pose), [cv2.IMWRITE_JPEG_QUALITY, self.params.jpeg_quality]
+            ".jpg",
+            self.frame(pose, t_s),
+            [cv2.IMWRITE_JPEG_QUALITY, self.params.jpeg_quality],
         )
         if not ok:
             raise RuntimeError("JPEG encoding failed")

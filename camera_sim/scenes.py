@@ -9,15 +9,17 @@ map, for clearance and collisions.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import cv2
 import numpy as np
 import numpy.typing as npt
 
+from shared import scenario
 from shared.errors import InvalidParameter
 from shared.geometry import GridGeometry
+from shared.scenario import Scenario, load_scenario
 
 REFERENCE_GEOMETRY = GridGeometry(240, 320, 4.0 / 320)
 BoolImage = npt.NDArray[np.bool_]
@@ -60,6 +62,36 @@ class Polygon:
 
 
 Shape = Box | Round | Polygon
+Mover = scenario.DiscMover | scenario.BoxMover
+
+
+def mover_shape(mover: Mover, t_s: float) -> Box | Round:
+    """Where a mover is, and what it covers, ``t_s`` seconds after the run started."""
+    x, y = mover.center_at(t_s)
+    if isinstance(mover, scenario.DiscMover):
+        return Round(x, y, mover.disc)
+    return Box(x, y, mover.box[0], mover.box[1])
+
+
+def distance_to(shape: Box | Round, x: float, y: float) -> tuple[float, float, float]:
+    """Signed distance from (x, y) to a shape's outline (negative inside), and the unit
+    vector from the point toward the shape's nearest point (away from it when inside)."""
+    if isinstance(shape, Round):
+        dx, dy = shape.x - x, shape.y - y
+        d = math.hypot(dx, dy)
+        if d < 1e-12:
+            return -shape.r, 1.0, 0.0
+        return d - shape.r, dx / d, dy / d
+    hw, hh = shape.w / 2, shape.h / 2
+    qx, qy = x - shape.x, y - shape.y
+    ox, oy = abs(qx) - hw, abs(qy) - hh
+    if ox <= 0 and oy <= 0:  # inside: the nearest side is the way out
+        if ox > oy:
+            return ox, -math.copysign(1.0, qx), 0.0
+        return oy, 0.0, -math.copysign(1.0, qy)
+    ex, ey = max(ox, 0.0) * math.copysign(1.0, qx), max(oy, 0.0) * math.copysign(1.0, qy)
+    d = math.hypot(ex, ey)
+    return d, -ex / d, -ey / d
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,20 +109,32 @@ class Scene:
     goal_xy: tuple[float, float]
     background: npt.NDArray[np.uint8] | None = field(default=None, repr=False)
     mask: BoolImage | None = field(default=None, repr=False)
+    movers: tuple[Mover, ...] = ()  # shapes that move on their own (people, doors)
 
     @property
     def start_xy(self) -> tuple[float, float]:
         return self.start[0], self.start[1]
 
-    def truth_mask(self, scale: int = 1) -> BoolImage:
-        """True on the pixels (at ``scale`` x the camera resolution) obstacles cover."""
+    def movers_at(self, t_s: float) -> tuple[Box | Round, ...]:
+        """The movers as shapes, where they are ``t_s`` seconds after the run started."""
+        return tuple(mover_shape(m, t_s) for m in self.movers)
+
+    def truth_mask(self, scale: int = 1, t_s: float | None = None) -> BoolImage:
+        """True on the pixels (at ``scale`` x the camera resolution) obstacles cover;
+        with ``t_s``, the movers where they are then too."""
         h, w = self.geometry.height * scale, self.geometry.width * scale
         if self.mask is not None:
-            return (
+            out = (
                 cv2.resize(self.mask.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
             )
+            if t_s is None or not self.movers:
+                return out
+            canvas = out.astype(np.uint8)
+            draw_shapes(canvas, self.movers_at(t_s), self.geometry, scale, 1)
+            return canvas > 0
         canvas = np.zeros((h, w), np.uint8)
-        draw_shapes(canvas, self.shapes, self.geometry, scale, 1)
+        shapes = self.shapes if t_s is None else self.shapes + self.movers_at(t_s)
+        draw_shapes(canvas, shapes, self.geometry, scale, 1)
         return canvas > 0
 
 
@@ -102,7 +146,7 @@ def _px(geometry: GridGeometry, scale: int, x: float, y: float) -> tuple[float, 
 
 def draw_shapes(
     canvas: npt.NDArray[np.uint8],
-    shapes: tuple[Shape, ...],
+    shapes: tuple[Shape, ...] | tuple[Box | Round, ...],
     geometry: GridGeometry,
     scale: int,
     value: int | tuple[int, ...],
@@ -137,7 +181,8 @@ def draw_shapes(
 
 
 def clearance_map(scene: Scene, scale: int = 4) -> tuple[npt.NDArray[np.float32], float]:
-    """Distance (m) from each fine pixel centre to the nearest true obstacle or wall.
+    """Distance (m) from each fine pixel centre to the nearest true static obstacle or
+    wall (movers are measured one by one, as they move: :func:`distance_to`).
 
     Returns the map at ``scale`` x the camera resolution and the size of its pixels.
     """
@@ -150,98 +195,61 @@ def clearance_map(scene: Scene, scale: int = 4) -> tuple[npt.NDArray[np.float32]
 
 # ------------------------------------------------------------------ built-in scenes
 
+SCENARIO_DIR = Path(__file__).parent / "scenarios"
+"""The built-in scenes, as scenario files (package data): one per ``<name>.json``."""
 
-def several_boxes() -> Scene:
-    """A dozen boxes of assorted sizes in the reference 4 m x 3 m workspace."""
-    boxes = (
-        Box(0.70, 2.30, 0.30, 0.30),
-        Box(1.30, 1.20, 0.40, 0.25),
-        Box(0.60, 0.70, 0.25, 0.45),
-        Box(1.90, 2.40, 0.50, 0.20),
-        Box(2.00, 1.60, 0.25, 0.25),
-        Box(1.70, 0.45, 0.35, 0.30),
-        Box(2.60, 0.90, 0.20, 0.60),
-        Box(2.80, 2.10, 0.35, 0.35),
-        Box(3.40, 1.40, 0.30, 0.20),
-        Box(3.30, 0.45, 0.25, 0.25),
-        Box(3.50, 2.55, 0.30, 0.25),
-        Box(1.20, 1.95, 0.20, 0.20),
-    )
-    return Scene("several-boxes", REFERENCE_GEOMETRY, boxes, (0.30, 0.30, 0.0), (3.70, 2.00))
-
-
-def mixed_shapes() -> Scene:
-    """Obstacles of different shapes and sizes: discs, a triangle, an L, boxes (Fig. 10)."""
-    shapes: tuple[Shape, ...] = (
-        Round(1.00, 1.90, 0.25),
-        Round(2.60, 0.80, 0.15),
-        Polygon(((1.60, 0.40), (2.20, 0.40), (1.90, 1.00))),
-        Polygon(
-            ((2.70, 1.60), (3.30, 1.60), (3.30, 1.80), (2.90, 1.80), (2.90, 2.50), (2.70, 2.50))
-        ),
-        Box(1.80, 2.45, 0.60, 0.20),
-        Box(0.90, 0.80, 0.20, 0.50),
-    )
-    return Scene("mixed-shapes", REFERENCE_GEOMETRY, shapes, (0.30, 1.40, 0.0), (3.70, 1.00))
-
-
-def few_large() -> Scene:
-    """Two large obstacles that force a long detour."""
-    shapes = (Box(1.30, 1.80, 0.50, 1.90), Box(2.70, 1.20, 0.50, 1.90))
-    return Scene("few-large", REFERENCE_GEOMETRY, shapes, (0.35, 0.40, math.pi / 2), (3.65, 2.60))
-
-
-def cluttered_room() -> Scene:
-    """Many small obstacles: furniture legs, bins and boxes."""
-    rng = np.random.default_rng(17)
-    shapes: list[Shape] = []
-    while len(shapes) < 26:
-        x, y = float(rng.uniform(0.6, 3.4)), float(rng.uniform(0.4, 2.6))
-        if math.hypot(x - 0.3, y - 0.3) < 0.6 or math.hypot(x - 3.7, y - 2.7) < 0.6:
-            continue
-        if rng.random() < 0.5:
-            shapes.append(Round(x, y, float(rng.uniform(0.05, 0.10))))
-        else:
-            shapes.append(Box(x, y, float(rng.uniform(0.10, 0.20)), float(rng.uniform(0.10, 0.20))))
-    return Scene(
-        "cluttered-room", REFERENCE_GEOMETRY, tuple(shapes), (0.30, 0.30, 0.0), (3.70, 2.70)
-    )
-
-
-def corridor() -> Scene:
-    """A winding corridor about 0.5 m wide between long walls."""
-    shapes = (
-        Box(1.00, 1.95, 0.10, 2.10),
-        Box(2.00, 1.05, 0.10, 2.10),
-        Box(3.00, 1.95, 0.10, 2.10),
-    )
-    return Scene("corridor", REFERENCE_GEOMETRY, shapes, (0.40, 2.60, -math.pi / 2), (3.60, 2.60))
-
-
-def barrier() -> Scene:
-    """A wall splitting the room in two: the goal cannot be reached (paper III.C)."""
-    shapes = (Box(2.00, 1.50, 0.12, 3.00),)
-    return Scene("barrier", REFERENCE_GEOMETRY, shapes, (0.80, 1.50, 0.0), (3.20, 1.50))
-
-
-SCENES: dict[str, Callable[[], Scene]] = {
-    "several-boxes": several_boxes,
-    "mixed-shapes": mixed_shapes,
-    "few-large": few_large,
-    "cluttered-room": cluttered_room,
-    "corridor": corridor,
-    "barrier": barrier,
-}
+SCENES: tuple[str, ...] = tuple(sorted(p.stem for p in SCENARIO_DIR.glob("*.json")))
+# The paper's workspaces (Fig. 10 and section III): still worlds, no movers. The
+# experiments about the paper iterate these; the moving ones have their own.
+STILL_SCENES: tuple[str, ...] = (
+    "several-boxes",
+    "mixed-shapes",
+    "few-large",
+    "cluttered-room",
+    "corridor",
+    "barrier",
+)
 DEFAULT_SCENE = "several-boxes"
 
 
+def builtin_scenario(name: str) -> Scenario:
+    """The built-in scenario called ``name``; InvalidParameter naming the choices."""
+    if name not in SCENES:
+        raise InvalidParameter(f"unknown scene {name!r}; built-in scenes: {', '.join(SCENES)}")
+    return load_scenario(SCENARIO_DIR / f"{name}.json")
+
+
 def scene_by_name(name: str) -> Scene:
-    try:
-        return SCENES[name]()
-    except KeyError:
-        raise InvalidParameter(
-            f"unknown scene {name!r}; built-in scenes: {', '.join(SCENES)}"
-        ) from None
+    return scene_from_scenario(builtin_scenario(name))
+
+
+def several_boxes() -> Scene:
+    return scene_by_name("several-boxes")
+
+
+def _shape_of(obstacle: scenario.Box | scenario.Disc | scenario.Polygon) -> Shape:
+    if isinstance(obstacle, scenario.Box):
+        return Box(*obstacle.box)
+    if isinstance(obstacle, scenario.Disc):
+        return Round(*obstacle.disc)
+    return Polygon(tuple(obstacle.polygon))
+
+
+def scene_from_scenario(spec: Scenario, ugv: int = 0) -> Scene:
+    """The scene a scenario describes, seen by the camera at ``spec.pixels``, with the
+    start and goal of its ``ugv``-th UGV."""
+    width, height = spec.pixels
+    geometry = GridGeometry.from_workspace_size(height, width, spec.size_m)
+    entry = spec.ugvs[ugv]
+    x, y, theta_deg = entry.start
+    return Scene(
+        spec.name,
+        geometry,
+        tuple(_shape_of(o) for o in spec.obstacles),
+        (x, y, math.radians(theta_deg)),
+        (entry.goal[0], entry.goal[1]),
+        movers=tuple(spec.movers),
+    )
 
 
 def random_boxes(seed: int, count: int = 12, geometry: GridGeometry = REFERENCE_GEOMETRY) -> Scene:

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from camera_sim.scenes import SCENES
+from camera_sim.scenes import STILL_SCENES
 from experiments.catalog.common import Experiment, Row, group
 from experiments.plots import cost_plot
 from experiments.runner import RunSpec
 
 
 def cost_specs(seeds: int, reduced: bool) -> list[RunSpec]:
-    names = ["mixed-shapes", "corridor"] if reduced else [n for n in SCENES if n != "barrier"]
+    names = ["mixed-shapes", "corridor"] if reduced else [n for n in STILL_SCENES if n != "barrier"]
     return [
         RunSpec("cost", n, planner=p, delay_s=0.1, seed=0) for n in names for p in ("hpf", "fm")
     ]

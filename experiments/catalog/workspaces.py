@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from camera_sim.scenes import SCENES, scene_by_name
+from camera_sim.scenes import STILL_SCENES, scene_by_name
 from experiments.catalog.common import Experiment, Row, col, count_true, fmt, group, seeds_of
 from experiments.harness import RunConfig, run
 from experiments.plots import plot_run
@@ -12,7 +12,7 @@ from experiments.runner import RunSpec
 
 
 def workspace_specs(seeds: int, reduced: bool) -> list[RunSpec]:
-    names = [n for n in SCENES if n != "barrier"]
+    names = [n for n in STILL_SCENES if n != "barrier"]
     names = names[:2] if reduced else names
     return [RunSpec("workspaces", n, delay_s=0.1, seed=s) for n in names for s in seeds_of(seeds)]
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from camera_sim.scenes import SCENES, scene_by_name
+from camera_sim.scenes import STILL_SCENES, scene_by_name
 from experiments.harness import RunConfig, Simulation, run
 
 
@@ -15,7 +15,7 @@ def test_deterministic_for_a_seed():
     assert not np.array_equal(a.trajectory, c.trajectory)
 
 
-@pytest.mark.parametrize("name", [n for n in SCENES if n != "barrier"])
+@pytest.mark.parametrize("name", [n for n in STILL_SCENES if n != "barrier"])
 @pytest.mark.parametrize("delay", [0.1, 1.2])
 def test_every_scene_reaches_its_goal(name, delay):
     result = run(RunConfig(scene_by_name(name), delay_s=delay, seed=1))
