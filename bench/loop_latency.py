@@ -1,9 +1,11 @@
 """Loop latency of the real networked system on loopback, with no injected delay.
 
-    python -m bench.loop_latency [--seconds 20]
+    python -m bench.loop_latency [--seconds 20] [--scenario FILE]
 
-Starts the server, the UGV and the camera as processes, drives to the default goal, and
-reads every control step from the run store:
+Starts the server, the UGV and the camera as processes, drives to the scene's goal, and
+reads every control step from the run store. It does so twice in one run: in the still
+default scene (the baseline) and in a live scene whose movers keep the field replanning
+(the built-in ``patrol`` scenario, or ``--scenario``), and prints the ratio of the two.
 
 * processing: the server's time from a frame received to its command sent;
 * end to end: from the frame's capture (camera clock) to the command applied at the
@@ -19,45 +21,59 @@ import argparse
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from tests.integration.system import System, wait_until
+from camera_sim.scenes import SCENARIO_DIR
+from tests.integration.system import System
+
+
+def measure(seconds: float, scenario: Path | None) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """The samples of one run of ``seconds``, and the UGV's status at its end."""
+    with tempfile.TemporaryDirectory() as tmp:
+        system = System(Path(tmp), scenario=scenario)
+        try:
+            system.start_all()
+            system.upload()
+            run_id = system.set_goal()["run_id"]
+            time.sleep(seconds)
+            status = system.status()
+            run = system.http.get(f"/api/runs/{run_id}", headers=system.auth).json()
+        finally:
+            system.close()
+    return run["samples"], status
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--seconds", type=float, default=20.0)
+    p.add_argument("--scenario", type=Path, default=SCENARIO_DIR / "patrol.json")
     args = p.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        system = System(Path(tmp))
-        try:
-            system.start_all()
-            system.upload()
-            r = system.http.post(
-                "/api/ugvs/ugv1/goal", json={"x": 3.7, "y": 2.0}, headers=system.auth
-            )
-            r.raise_for_status()
-            run_id = r.json()["run_id"]
-            time.sleep(args.seconds)
-            wait_until(lambda: True)
-            run = system.http.get(f"/api/runs/{run_id}", headers=system.auth).json()
-        finally:
-            system.close()
-    samples = run["samples"]
-    processing = np.array([s["processing_s"] for s in samples if s["processing_s"] is not None])
-    loop = np.array([s["loop_delay_s"] for s in samples if s["loop_delay_s"] is not None])
-    print(f"{len(samples)} control steps over {args.seconds:.0f} s (15 fps, 320 x 240)\n")
-    print("| measure | p50 (ms) | p99 (ms) | max (ms) | target p99 (ms) | frame period (ms) |")
-    print("|---|---:|---:|---:|---:|---:|")
-    for name, values, target in (
-        ("server processing", processing, 2.0),
-        ("end to end (capture to applied)", loop, 10.0),
+    still, _ = measure(args.seconds, None)
+    samples, status = measure(args.seconds, args.scenario)
+    live = status.get("live") or {}
+    print(
+        f"still scene: {len(still)} control steps; live scene {args.scenario.stem}: "
+        f"{len(samples)} control steps, {live.get('replans', 0)} replans "
+        f"(re-solve {live.get('replan_ms')}); {args.seconds:.0f} s each, 15 fps, 320 x 240\n"
+    )
+    print(
+        "| measure | still p50 (ms) | still p99 (ms) | live p50 (ms) | live p99 (ms) "
+        "| live max (ms) | p99 live / still | target p99 (ms) |"
+    )
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    for name, key, target in (
+        ("server processing", "processing_s", "2 (still), 1.5x still (live)"),
+        ("end to end (capture to applied)", "loop_delay_s", "10 (still)"),
     ):
-        p50, p99 = np.percentile(values * 1e3, [50, 99])
+        a = 1e3 * np.array([s[key] for s in still if s[key] is not None])
+        b = 1e3 * np.array([s[key] for s in samples if s[key] is not None])
+        a50, a99 = np.percentile(a, [50, 99])
+        b50, b99 = np.percentile(b, [50, 99])
         print(
-            f"| {name} | {p50:.2f} | {p99:.2f} | {1e3 * values.max():.2f} | {target:.0f} | "
-            f"{1e3 / 15:.1f} |"
+            f"| {name} | {a50:.2f} | {a99:.2f} | {b50:.2f} | {b99:.2f} | {b.max():.2f} "
+            f"| {b99 / a99:.2f} | {target} |"
         )
     # Where the worst steps fall in the run: a stall at one moment, or noise throughout.
     timed = [s for s in samples if s["loop_delay_s"] is not None]

@@ -181,6 +181,11 @@ class Camera:
         # Noisy empty frames, ready as uint8: a frame only re-renders the UGV's patch.
         self._noisy = [_to_uint8(self.background + n) for n in self._noise]
 
+    def empty_frame(self) -> npt.NDArray[np.uint8]:
+        """The empty workspace as the camera sees it: no UGV, no movers (what a user
+        uploads as the workspace image)."""
+        return self._noisy[int(self._rng.integers(_NOISE_POOL))].copy()
+
     def frame(self, pose: Pose | None, t_s: float = 0.0) -> npt.NDArray[np.uint8]:
         """The frame as BGR uint8, before compression (``pose`` None: no UGV in view),
         with the scene's movers where they are ``t_s`` seconds after the run started."""
@@ -255,11 +260,11 @@ class Camera:
 
     def jpeg(self, pose: Pose | None, t_s: float = 0.0) -> bytes:
         """The frame JPEG-encoded at the camera's quality: what goes over the wire."""
-        ok, data = cv2.imencode(
-            ".jpg",
-            self.frame(pose, t_s),
-            [cv2.IMWRITE_JPEG_QUALITY, self.params.jpeg_quality],
-        )
+        return self.jpeg_of(self.frame(pose, t_s))
+
+    def jpeg_of(self, image: npt.NDArray[np.uint8]) -> bytes:
+        """An image JPEG-encoded at the camera's quality."""
+        ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, self.params.jpeg_quality])
         if not ok:
             raise RuntimeError("JPEG encoding failed")
         return bytes(data.tobytes())

@@ -45,6 +45,21 @@ def register(sub: Any) -> None:
         help=f"the built-in scene to render: {', '.join(SCENES)} (default {DEFAULT_SCENE})",
     )
     c.add_argument(
+        "--scenario",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="render this scenario file (JSON), its movers moving in real time from the "
+        "camera's start",
+    )
+    c.add_argument(
+        "--scenario-epoch",
+        type=float,
+        default=None,
+        metavar="UNIX_S",
+        help="the wall-clock time that is the scenario's t = 0 (default: the camera's start)",
+    )
+    c.add_argument(
         "--workspace",
         type=Path,
         default=None,
@@ -83,6 +98,8 @@ def run(args: argparse.Namespace) -> int:
                 ugv_truth="ugv_truth",
                 scene="scene",
                 workspace="workspace",
+                scenario="scenario",
+                scenario_epoch="scenario_epoch",
                 seed="seed",
                 clock_offset_s="clock_offset",
             )
@@ -91,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
         raise invalid_settings(err) from None
     if args.save_frame is not None:
         width, height = save_empty_frame(settings, args.save_frame)
-        source = settings.workspace or f"scene {settings.scene}"
+        source = settings.scenario or settings.workspace or f"scene {settings.scene}"
         print(f"wrote {args.save_frame}: the empty workspace of {source}, {width}x{height} px")
         return 0
     load_scene(settings)  # a bad scene or image fails here, with its reason

@@ -1,7 +1,8 @@
 """``ispace camera``: the simulated overhead camera as a process.
 
 It follows the UGV's true pose (from the UGV's own truth endpoint), renders at 15 fps
-and sends each frame to the server. The newest frame wins: while a send is still in
+and sends each frame to the server. A scenario's movers move in real time, from the
+camera's start (or ``scenario_epoch``). The newest frame wins: while a send is still in
 flight, new frames are dropped, never queued. Both links reconnect with backoff, except
 when the server refuses the token: no retry can cure that, so the camera stops with the
 reason. ``save_empty_frame`` writes the scene's empty workspace, as this camera sees it,
@@ -23,10 +24,18 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from camera_sim.camera import Camera
-from camera_sim.scenes import DEFAULT_SCENE, Pose, Scene, scene_by_name, user_workspace
+from camera_sim.scenes import (
+    DEFAULT_SCENE,
+    Pose,
+    Scene,
+    scene_by_name,
+    scene_from_scenario,
+    user_workspace,
+)
 from shared.errors import InvalidParameter, IspaceError, UnreadableInput
 from shared.files import read_input
 from shared.images import decode_image
+from shared.scenario import load_scenario
 from shared.startup import close_refused_for_good, handshake_refused_for_good, websocket_base
 from shared.wire import PoseMsg, SyncMsg, decode_json, encode_frame, encode_json
 
@@ -41,6 +50,12 @@ class CameraSettings(BaseSettings):
     token: str = Field("", validation_alias=AliasChoices("ISPACE_TOKEN", "ISPACE_CAMERA_TOKEN"))
     scene: str = DEFAULT_SCENE
     workspace: Path | None = None
+    scenario: Path | None = None
+    scenario_epoch: float | None = Field(
+        None,
+        description="the wall-clock time (Unix seconds) that is t = 0 of the scenario's "
+        "movers; default: when the camera starts",
+    )
     fps: float = Field(15.0, gt=0, le=60)
     seed: int = 0
     clock_offset_s: float = Field(
@@ -63,6 +78,8 @@ FRAME_SUFFIXES = {".png": ".png", ".jpg": ".jpg", ".jpeg": ".jpg"}
 
 
 def load_scene(settings: CameraSettings) -> Scene:
+    if settings.scenario is not None:
+        return scene_from_scenario(load_scenario(settings.scenario))
     if settings.workspace is None:
         return scene_by_name(settings.scene)
     image = decode_image(read_input(settings.workspace, "an image", MAX_WORKSPACE_FILE_BYTES))
@@ -78,7 +95,7 @@ def save_empty_frame(settings: CameraSettings, path: Path) -> tuple[int, int]:
     suffix = FRAME_SUFFIXES.get(path.suffix.lower())
     if suffix is None:
         raise InvalidParameter(f"--save-frame: {path} must end in .png, .jpg or .jpeg")
-    image = Camera(load_scene(settings), seed=settings.seed).frame(None)
+    image = Camera(load_scene(settings), seed=settings.seed).empty_frame()
     ok, data = cv2.imencode(suffix, image)
     if not ok:
         raise InvalidParameter(f"--save-frame: the frame could not be encoded as {suffix}")
@@ -94,6 +111,8 @@ class CameraProcess:
     def __init__(self, settings: CameraSettings) -> None:
         self.settings = settings
         self.camera = Camera(load_scene(settings), seed=settings.seed)
+        # The movers' clock: scenario time 0 is this wall-clock instant.
+        self.epoch = settings.scenario_epoch if settings.scenario_epoch is not None else time.time()
         self.pose: Pose | None = None
         self.sent = 0
         self.dropped = 0
@@ -170,7 +189,7 @@ class CameraProcess:
                 if in_flight is not None:
                     in_flight.result()
                 t_capture = self.clock()
-                jpeg = self.camera.jpeg(self.pose)
+                jpeg = self.camera.jpeg(self.pose, time.time() - self.epoch)
                 seq += 1
                 in_flight = asyncio.create_task(ws.send(encode_frame(seq, t_capture, jpeg)))
                 self.sent += 1

@@ -16,10 +16,12 @@ import itertools
 import math
 import sys
 import time
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from camera_sim.scenes import DEFAULT_SCENE, SCENES, Scene, scene_by_name
+from camera_sim.scenes import DEFAULT_SCENE, SCENES, Scene, scene_by_name, scene_from_scenario
 from shared.errors import InvalidParameter
+from shared.scenario import load_scenario
 
 if TYPE_CHECKING:
     from experiments.launcher import LocalSystem
@@ -39,10 +41,19 @@ def register(sub: Any) -> None:
             "arrives, 1 when it does not, 2 on a bad option or goal."
         ),
     )
-    p.add_argument(
+    src = p.add_mutually_exclusive_group()
+    src.add_argument(
         "--scene",
         default=DEFAULT_SCENE,
         help=f"one of {', '.join(SCENES)} (default {DEFAULT_SCENE})",
+    )
+    src.add_argument(
+        "--scenario",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="a scenario file (JSON): obstacles, movers (moving in real time from the "
+        "camera's start) and the UGV's start and goal",
     )
     p.add_argument(
         "--goal", default=None, metavar="X,Y", help="goal in meters (default: the scene's)"
@@ -82,7 +93,7 @@ def check_goal(scene: Scene, goal: tuple[float, float]) -> None:
     from server.maps import image_map
     from server.planning.goal_check import goal_cell
 
-    loaded = image_map(Camera(scene).frame(None), scene.geometry.size_m)
+    loaded = image_map(Camera(scene).empty_frame(), scene.geometry.size_m)
     assert loaded.geometry is not None
     goal_cell(loaded.free, loaded.geometry, goal)
 
@@ -92,12 +103,15 @@ def run_demo(args: argparse.Namespace) -> int:
 
     if args.delay < 0 or args.jitter < 0 or not args.timeout > 0:
         raise InvalidParameter("--delay and --jitter must be >= 0 and --timeout > 0")
-    scene = scene_by_name(args.scene)
+    if args.scenario is not None:
+        scene = scene_from_scenario(load_scenario(args.scenario))
+    else:
+        scene = scene_by_name(args.scene)
     goal = scene.goal_xy if args.goal is None else parse_goal(args.goal)
     check_goal(scene, goal)
     try:
         with stop_on_signals():
-            system = LocalSystem(scene, args.delay, args.jitter)
+            system = LocalSystem(scene, args.delay, args.jitter, scenario=args.scenario)
             try:
                 return drive(system, goal, args.timeout, args.stay)
             finally:
@@ -137,11 +151,17 @@ def drive(system: LocalSystem, goal: tuple[float, float], timeout_s: float, stay
             status = http.get("/api/ugvs/ugv1").json()
             rtt = status["rtt_s"]
             dist = status["distance_to_goal_m"]
+            live = status.get("live") or {}
             print(
                 f"  {time.monotonic() - t0:5.1f} s  {status['state']:<11} "
                 f"to goal {dist if dist is None else f'{dist:.2f} m'}  "
                 f"rtt {'-' if rtt is None else f'{1e3 * rtt:.1f} ms'}  "
-                f"gain {status['gain']:.2f}",
+                f"gain {status['gain']:.2f}"
+                + (
+                    f"  movers {len(live['movers'])}, replans {live['replans']}"
+                    if live.get("replans") or live.get("movers")
+                    else ""
+                ),
                 flush=True,
             )
             if status["state"] not in ACTIVE_STATES:

@@ -25,9 +25,10 @@ import numpy as np
 import numpy.typing as npt
 
 from camera_sim.camera import Camera, CameraParams
-from camera_sim.scenes import Pose, Scene, clearance_map
+from camera_sim.scenes import Pose, Scene, clearance_map, distance_to
 from server.control.gsm import DriveModel, GainSchedule, GainScheduler, GsmOptions
 from server.control.quadratic import Controller, QuadraticCurveController, QuadraticParams
+from server.maps import image_map
 from server.navigator import Navigator, NavigatorParams, NavState, PlannerFactory
 from server.planning.hpf import HarmonicPlanner
 from server.planning.path_error import distance_to_path
@@ -63,6 +64,10 @@ class RunConfig:
     seed: int = 0
     max_time_s: float = 120.0
     settle_s: float = 3.0  # how long to watch a UGV that was told its goal is unreachable
+    # Obstacles from every frame, as the server sees them by default; False: the map of
+    # the empty workspace alone (the paper's frozen world, the moving experiment's baseline).
+    live: bool = True
+    blocked_wait_s: float = NavigatorParams.model_fields["blocked_wait_s"].default
 
 
 @dataclass
@@ -96,11 +101,24 @@ class RunResult:
     samples: list[Sample]
     # The run as the server's session recorded it (truth from the acknowledgements).
     records: list[SampleRecord] = field(default_factory=list)
+    struck: bool = False  # a mover ran into the UGV while it stood or drew away
+    replans: int = 0
+    replan_ms: list[float] = field(default_factory=list)
+    blocked_s: float = 0.0
 
     def summary(self) -> dict[str, Any]:
+        ms = sorted(self.replan_ms)
         return {
             "arrived": self.arrived,
             "collided": self.collided,
+            "struck": self.struck,
+            "replans": self.replans,
+            "replan_ms": {
+                "p50": round(ms[len(ms) // 2], 3) if ms else None,
+                "p95": round(ms[min(len(ms) - 1, int(0.95 * len(ms)))], 3) if ms else None,
+                "max": round(ms[-1], 3) if ms else None,
+            },
+            "blocked_s": round(self.blocked_s, 3),
             "time_s": round(self.time_s, 3),
             "path_length_m": round(self.path_length_m, 4),
             "distance_error_cm": {k: round(v, 3) for k, v in self.distance_error_cm.items()},
@@ -122,7 +140,7 @@ class Kind(IntEnum):
 
 
 class Clearance:
-    """Distance from the UGV's body to the true obstacles (negative: collision)."""
+    """Distance from the UGV's body to the true static obstacles (negative: collision)."""
 
     def __init__(self, scene: Scene, radius_m: float, scale: int = 4) -> None:
         self.dist, self.pixel_m = clearance_map(scene, scale)
@@ -135,6 +153,39 @@ class Clearance:
         if not (0 <= r < self.dist.shape[0] and 0 <= c < self.dist.shape[1]):
             return -self.radius_m
         return float(self.dist[r, c]) - self.radius_m
+
+
+@dataclass
+class Contacts:
+    """The UGV's contacts with the movers' true geometry, judged as each begins.
+
+    A contact is the UGV's fault (``collided``) when, as it begins, the UGV's velocity
+    has a component toward the mover; otherwise the mover ran into a UGV that stood or
+    drew away (``struck``). A contact that goes on is judged once.
+    """
+
+    scene: Scene
+    radius_m: float
+    touching: set[int] = field(default_factory=set)
+    collided: bool = False
+    struck: bool = False
+
+    def clearance(self, t: float, x: float, y: float, vx: float, vy: float) -> float:
+        """The least clearance to a mover at time ``t``, judging contacts that begin."""
+        least = math.inf
+        for k, shape in enumerate(self.scene.movers_at(t)):
+            d, nx, ny = distance_to(shape, x, y)
+            gap = d - self.radius_m
+            least = min(least, gap)
+            if gap >= 0:
+                self.touching.discard(k)
+            elif k not in self.touching:
+                self.touching.add(k)
+                if vx * nx + vy * ny > 1e-3:  # moving toward it, faster than 1 mm/s
+                    self.collided = True
+                else:
+                    self.struck = True
+        return least
 
 
 def drive_model(ugv: UGVParams) -> DriveModel:
@@ -158,11 +209,11 @@ def navigator_for(config: RunConfig, controller: Controller | None = None) -> Na
     gsm = None
     if config.gsm is not None:
         gsm = GainScheduler(config.gsm_schedule, config.gsm, limits, drive_model(config.ugv))
+    params = NavigatorParams(make_planner=config.make_planner, blocked_wait_s=config.blocked_wait_s)
+    if not config.live:
+        params = params.model_copy(update={"live": None})
     return Navigator(
-        config.scene.geometry,
-        controller or QuadraticCurveController(limits),
-        NavigatorParams(make_planner=config.make_planner),
-        gsm=gsm,
+        config.scene.geometry, controller or QuadraticCurveController(limits), params, gsm=gsm
     )
 
 
@@ -204,6 +255,16 @@ class Simulation:
         self.session = Session("ugv1", self.navigator)
         self.goal_set = False
         self.clearance = Clearance(scene, config.ugv.radius_m)
+        self.contacts = Contacts(scene, config.ugv.radius_m)
+        self.replan_ms: list[float] = []
+        self.blocked_s = 0.0
+        if scene.movers:
+            # As a user does, the empty workspace is uploaded before the run: a mover in
+            # view at the start must not become part of the map.
+            empty = decode_image(self.camera.jpeg_of(self.camera.empty_frame()))
+            loaded = image_map(empty, scene.geometry.size_m)
+            assert loaded.obstacles is not None
+            self.navigator.set_obstacle_map(loaded.obstacles, background=empty)
         self.queue: list[tuple[float, int, int, Any]] = []
         self._counter = 0
         self.t_phys = 0.0
@@ -271,7 +332,7 @@ class Simulation:
             if self.t_phys < expiry < step_end:
                 step_end = expiry  # the watchdog stops the UGV mid-step
             v, w = self.intake.twist(self.t_phys)
-            x0, y0 = self.body.state.x, self.body.state.y
+            t0, x0, y0 = self.t_phys, self.body.state.x, self.body.state.y
             self.body.advance(step_end - self.t_phys, v, w)
             self.t_phys = step_end
             if self._outcome is not None or not self.goal_set:
@@ -280,8 +341,12 @@ class Simulation:
             self.path_length += math.hypot(x1 - x0, y1 - y0)
             self.trajectory.append((x1, y1))
             c = self.clearance(x1, y1)
+            if self.config.scene.movers:
+                dt = max(self.t_phys - t0, 1e-9)  # the UGV's true velocity over the step
+                vx, vy = (x1 - x0) / dt, (y1 - y0) / dt
+                c = min(c, self.contacts.clearance(self.t_phys, x1, y1, vx, vy))
             self.min_clear = min(self.min_clear, c)
-            if c < 0:
+            if c < 0 and (self.clearance(x1, y1) < 0 or self.contacts.collided):
                 self.collided = True
 
     def on_goal(self, t: float, goal: tuple[float, float]) -> None:
@@ -302,21 +367,28 @@ class Simulation:
             self.session.start_run(self.RUN_ID)  # as the server does once a plan is ready
 
     def on_camera(self, t: float, seq: int) -> None:
-        jpeg = self.camera.jpeg(self.body.state.pose)
+        jpeg = self.camera.jpeg(self.body.state.pose, t)
         self.push(self.camera_link.arrival(t), Kind.FRAME, (seq, t, jpeg))
         self.push(t + self.frame_period, Kind.CAMERA, seq + 1)
 
     def on_frame(self, t: float, payload: tuple[int, float, bytes]) -> None:
         seq, t_capture, jpeg = payload
         navigator, session = self.navigator, self.session
-        command = session.on_frame(decode_image(jpeg), seq, t_capture, t)
+        image = decode_image(jpeg)
+        command = session.on_frame(image, seq, t_capture, t)
         if command is None:
             return  # the GSM dropped a stale frame: nothing is sent
+        self.push(self.command_link.arrival(t), Kind.COMMAND, command)
+        replans = navigator.replans
+        session.see(image, t_capture, t)  # once the command is sent, as the server does
+        if navigator.replans > replans:
+            self.replan_ms.append(navigator.replan_log[-1][1])
         self._plan()
+        if self.goal_set and navigator.state == NavState.BLOCKED:
+            self.blocked_s += self.frame_period
         if self.goal_set:
             self._sample(t, command)
         self.commands.append(command)
-        self.push(self.command_link.arrival(t), Kind.COMMAND, command)
         state = navigator.state
         if state == NavState.ARRIVED:
             self.end_time = t
@@ -407,4 +479,8 @@ class Simulation:
             reference_path=self.reference if self.reference is not None else np.zeros((0, 2)),
             trajectory=np.array(self.trajectory),
             samples=self.samples,
+            struck=self.contacts.struck,
+            replans=self.navigator.replans,
+            replan_ms=self.replan_ms,
+            blocked_s=self.blocked_s,
         )

@@ -138,7 +138,8 @@ def start_proxy(
 
 class LocalSystem:
     """Server, UGV and camera (and a netem proxy per link when there is delay) started
-    as child processes on free loopback ports with a random token; ``stop`` ends them."""
+    as child processes on free loopback ports with a random token; ``stop`` ends them.
+    With ``scenario`` (the file ``scene`` was made from) the camera renders its movers."""
 
     def __init__(
         self,
@@ -146,6 +147,7 @@ class LocalSystem:
         delay_s: float = 0.0,
         jitter_s: float = 0.0,
         prefix: str = "ispace-demo-",
+        scenario: Path | None = None,
     ) -> None:
         if delay_s < 0 or jitter_s < 0:
             raise InvalidParameter("--delay and --jitter must be >= 0")
@@ -200,8 +202,11 @@ class LocalSystem:
                     camera_ws,
                     "--ugv-truth",
                     f"ws://127.0.0.1:{truth_port}",
-                    "--scene",
-                    scene.name,
+                    *(
+                        ["--scenario", str(scenario.resolve())]
+                        if scenario is not None
+                        else ["--scene", scene.name]
+                    ),
                 ],
                 env,
                 self.work / "camera.log",
@@ -221,7 +226,7 @@ class LocalSystem:
     def prepare(self, http: httpx.Client) -> dict[str, Any]:
         """Wait for the server, upload the empty workspace, wait until the UGV is seen."""
         wait_for(lambda: http.get("/healthz").status_code == 200, 30, "the server")
-        _, png = cv2.imencode(".png", Camera(self.scene).frame(None))
+        _, png = cv2.imencode(".png", Camera(self.scene).empty_frame())
         up = http.put(
             "/api/workspace",
             content=png.tobytes(),

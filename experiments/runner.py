@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from camera_sim.scenes import Pose, scene_by_name
+from camera_sim.scenes import Pose, Scene, scene_by_name, scene_from_scenario
 from experiments.harness import RunConfig, RunResult, run
 from server.control.gsm import GainSchedule, GsmOptions
 from server.control.quadratic import Controller, ControlOutput, QuadraticParams
@@ -26,6 +26,7 @@ from server.navigator import PlannerFactory
 from server.planning.fast_marching import FastMarchingPlanner
 from server.planning.hpf import HarmonicPlanner
 from server.planning.interfaces import Plan
+from shared.scenario import parse_scenario
 
 # name -> (schedule the gain, predict the pose)
 GSM_VARIANTS: dict[str, tuple[bool, bool]] = {
@@ -42,6 +43,7 @@ COLUMNS = [
     "start_theta_deg", "arrived", "collided", "final_state", "time_s", "path_length_m",
     "err_mean_cm", "err_median_cm", "err_max_cm", "min_clearance_cm", "cycles",
     "work_per_cycle", "control_us_per_cycle", "wall_s",
+    "live", "struck", "replans", "replan_p95_ms", "blocked_s",
 ]  # fmt: skip
 
 
@@ -61,6 +63,14 @@ class RunSpec:
     gsm: str = "off"  # one of GSM_VARIANTS
     fixed_gain: float | None = None  # with gsm="fixed": a constant gain instead of the table
     extra: dict[str, Any] = field(default_factory=dict)
+    # A scenario (parsed JSON) to run instead of the built-in scene named ``scene``.
+    scenario: dict[str, Any] | None = None
+    live: bool = True  # obstacles from every frame; False: the empty workspace's map only
+
+    def make_scene(self) -> Scene:
+        if self.scenario is not None:
+            return scene_from_scenario(parse_scenario(self.scenario))
+        return scene_by_name(self.scene)
 
     def gsm_config(self) -> tuple[GsmOptions | None, GainSchedule | None]:
         if self.gsm == "off":
@@ -105,7 +115,7 @@ def execute(spec: RunSpec) -> dict[str, Any]:
     """One simulated run, as a CSV row."""
     from server.control.quadratic import QuadraticCurveController
 
-    scene = scene_by_name(spec.scene)
+    scene = spec.make_scene()
     timed = TimedController(QuadraticCurveController(spec.controller()))
     gsm, schedule = spec.gsm_config()
     config = RunConfig(
@@ -120,15 +130,18 @@ def execute(spec: RunSpec) -> dict[str, Any]:
         make_planner=PLANNERS[spec.planner],
         seed=spec.seed,
         max_time_s=spec.max_time_s,
+        live=spec.live,
     )
     result = run(config, controller=timed)
-    return row(spec, result, timed)
+    return row(spec, result, timed, scene.start)
 
 
-def row(spec: RunSpec, result: RunResult, timed: TimedController) -> dict[str, Any]:
+def row(
+    spec: RunSpec, result: RunResult, timed: TimedController, scene_start: Pose
+) -> dict[str, Any]:
     s = result.summary()
     err = s["distance_error_cm"]
-    start = spec.start or scene_by_name(spec.scene).start
+    start = spec.start or scene_start
     cycles = max(timed.cycles, 1)
     out = {
         "experiment": spec.experiment,
@@ -156,6 +169,11 @@ def row(spec: RunSpec, result: RunResult, timed: TimedController) -> dict[str, A
         "work_per_cycle": round(timed.work / cycles, 1),
         "control_us_per_cycle": round(1e6 * timed.seconds / cycles, 2),
         "wall_s": s["wall_s"],
+        "live": spec.live,
+        "struck": s["struck"],
+        "replans": s["replans"],
+        "replan_p95_ms": "" if s["replan_ms"]["p95"] is None else s["replan_ms"]["p95"],
+        "blocked_s": s["blocked_s"],
     }
     out.update(spec.extra)
     return out

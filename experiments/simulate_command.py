@@ -1,9 +1,9 @@
 """``ispace simulate``: one closed-loop run in virtual time, with the paper's metrics.
 
-ispace simulate [--scene NAME | --workspace IMG [--truth-mask MASK]]
+ispace simulate [--scene NAME | --scenario FILE | --workspace IMG [--truth-mask MASK]]
                 [--start X,Y,THETA_DEG] [--goal X,Y] [--delay S]
                 [--lookahead fixed:N | dynamic] [--gsm VARIANT] [--seed N] [--json]
-                [--plot OUT.png]
+                [--plot OUT.png] [--static-map]
 
 By default it runs the loop as the server does (``--gsm`` defaults to what the
 server's settings default to: GSM with prediction), so that a simulated run and a
@@ -13,6 +13,7 @@ networked one are of the same loop.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -21,7 +22,14 @@ from typing import Any
 
 import numpy as np
 
-from camera_sim.scenes import DEFAULT_SCENE, SCENES, Scene, scene_by_name, user_workspace
+from camera_sim.scenes import (
+    DEFAULT_SCENE,
+    SCENES,
+    Scene,
+    scene_by_name,
+    scene_from_scenario,
+    user_workspace,
+)
 from experiments.harness import Clearance, RunConfig, run
 from experiments.runner import GSM_VARIANTS
 from server.control.gsm import GsmOptions
@@ -30,6 +38,7 @@ from server.maps import read_bytes
 from server.settings import ServerSettings
 from shared.errors import GoalOutOfBounds, InvalidParameter, StartOccupied, StartOutOfBounds
 from shared.images import decode_image
+from shared.scenario import load_scenario
 from ugv_client.kinematics import UGVParams
 
 
@@ -44,6 +53,11 @@ def register(sub: Any) -> None:
         "--scene",
         default=None,
         help=f"built-in scene: {', '.join(SCENES)} (default {DEFAULT_SCENE})",
+    )
+    src.add_argument(
+        "--scenario",
+        type=Path,
+        help="a scenario file (JSON): obstacles, movers and the UGV's start and goal",
     )
     src.add_argument("--workspace", type=Path, help="your own workspace image (PNG/JPEG)")
     p.add_argument("--truth-mask", type=Path, help="grayscale image, non-zero = obstacle")
@@ -78,6 +92,12 @@ def register(sub: Any) -> None:
         type=_number(0.0, 86_400.0, open_low=True),
         default=120.0,
         help="give up after this, s of simulated time (default 120)",
+    )
+    p.add_argument(
+        "--static-map",
+        action="store_true",
+        help="plan on the empty workspace's map alone, never on what frames show "
+        "(the paper's frozen world)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(
@@ -166,6 +186,8 @@ def build_scene(args: argparse.Namespace) -> Scene:
     if args.workspace is None:
         if args.truth_mask is not None:
             raise InvalidParameter("--truth-mask goes with --workspace")
+        if args.scenario is not None:
+            return scene_from_scenario(load_scenario(args.scenario))
         return scene_by_name(args.scene or DEFAULT_SCENE)
     if args.start is None or args.goal is None:
         raise InvalidParameter("--start and --goal are required with --workspace")
@@ -214,6 +236,7 @@ def run_command(args: argparse.Namespace) -> int:
             gsm=gsm,
             seed=args.seed,
             max_time_s=args.max_time,
+            live=not args.static_map,
         )
     )
     if result.final_state == "idle" and result.error:
@@ -224,9 +247,7 @@ def run_command(args: argparse.Namespace) -> int:
         from experiments.plots import plot_run
 
         plot_run(
-            Scene(
-                scene.name, scene.geometry, scene.shapes, start, goal, scene.background, scene.mask
-            ),
+            dataclasses.replace(scene, start=start, goal_xy=goal),
             result,
             args.plot,
         )
@@ -258,8 +279,20 @@ def _human(
         f"error     distance to the ideal path: mean {err['mean']:.2f} cm, median "
         f"{err['median']:.2f} cm, max {err['max']:.2f} cm",
         f"clearance {s['min_clearance_cm']:.1f} cm at the closest"
-        + (" (collision)" if s["collided"] else ""),
+        + (" (collision)" if s["collided"] else "")
+        + (" (a mover ran into the stopped UGV)" if s["struck"] else ""),
     ]
+    if scene.movers or s["replans"]:
+        ms = s["replan_ms"]
+        lines.append(
+            f"live      {s['replans']} replans"
+            + (
+                f" (re-solve p50 {ms['p50']:.1f} ms, p95 {ms['p95']:.1f} ms)"
+                if s["replans"]
+                else ""
+            )
+            + f"; blocked {s['blocked_s']:.1f} s"
+        )
     if args.plot is not None:
         lines.append(f"plot      {args.plot}")
     return "\n".join(lines)

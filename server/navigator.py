@@ -10,15 +10,24 @@ Calling contract (the I/O shell or the virtual-time harness drives it):
   returns a :class:`PlanJob`, run ``job.run()`` wherever suits (the server runs it off
   its event loop) and hand the result to :meth:`plan_finished`.
 * ``on_frame(image, seq, t_capture)``: returns the :class:`Command` to send for that
-  frame. The UGV is held still (zero command) in every state but NAVIGATING.
+  frame. The UGV is held still (zero command) in every state but NAVIGATING. Once
+  the command is sent, ``see(image, t_capture, now)`` takes what else the frame shows.
+
+The world is live: each frame is compared with the empty workspace
+(:mod:`server.vision.live`), and when what it shows changes the field is re-solved
+within the frame (:meth:`HarmonicPlanner.replan`). When nothing leaves a way to the goal
+the UGV stops and waits, BLOCKED, until a way opens or ``blocked_wait_s`` runs out.
 """
 
 from __future__ import annotations
 
 import math
+import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
@@ -36,12 +45,28 @@ from server.errors import InvalidTransition, UGVLinkDown
 from server.errors import LinkTooSlow as LinkTooSlow  # the session imports it from here
 from server.planning.hpf import HarmonicPlanner
 from server.planning.interfaces import Plan, Planner
+from server.vision.live import LiveObstacles, LiveParams, LiveView
 from server.vision.localize import PoseEstimate, UGVNotFound, localize
-from server.vision.obstacles import ObstacleMap, obstacle_map_from_frame
-from shared.errors import GoalUnreachable, IspaceError
+from server.vision.obstacles import Disc, ObstacleMap, obstacle_map_from_frame
+from shared.errors import GoalOccupied, GoalUnreachable, IspaceError
 from shared.geometry import GridGeometry
 
 PlannerFactory = Callable[[npt.NDArray[np.bool_], GridGeometry], Planner]
+BoolGrid = npt.NDArray[np.bool_]
+REPLAN_LOG = 512  # re-solve times kept for the status's percentiles
+RATE_WINDOW_S = 5.0  # replans per second are counted over this
+STATIC_MAP = -1  # the live-map version of a plan made on the static map
+NO_PLAN = -2  # ... of a plan that no longer holds (the last replan found no way)
+
+
+@runtime_checkable
+class LivePlanner(Protocol):
+    """A planner that re-solves on a changed map fast (the HPF's); any other planner is
+    rebuilt on the live map instead."""
+
+    def replan(
+        self, free: BoolGrid, start_xy: tuple[float, float], goal_xy: tuple[float, float]
+    ) -> Plan: ...
 
 
 class NavState(StrEnum):
@@ -52,12 +77,20 @@ class NavState(StrEnum):
     UNREACHABLE = "unreachable"
     UGV_LOST = "ugv_lost"
     LINK_TOO_SLOW = "link_too_slow"
+    BLOCKED = "blocked"  # no way to the goal now: stopped, waiting for one to open
 
 
 # A run is under way in these states (a lost UGV's run resumes when it is seen again,
-# and one whose link is too slow when the link is fast enough again).
+# one whose link is too slow when the link is fast enough again, a blocked one when a
+# way opens).
 ACTIVE_STATES = frozenset(
-    {NavState.PLANNING, NavState.NAVIGATING, NavState.UGV_LOST, NavState.LINK_TOO_SLOW}
+    {
+        NavState.PLANNING,
+        NavState.NAVIGATING,
+        NavState.UGV_LOST,
+        NavState.LINK_TOO_SLOW,
+        NavState.BLOCKED,
+    }
 )
 
 
@@ -70,6 +103,9 @@ class Event(StrEnum):
     UGV_FOUND = "ugv_found"
     LINK_TOO_SLOW = "link_too_slow"
     LINK_FAST = "link_fast"
+    PATH_BLOCKED = "path_blocked"
+    PATH_CLEAR = "path_clear"
+    WAIT_EXPIRED = "wait_expired"
     CANCEL = "cancel"
 
 
@@ -90,6 +126,11 @@ TRANSITIONS: dict[tuple[NavState, Event], NavState] = {
     (S.UGV_LOST, E.GOAL_SET): S.PLANNING,
     (S.ARRIVED, E.GOAL_SET): S.PLANNING,
     (S.UNREACHABLE, E.GOAL_SET): S.PLANNING,
+    (S.NAVIGATING, E.PATH_BLOCKED): S.BLOCKED,
+    (S.BLOCKED, E.PATH_CLEAR): S.NAVIGATING,
+    (S.BLOCKED, E.WAIT_EXPIRED): S.UNREACHABLE,
+    (S.BLOCKED, E.UGV_LOST): S.UGV_LOST,
+    (S.BLOCKED, E.GOAL_SET): S.PLANNING,
     **{(state, E.CANCEL): S.IDLE for state in NavState},
 }
 
@@ -145,6 +186,17 @@ class NavigatorParams(BaseModel):
 
     goal_tolerance_m: float = Field(0.05, gt=0.0, description="goal reached within this")
     make_planner: PlannerFactory = HarmonicPlanner
+    live: LiveParams | None = Field(
+        default_factory=LiveParams,
+        description="obstacles from every frame; None: the map of the upload or the "
+        "first frame only (the paper's frozen world)",
+    )
+    blocked_wait_s: float = Field(
+        30.0,
+        gt=0.0,
+        description="how long a UGV with no way to its goal waits for one to open before "
+        "the goal is given up as unreachable",
+    )
 
 
 class Navigator:
@@ -172,6 +224,20 @@ class Navigator:
         self._job_issued = False
         self.link_up = True  # whether commands reach the UGV (see on_link_down)
         self.link_too_slow: LinkTooSlow | None = None  # see on_link_too_slow
+        # The live world: what each frame shows beyond the empty workspace.
+        self.live: LiveObstacles | None = None
+        self.live_view: LiveView | None = None
+        self.command_delay_s = 0.0  # how late a command acts once sent (the session's)
+        self.replans = 0
+        self.replan_log: deque[tuple[float, float]] = deque(maxlen=REPLAN_LOG)  # (now, ms)
+        self.blocked_since: float | None = None
+        # Which live map the plan was made on: each change of the live map is a new
+        # version; STATIC_MAP is the map of the upload or the first frame alone.
+        self._live_version = 0
+        self._plan_version = STATIC_MAP
+        self._tried_version = STATIC_MAP  # the live map the last replan was tried on
+        self._last_capture: float | None = None
+        self._found = False  # whether the last frame showed the UGV
 
     # -- the one place where state changes -----------------------------------------
     def _fire(self, event: Event) -> None:
@@ -181,18 +247,28 @@ class Navigator:
             raise InvalidTransition(f"event {event} in state {self.state}") from None
 
     # -- inputs ---------------------------------------------------------------------
-    def set_obstacle_map(self, obstacles: ObstacleMap) -> None:
-        """Use this map (e.g. from an uploaded empty-workspace image) from now on."""
+    def set_obstacle_map(
+        self, obstacles: ObstacleMap, background: npt.NDArray[np.uint8] | None = None
+    ) -> None:
+        """Use this map (e.g. from an uploaded empty-workspace image) from now on;
+        ``background`` is the image it came from, which live frames are compared with
+        (None: the next frame is taken as the empty workspace)."""
         if obstacles.free.shape != (self.geometry.height, self.geometry.width):
             raise ValueError("obstacle map does not match the camera geometry")
         self.obstacles = obstacles
         self._planner = None
+        self.live = None
+        self.live_view = None
+        self._plan_version = STATIC_MAP
+        if background is not None and self.params.live is not None:
+            self.live = LiveObstacles(background, obstacles, self.params.live)
 
     def set_goal(self, goal_xy: tuple[float, float]) -> None:
         self.goal_xy = goal_xy
         self.plan = None
         self.last_error = None
         self._job_issued = False
+        self.blocked_since = None
         self._fire(Event.GOAL_SET)
 
     def cancel(self) -> None:
@@ -222,6 +298,7 @@ class Navigator:
         self._planner = result.planner
         if result.plan is not None:
             self.plan = result.plan
+            self._plan_version = STATIC_MAP  # so the next frame replans if need be
             self._fire(Event.PLAN_READY)
         elif isinstance(result.error, GoalUnreachable):
             self.last_error = result.error
@@ -236,7 +313,7 @@ class Navigator:
         """The UGV's command link dropped. Its own watchdog stops it; here a run pauses
         as lost, and goes on once the link is back and the UGV is seen again."""
         self.link_up = False
-        if self.state in (NavState.NAVIGATING, NavState.LINK_TOO_SLOW):
+        if self.state in (NavState.NAVIGATING, NavState.LINK_TOO_SLOW, NavState.BLOCKED):
             self.last_error = UGVLinkDown("the UGV's command link dropped; waiting for it")
             self._fire(Event.UGV_LOST)
 
@@ -264,7 +341,7 @@ class Navigator:
 
     def on_frames_stopped(self) -> None:
         """The camera has gone quiet: a UGV we cannot see is a UGV we must not drive."""
-        if self.state in (NavState.NAVIGATING, NavState.LINK_TOO_SLOW):
+        if self.state in (NavState.NAVIGATING, NavState.LINK_TOO_SLOW, NavState.BLOCKED):
             self._fire(Event.UGV_LOST)
 
     def on_frame(
@@ -295,13 +372,24 @@ class Navigator:
             self.last_error = err
         if self.obstacles is None:
             self.obstacles = obstacle_map_from_frame(image, self.geometry)
+            if self.params.live is not None:
+                # The frame is the empty workspace but for the UGV: what it hides is
+                # learned once the UGV drives off.
+                disc = self._ugv_disc() if found else None
+                self.live = LiveObstacles(
+                    image,
+                    self.obstacles,
+                    self.params.live,
+                    background_ugvs=() if disc is None else (disc,),
+                )
         twist = STOP
         if self.state == NavState.UGV_LOST and found and self.link_up:
             self._fire(Event.UGV_FOUND)
         if self.state == NavState.NAVIGATING and self.link_too_slow is not None:
             self.last_error = self.link_too_slow
             self._fire(Event.LINK_TOO_SLOW)
-        if self.state in (NavState.NAVIGATING, NavState.LINK_TOO_SLOW):
+        self._found = found
+        if self.state in (NavState.NAVIGATING, NavState.LINK_TOO_SLOW, NavState.BLOCKED):
             if not found or not self.link_up:
                 self._fire(Event.UGV_LOST)
             elif self.state == NavState.NAVIGATING:
@@ -312,6 +400,132 @@ class Navigator:
                 self.gsm.preprocessor.record(now, STOP)
             gain = self.gsm.gain
         return Command(seq, t_capture, twist.linear_x, twist.angular_z, self.state, gain)
+
+    # -- the live world -----------------------------------------------------------------
+    def _ugv_disc(self) -> Disc | None:
+        if self.pose is None:
+            return None
+        assert self.params.live is not None
+        radius = self.params.live.robot_radius_m / self.geometry.resolution_m
+        return Disc(self.pose.row, self.pose.col, radius + self.params.live.ugv_mask_margin_px)
+
+    def see(self, image: npt.NDArray[np.uint8], t_capture: float, now: float) -> None:
+        """What the frame :meth:`on_frame` just took shows beyond the empty workspace,
+        and what follows from it: a re-solved field, a stop as BLOCKED, a way open again.
+
+        Call it once the frame's command is sent: the command is steered by the field
+        already made, so this work costs the command nothing, and the next frame's
+        command has the new field (hence the frame of margin in the inflation below).
+        Each mover is inflated by where it can be when that command acts: the frame is
+        ``now - t_capture`` old, a command acts ``command_delay_s`` after it is sent,
+        and the next frame comes a frame later.
+        """
+        if self.live is None:
+            return
+        frame_s = 0.0 if self._last_capture is None else max(0.0, t_capture - self._last_capture)
+        self._last_capture = t_capture
+        horizon = (now - t_capture) + self.command_delay_s + min(frame_s, 0.5)
+        disc = self._ugv_disc()  # where it was last seen, if not found now: still not new
+        view = self.live.update(image, t_capture, [] if disc is None else [disc], horizon)
+        if view.changed:
+            self._live_version += 1
+        self.live_view = view
+        if self._found and self.state in (NavState.NAVIGATING, NavState.BLOCKED):
+            self._follow_world(now)
+
+    def _follow_world(self, now: float) -> None:
+        """Re-solve the field when the live map is not the one the plan was made on;
+        stop as BLOCKED when it leaves no way, go on when one opens, give up when the
+        wait runs out."""
+        view = self.live_view
+        if view is not None:
+            if self.state == NavState.BLOCKED:
+                retry = self._tried_version != self._live_version  # perhaps a way opened
+            else:
+                # A plan on the static map holds while nothing live is in view.
+                retry = self._plan_version != self._live_version and (
+                    self._plan_version != STATIC_MAP or bool(view.blocked.any())
+                )
+            if retry:
+                self._replan(view, now)
+        if self.state == NavState.BLOCKED:
+            assert self.blocked_since is not None
+            if now - self.blocked_since >= self.params.blocked_wait_s:
+                self.last_error = GoalUnreachable(
+                    f"no way to the goal has opened for {self.params.blocked_wait_s:g} s "
+                    "(blocked_wait_s); set the goal again to retry"
+                )
+                self._fire(Event.WAIT_EXPIRED)
+
+    def _replan(self, view: LiveView, now: float) -> None:
+        assert self.goal_xy is not None and self.pose is not None
+        start = (self.pose.x, self.pose.y)
+        t0 = time.perf_counter()
+        try:
+            if isinstance(self._planner, LivePlanner):
+                plan = self._planner.replan(view.free, start, self.goal_xy)
+            else:
+                plan = self.params.make_planner(view.free, self.geometry).plan(start, self.goal_xy)
+        except (GoalUnreachable, GoalOccupied) as err:
+            plan = None
+            blocked_by: IspaceError = err
+        self.replans += 1
+        self.replan_log.append((now, 1000 * (time.perf_counter() - t0)))
+        self._tried_version = self._live_version
+        if plan is not None:
+            self._plan_version = self._live_version
+            self.plan = plan
+            if self.state == NavState.BLOCKED:
+                self.blocked_since = None
+                self.last_error = None
+                self._fire(Event.PATH_CLEAR)
+        else:
+            self._plan_version = NO_PLAN
+        if plan is None and self.state == NavState.NAVIGATING:
+            self.last_error = blocked_by
+            self.blocked_since = now
+            self._fire(Event.PATH_BLOCKED)
+
+    def live_status(self) -> dict[str, Any] | None:
+        """The live world as the status shows it (None: a frozen world)."""
+        view = self.live_view
+        if self.params.live is None:
+            return None
+        ms = sorted(m for _t, m in self.replan_log)
+        recent = (
+            [t for t, _m in self.replan_log if t > self.replan_log[-1][0] - RATE_WINDOW_S]
+            if ms
+            else []
+        )
+        method = getattr(self._planner, "replan_method", None)
+        return {
+            "replans": self.replans,
+            "replans_per_s": len(recent) / RATE_WINDOW_S,
+            "replan_ms": None
+            if not ms
+            else {
+                "p50": ms[len(ms) // 2],
+                "p95": ms[min(len(ms) - 1, int(0.95 * len(ms)))],
+                "max": ms[-1],
+            },
+            "replan_method": method,
+            "blocked_since": self.blocked_since,
+            "obstacle_cells": 0 if view is None else int(view.obstacles.sum()),
+            "blocked_cells": 0 if view is None else int(view.blocked.sum()),
+            "movers": []
+            if view is None
+            else [
+                {
+                    "id": t.id,
+                    "x": t.x,
+                    "y": t.y,
+                    "vx": t.vx,
+                    "vy": t.vy,
+                    "radius_m": t.radius_m,
+                }
+                for t in view.tracks
+            ],
+        }
 
     def _drive(self, t_capture: float, now: float) -> Twist:
         assert self.pose is not None and self.plan is not None

@@ -23,6 +23,13 @@ def _median(samples: Sequence[dict[str, Any]], key: str) -> float | None:
     return float(median(values)) if values else None
 
 
+def _time_in(samples: Sequence[dict[str, Any]], state: str) -> float:
+    """Time spent in ``state``: each sample in it counts until the next sample."""
+    return float(
+        sum(b["t"] - a["t"] for a, b in itertools.pairwise(samples) if a.get("state") == state)
+    )
+
+
 def summarize(
     samples: Sequence[dict[str, Any]], reference: npt.NDArray[np.float64] | None
 ) -> dict[str, Any]:
@@ -43,6 +50,7 @@ def summarize(
         "loop_delay_median_s": _median(samples, "loop_delay_s"),
         "camera_latency_median_s": _median(samples, "camera_latency_s"),
         "gain_median": _median(samples, "gain"),
+        "blocked_s": _time_in(samples, "blocked"),
     }
     if track and reference is not None and len(reference) > 0:
         errors = distances_to_path(track, reference)

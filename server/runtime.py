@@ -115,6 +115,17 @@ class Metrics:
             "Commands the UGV refused as stale or out of order",
             registry=self.registry,
         )
+        self.replans = Counter(
+            "ispace_replans_total",
+            "Fields re-solved because what the camera sees changed",
+            registry=self.registry,
+        )
+        self.replan = Histogram(
+            "ispace_replan_seconds",
+            "Time to re-solve the field on a changed live map",
+            buckets=(0.002, 0.005, 0.01, 0.015, 0.02, 0.05, 0.1, 0.2, 0.5),
+            registry=self.registry,
+        )
         self.peers_closed = Counter(
             "ispace_peers_closed_total",
             "WebSocket peers closed by the server, by kind of peer and reason",
@@ -139,6 +150,7 @@ class ServerRuntime:
         self.geometry: GridGeometry | None = None
         self.obstacles: ObstacleMap | None = None
         self.planner: HarmonicPlanner | None = None
+        self.background: npt.NDArray[np.uint8] | None = None  # the uploaded empty workspace
         self.ugvs: dict[str, UGVLink] = {}
         self.last_frame = -math.inf  # time.monotonic() of the last good frame
         self.frame_shape: tuple[int, int] | None = None  # (height, width) of the camera's frames
@@ -197,7 +209,7 @@ class ServerRuntime:
 
     async def _upload_workspace(self, data: bytes) -> dict[str, Any]:
 
-        def work() -> tuple[GridGeometry, ObstacleMap, HarmonicPlanner]:
+        def work() -> tuple[GridGeometry, ObstacleMap, HarmonicPlanner, npt.NDArray[np.uint8]]:
             self._check_pixels(declared_size(data), "workspace image")
             image = decode_image(data)
             live = time.monotonic() - self.last_frame < 4 * FRAME_TIMEOUT_S
@@ -209,10 +221,11 @@ class ServerRuntime:
                 )
             geometry = self._geometry_for(image.shape)
             obstacles = build_obstacle_map(detect_edges(image), geometry)
-            return geometry, obstacles, HarmonicPlanner(obstacles.free, geometry)
+            return geometry, obstacles, HarmonicPlanner(obstacles.free, geometry), image
 
-        geometry, obstacles, planner = await asyncio.to_thread(work)
+        geometry, obstacles, planner, image = await asyncio.to_thread(work)
         self.geometry, self.obstacles, self.planner = geometry, obstacles, planner
+        self.background = image
         self.workspace_version += 1
         for link in self.ugvs.values():
             running = link.run_id is not None
@@ -253,7 +266,7 @@ class ServerRuntime:
             gsm = GainScheduler(options=options, limits=limits, drive=DriveModel.of(drive))
         nav = Navigator(self.geometry, QuadraticCurveController(limits), gsm=gsm)
         if self.obstacles is not None:
-            nav.set_obstacle_map(self.obstacles)
+            nav.set_obstacle_map(self.obstacles, background=self.background)
             nav._planner = self.planner  # the factorization made at upload
         if keep is not None:
             nav.pose = keep.pose
@@ -464,9 +477,14 @@ class ServerRuntime:
         self.metrics.frames.inc()
         self.last_frame = time.monotonic()
         self.frame_shape = (int(image.shape[0]), int(image.shape[1]))
-        for link in list(self.ugvs.values()):  # a snapshot: a UGV may leave meanwhile
-            self._drive(link, image, seq, t_capture, t_recv, source)
+        links = list(self.ugvs.values())  # a snapshot: a UGV may leave meanwhile
+        sent = [link for link in links if self._drive(link, image, seq, t_capture, t_recv, source)]
         self.metrics.processing.observe(time.perf_counter() - t_recv)
+        # The commands are out before the live world is looked at (a re-solve takes a
+        # few ms): let the senders write them first.
+        await asyncio.sleep(0)
+        for link in sent:
+            self._see(link, image, t_capture)
         self.publish_telemetry(jpeg)  # after the command went out: never delays it
 
     async def _decode_frame(self, jpeg: bytes) -> npt.NDArray[np.uint8]:
@@ -494,16 +512,27 @@ class ServerRuntime:
         t_capture: float,
         t_recv: float,
         source: int = 0,
-    ) -> None:
+    ) -> bool:
+        """The command for this frame, sent; False when the GSM dropped the frame."""
         msg = link.on_frame(image, frame_seq, t_capture, self.clock(), source)
         if link.camera_latency_s is not None:
             self.metrics.camera_latency.set(link.camera_latency_s)
         if msg is None:
-            return  # the GSM dropped a stale or out-of-order frame
+            return False  # the GSM dropped a stale or out-of-order frame
         self.metrics.gain.set(msg.gain)
         self._offer(link, msg)
         link.record_processing(msg.seq, time.perf_counter() - t_recv)
         self._store_overdue(link, self.clock())
+        return True
+
+    def _see(self, link: UGVLink, image: npt.NDArray[np.uint8], t_capture: float) -> None:
+        """The live world in a frame whose command is out (:meth:`Session.see`)."""
+        nav = link.navigator
+        replans = nav.replans
+        link.see(image, t_capture, self.clock())
+        if nav.replans > replans:
+            self.metrics.replans.inc(nav.replans - replans)
+            self.metrics.replan.observe(nav.replan_log[-1][1] / 1000)
 
     def _drop_if_silent(self, link: UGVLink, now: float) -> None:
         """Give up on a UGV connection that acknowledges none of its commands: whatever

@@ -7,7 +7,8 @@ every method that needs the time takes ``now`` (seconds on the server's clock).
 Calling contract:
 
 * :meth:`Session.on_frame` for each camera frame returns the numbered
-  :class:`CommandMsg` to send (None: the GSM dropped the frame, send nothing). Each
+  :class:`CommandMsg` to send (None: the GSM dropped the frame, send nothing); once it
+  is sent, :meth:`Session.see` takes the live world the frame shows. Each
   command echoes the newest acknowledgement, so that the UGV can put the server's
   clock on its own (``ugv_client.intake``).
 * :meth:`Session.on_ack` for each acknowledgement returns the run's
@@ -165,6 +166,13 @@ class Session:
         self._after_frame(before, now)
         return msg
 
+    def see(self, image: npt.NDArray[np.uint8], t_capture: float, now: float) -> None:
+        """After the frame's command is sent: the live world the frame shows
+        (:meth:`Navigator.see`), which may block the run, free it, or give it up."""
+        before = self.navigator.state
+        self.navigator.see(image, t_capture, now)
+        self._after_frame(before, now)
+
     def stop_command(self, now: float) -> CommandMsg:
         """A numbered zero command: to stop the UGV at once (its camera is gone)."""
         return self._number(None, now, now)
@@ -213,6 +221,8 @@ class Session:
             self.awaiting_ack_since = None
             self.clock.add(sent, ack.t_recv, ack.t_apply, now)
             self.rtt_s = now - sent
+            # Half a round trip: how late a command acts, for inflating what moves.
+            self.navigator.command_delay_s = self.rtt_s / 2
             if self.navigator.gsm is not None:
                 self.navigator.gsm.on_rtt(self.rtt_s)
         if not ack.accepted and ack.verdict != "unsynced":
@@ -391,6 +401,7 @@ class Session:
             "true_pose": None
             if self.true_pose is None
             else dict(zip(("x", "y", "theta"), self.true_pose, strict=True)),
+            "live": nav.live_status(),
         }
 
     def _reference(self) -> dict[str, Any] | None:

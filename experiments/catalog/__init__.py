@@ -17,6 +17,7 @@ from experiments.catalog import (
     gsm,
     hpf_vs_fm,
     lookahead,
+    moving,
     turnaround,
     unreachable,
     workspaces,
@@ -45,6 +46,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         unreachable,
         cost,
         gsm,
+        moving,
     )
 }
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from dataclasses import field as dataclass_field
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -38,6 +39,9 @@ from shared.errors import (
     SolverFailed,
 )
 from shared.geometry import GridGeometry
+
+if TYPE_CHECKING:
+    from server.planning.replan import LiveFieldSolver
 
 BoolGrid = npt.NDArray[np.bool_]
 FloatGrid = npt.NDArray[np.float64]
@@ -297,7 +301,9 @@ class HarmonicPlanner:
         if free.shape != (geometry.height, geometry.width):
             raise ValueError(f"map {free.shape} does not match the geometry")
         self.geometry = geometry
-        self.laplace = LaplaceMap(free, params or HPFParams())
+        self.params = params or HPFParams()
+        self.laplace = LaplaceMap(free, self.params)
+        self._live: LiveFieldSolver | None = None  # made at the first replan
 
     def plan(self, start_xy: Point, goal_xy: Point) -> HarmonicPlan:
         """The field toward ``goal_xy``; GoalUnreachable if a barrier cuts off the start.
@@ -314,3 +320,31 @@ class HarmonicPlanner:
                 f"({start_xy[0]:.3f}, {start_xy[1]:.3f}) m: a barrier separates them"
             )
         return HarmonicPlan(field, self.geometry, start_xy, self.step_px)
+
+    def replan(self, free: BoolGrid, start_xy: Point, goal_xy: Point) -> HarmonicPlan:
+        """The field toward ``goal_xy`` on a live map (this planner's map less what the
+        camera sees arrive), re-solved at frame rate by :class:`LiveFieldSolver`.
+
+        GoalOccupied when something stands on the goal, GoalUnreachable when the live
+        obstacles cut the UGV off from it (both may pass: the world moves).
+        """
+        if self._live is None:
+            from server.planning.replan import LiveFieldSolver  # it builds on this module
+
+            self._live = LiveFieldSolver(self.laplace.free, self.params)
+        goal = goal_cell(free, self.geometry, goal_xy)
+        start = map_cell(self.geometry, start_xy, "start")
+        field = self._live.field(free, goal)
+        # A start inside a static obstacle's margin is allowed, as in plan(); one that
+        # only the live obstacles cover is not: something is upon the UGV.
+        if self.laplace.free[start] and not field.reachable[start]:
+            raise GoalUnreachable(
+                f"goal ({goal_xy[0]:.3f}, {goal_xy[1]:.3f}) m cannot be reached from "
+                f"({start_xy[0]:.3f}, {start_xy[1]:.3f}) m now: something in the way blocks it"
+            )
+        return HarmonicPlan(field, self.geometry, start_xy, self.step_px)
+
+    @property
+    def replan_method(self) -> str | None:
+        """How the last :meth:`replan` solved its field (None before the first)."""
+        return None if self._live is None else self._live.last_method

@@ -19,8 +19,9 @@ import httpx
 from websockets.sync.client import connect
 
 from camera_sim.camera import Camera
-from camera_sim.scenes import scene_by_name
+from camera_sim.scenes import scene_by_name, scene_from_scenario
 from experiments.launcher import netem_args
+from shared.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -48,9 +49,19 @@ def wait_until(check, timeout: float = 30.0, what: str = "condition", interval: 
 class System:
     """Server, UGV and camera as real processes on loopback."""
 
-    def __init__(self, tmp: Path, scene: str = "several-boxes", start: tuple | None = None):
+    def __init__(
+        self,
+        tmp: Path,
+        scene: str = "several-boxes",
+        start: tuple | None = None,
+        scenario: Path | None = None,
+    ):
         self.tmp = tmp
-        self.scene = scene_by_name(scene)
+        self.scenario = scenario
+        self.scene = (
+            scene_from_scenario(load_scenario(scenario)) if scenario else scene_by_name(scene)
+        )
+        self.epoch: float | None = None  # the scenario's t = 0, once the camera runs
         self.token = secrets.token_urlsafe(16)
         self.port, self.truth_port = free_port(), free_port()
         self.db = tmp / "runs.sqlite3"
@@ -122,6 +133,11 @@ class System:
         wait_until(lambda: self.truth() is not None, 60, "the UGV's truth endpoint")
 
     def start_camera(self, server: str | None = None, clock_offset_s: float = 0.0) -> None:
+        if self.scenario is not None:
+            self.epoch = time.time()
+            what = ["--scenario", str(self.scenario), "--scenario-epoch", repr(self.epoch)]
+        else:
+            what = ["--scene", self.scene.name]
         self.spawn(
             "camera",
             "camera",
@@ -129,8 +145,7 @@ class System:
             server or self.ws,
             "--ugv-truth",
             f"ws://127.0.0.1:{self.truth_port}",
-            "--scene",
-            self.scene.name,
+            *what,
             "--clock-offset",
             str(clock_offset_s),
         )
@@ -149,7 +164,7 @@ class System:
         wait_until(seen, 60, "the server to see and reach the UGV")
 
     def upload(self, scene=None) -> httpx.Response:
-        _, png = cv2.imencode(".png", Camera(scene or self.scene).frame(None))
+        _, png = cv2.imencode(".png", Camera(scene or self.scene).empty_frame())
         return self.http.put(
             "/api/workspace",
             content=png.tobytes(),

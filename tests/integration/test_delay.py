@@ -89,9 +89,7 @@ def test_commands_older_than_the_ugvs_limit_are_refused_for_as_long_as_the_delay
         assert system.http.post(ugv_ctl, json=body).status_code == 200
 
     server_to_ugv(1.55)  # +1.5 s, all of it on the command link, raised mid-run
-    wait_until(
-        lambda: system.status()["state"] == "link_too_slow", 15, "the server to say why"
-    )
+    wait_until(lambda: system.status()["state"] == "link_too_slow", 15, "the server to say why")
     status = system.status()
     assert "ISPACE_UGV_MAX_AGE_S" in status["error"] and status["command_age_s"] >= 1.5
     wait_until(lambda: abs(system.truth()["linear_x"]) < 0.005, 5, "the UGV to stop")

@@ -105,9 +105,7 @@ def test_a_stalled_peer_costs_the_fleet_nothing(tmp_path: Path) -> None:
                 # acknowledged no command, the dashboard's socket filled with frames.
                 for peer, reason in (("ugv", "no_ack"), ("telemetry", "too_slow")):
                     name = f'ispace_peers_closed_total{{peer="{peer}",reason="{reason}"}}'
-                    wait_until(
-                        lambda s=system, n=name: s.metric(n) >= 1, 30, f"the {peer} close"
-                    )
+                    wait_until(lambda s=system, n=name: s.metric(n) >= 1, 30, f"the {peer} close")
                 assert system.status()["state"] == "arrived"
         finally:
             for peer in peers:

@@ -1,0 +1,86 @@
+"""The live world in the virtual-time harness: movers, contacts, blocked and resumed."""
+
+import math
+
+import pytest
+
+from camera_sim.scenes import Round, Scene, scene_from_scenario
+from experiments.catalog.moving import cases, door
+from experiments.harness import Contacts, RunConfig, run
+from server.control.gsm import GsmOptions
+from shared.scenario import parse_scenario
+
+SERVER_LOOP = GsmOptions(schedule=True, predict=True)
+
+
+def scene_of(raw) -> Scene:
+    return scene_from_scenario(parse_scenario(raw))
+
+
+def test_contact_is_the_ugvs_fault_only_when_it_moves_toward_the_mover():
+    raw = {
+        "name": "one",
+        "movers": [{"disc": 0.2, "path": [[0, 2.0, 1.5], [10, 2.0, 1.5]]}],
+        "ugvs": [{"id": "u", "start": [1.0, 1.5, 0], "goal": [3.0, 1.5]}],
+    }
+    toward = Contacts(scene_of(raw), 0.1)
+    assert toward.clearance(1.0, 1.65, 1.5, 0.2, 0.0) == pytest.approx(0.05)
+    toward.clearance(1.0, 1.75, 1.5, 0.2, 0.0)  # driving into it
+    assert toward.collided and not toward.struck
+    # Standing still (or drawing away) while it comes: struck, not the UGV's fault.
+    for vx in (0.0, -0.2):
+        still = Contacts(scene_of(raw), 0.1)
+        assert still.clearance(1.0, 1.75, 1.5, vx, 0.0) < 0
+        assert still.struck and not still.collided
+    # A contact that goes on is judged once, as it began.
+    still.clearance(1.1, 1.76, 1.5, 0.3, 0.0)
+    assert not still.collided
+
+
+def test_the_scene_knows_where_each_mover_is():
+    scene = scene_of(cases(0.1)["crossing-0.5"][0])
+    (start,) = scene.movers_at(0.0)
+    (later,) = scene.movers_at(30.0)
+    assert isinstance(start, Round) and start.r == 0.18
+    assert later.y == pytest.approx(-0.4)  # held after its last keyframe, out of view
+    assert scene.truth_mask(1, t_s=5.65).sum() > scene.truth_mask(1).sum()
+
+
+def test_a_closing_door_blocks_the_ugv_which_waits_and_then_goes_through():
+    result = run(RunConfig(scene_of(door()), delay_s=0.1, gsm=SERVER_LOOP, max_time_s=60))
+    s = result.summary()
+    assert s["arrived"] and not s["collided"] and not s["struck"], s
+    # Closed from 4 s to 14 s; the UGV reaches it after about 3 s, and waits.
+    assert 5.0 < s["blocked_s"] < 12.0, s
+    assert s["replans"] > 0 and s["replan_ms"]["p95"] is not None
+    assert s["min_clearance_cm"] > 0
+    states = [x.state for x in result.samples]
+    assert "blocked" in states and states[-1] == "arrived"
+
+
+def test_the_static_map_drives_into_the_door():
+    result = run(
+        RunConfig(scene_of(door()), delay_s=0.1, gsm=SERVER_LOOP, max_time_s=60, live=False)
+    )
+    assert result.collided and result.final_state == "collided"
+    assert result.replans == 0
+
+
+def test_a_way_that_never_opens_is_given_up_after_the_wait_limit():
+    raw = door()
+    raw["movers"][0]["path"] = [[0, 2.0, 1.55]]  # shut for good
+    result = run(
+        RunConfig(scene_of(raw), delay_s=0.1, gsm=SERVER_LOOP, max_time_s=60, blocked_wait_s=4.0)
+    )
+    assert result.final_state == "unreachable" and not result.collided
+    assert "blocked_wait_s" in (result.error or "")
+    assert 4.0 <= result.blocked_s < 6.0
+
+
+def test_a_crossing_mover_is_avoided_where_the_static_map_collides():
+    raw = cases(0.6)["crossing-0.5"][0]
+    live = run(RunConfig(scene_of(raw), delay_s=0.6, gsm=SERVER_LOOP, max_time_s=60))
+    static = run(RunConfig(scene_of(raw), delay_s=0.6, gsm=SERVER_LOOP, max_time_s=60, live=False))
+    assert static.collided
+    assert live.arrived and not live.collided, live.summary()
+    assert live.replans > 0 and math.isfinite(live.min_clearance_cm)

@@ -1,0 +1,49 @@
+"""A live world through the real processes: a person crosses the UGV's way."""
+
+import pytest
+
+from camera_sim.scenes import SCENARIO_DIR, distance_to
+from experiments.launcher import completed_run
+from tests.integration.system import System, wait_until
+
+pytestmark = pytest.mark.integration
+
+UGV_RADIUS_M = 0.10
+# A person walks back and forth across the room's middle at 0.475 m/s: every 8 s they
+# cross the UGV's straight way (y = 1.5 m), so they are about whenever it gets there.
+PATROL = SCENARIO_DIR / "patrol.json"
+
+
+@pytest.fixture
+def live_system(tmp_path):
+    s = System(tmp_path, scenario=PATROL)
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+def test_a_crossing_mover_is_seen_and_the_ugv_arrives_without_touching_it(live_system):
+    system = live_system
+    system.start_all()
+    assert system.upload().status_code == 200  # the empty workspace: no UGV, no person
+    run_id = system.set_goal()["run_id"]
+    wait_until(lambda: system.status()["state"] == "arrived", 120, "arrival")
+    live = system.status()["live"]
+    assert live["replans"] > 0 and live["replan_ms"] is not None
+    assert system.metric("ispace_replans_total") > 0
+    run = completed_run(system.http, run_id, headers=system.auth)
+    assert run["end_state"] == "arrived"
+    # The person's true place at each sample's time (the camera's scenario clock and
+    # the server's are this host's clock), against the UGV's true place.
+    gaps = []
+    for s in run["samples"]:
+        if s["true_x"] is None:
+            continue
+        shape = system.scene.movers_at(s["t"] - system.epoch)[0]
+        d, _, _ = distance_to(shape, s["true_x"], s["true_y"])
+        gaps.append(d - UGV_RADIUS_M)
+    assert len(gaps) > 50
+    # A sample's truth is up to a command's flight (~ms here) off its time: at most a
+    # centimetre of the person's walk.
+    assert min(gaps) > -0.01, f"the UGV came within {min(gaps):.3f} m of the person"
