@@ -8,7 +8,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import APIRouter, FastAPI
 
-from server.api import dashboard, errors, health, runs, ugvs, workspace, ws
+from server.api import dashboard, errors, health, live, runs, ugvs, workspace, ws
 from server.api.deps import AuthDep
 from server.runtime import ServerRuntime
 from server.settings import ServerSettings
@@ -38,7 +38,7 @@ def create_app(settings: ServerSettings) -> FastAPI:
     # is open unless the metrics_token setting closes it. One router holds every /api
     # route, so a route added under it cannot miss the check.
     api = APIRouter(prefix="/api", dependencies=[AuthDep], responses=errors.error_responses(401))
-    for module in (workspace, ugvs, runs):
+    for module in (workspace, ugvs, live, runs):
         api.include_router(module.router)
     app.include_router(health.router)
     if settings.metrics_token:

@@ -31,7 +31,7 @@ from server.errors import (
     WorkspaceBusy,
     WorkspaceReplaced,
 )
-from server.navigator import ACTIVE_STATES, Navigator, NavState, PlanResult
+from server.navigator import ACTIVE_STATES, Navigator, NavigatorParams, NavState, PlanResult
 from server.planning.goal_check import goal_cell, map_cell
 from server.planning.hpf import HarmonicPlanner
 from server.run_summary import summarize
@@ -264,7 +264,10 @@ class ServerRuntime:
         if self.settings.gsm:
             options = GsmOptions(schedule=True, predict=self.settings.predict)
             gsm = GainScheduler(options=options, limits=limits, drive=DriveModel.of(drive))
-        nav = Navigator(self.geometry, QuadraticCurveController(limits), gsm=gsm)
+        params = NavigatorParams(blocked_wait_s=self.settings.blocked_wait_s)
+        if not self.settings.live_world:
+            params = params.model_copy(update={"live": None})
+        nav = Navigator(self.geometry, QuadraticCurveController(limits), params, gsm=gsm)
         if self.obstacles is not None:
             nav.set_obstacle_map(self.obstacles, background=self.background)
             nav._planner = self.planner  # the factorization made at upload

@@ -30,6 +30,12 @@ class ServerSettings(BaseSettings):
     flush_interval_s: float = Field(0.25, gt=0, le=1.0)
     gsm: bool = True  # scale commands by the Gain Scheduler Middleware
     predict: bool = True  # and predict the pose across the measured delay
+    # Obstacles from every frame (people, doors), replanned at frame rate; off: the map
+    # of the upload or the first frame only, the paper's frozen world.
+    live_world: bool = True
+    # How long a UGV with no way to its goal stands and waits for one to open before
+    # the goal is given up as unreachable (the state is "blocked" meanwhile).
+    blocked_wait_s: float = Field(30.0, gt=0, le=3600)
     telemetry_status_hz: float = Field(10.0, gt=0, le=60)
     telemetry_frame_hz: float = Field(5.0, gt=0, le=30)
     # /metrics is open by default, for scrapers; true makes it need the bearer token, as

@@ -81,9 +81,7 @@ class BadMessage(Exception):
 Handler = Callable[[Mapping[str, Any]], Awaitable[bool | None]]
 
 
-async def _serve(
-    ws: WebSocket, outbox: Outbox, handle: Handler, flood: Flood, what: str
-) -> None:
+async def _serve(ws: WebSocket, outbox: Outbox, handle: Handler, flood: Flood, what: str) -> None:
     """Receive until the client leaves; ``handle`` each message. A bad message gets an
     error reply (rate-limited); a flood, or too many bad messages in a row, closes the
     connection."""

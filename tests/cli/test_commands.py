@@ -111,6 +111,23 @@ def test_save_frame_writes_the_empty_workspace_and_exits(capsys, tmp_path):
     assert np.array_equal(saved, Camera(scene_by_name("mixed-shapes")).frame(None))
 
 
+def test_a_scenarios_empty_workspace_has_no_movers_in_it(capsys, tmp_path):
+    from camera_sim.scenes import SCENARIO_DIR
+
+    out = tmp_path / "crossing.png"
+    scenario = SCENARIO_DIR / "crossing.json"
+    assert main(["camera", "--scenario", str(scenario), "--save-frame", str(out)]) == 0
+    saved = cv2.imread(str(out), cv2.IMREAD_UNCHANGED)
+    scene = scene_by_name("crossing")
+    assert scene.movers  # the box door is in view at t = 0, but not in the upload
+    assert np.array_equal(saved, Camera(scene).empty_frame())
+    assert not np.array_equal(saved, Camera(scene).frame(None, 0.0))
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"name": "x", "movers": [{"disc": 0.2, "path": [[1, 0, 0], [0, 1, 1]]}]}')
+    assert main(["camera", "--scenario", str(bad), "--save-frame", str(out)]) == 2
+    assert "movers[0].path" in capsys.readouterr().err
+
+
 def test_save_frame_as_jpeg_and_refusals(capsys, tmp_path):
     assert main(["camera", "--save-frame", str(tmp_path / "w.jpg")]) == 0
     assert (tmp_path / "w.jpg").read_bytes()[:2] == b"\xff\xd8"

@@ -67,6 +67,32 @@ def test_user_workspace_with_truth_mask(capsys, tmp_path):
     assert json.loads(capsys.readouterr().out)["arrived"]
 
 
+def test_a_scenario_file_runs_with_the_live_worlds_keys(capsys, tmp_path):
+    from experiments.catalog.moving import door
+
+    path = tmp_path / "door.json"
+    path.write_text(json.dumps(door()))
+    assert main(["simulate", "--scenario", str(path), "--json", "--max-time", "40"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("collided", "struck", "min_clearance_cm", "replans", "blocked_s", "final_state"):
+        assert key in out
+    assert set(out["replan_ms"]) == {"p50", "p95", "max"}
+    assert out["final_state"] == "arrived" and out["blocked_s"] > 0 and out["replans"] > 0
+    # The baseline: the map of the empty workspace alone drives into the shut door.
+    assert main(["simulate", "--scenario", str(path), "--json", "--static-map"]) == 0
+    static = json.loads(capsys.readouterr().out)
+    assert static["collided"] and static["final_state"] == "collided"
+    assert static["replans"] == 0 and static["replan_ms"]["p95"] is None
+
+
+def test_a_bad_scenario_is_refused_naming_the_key(capsys, tmp_path):
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps({"name": "x", "ugvs": [{"id": "u", "start": [1, 1, 0]}]}))
+    assert main(["simulate", "--scenario", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "ugvs[0].goal" in err and "Traceback" not in err
+
+
 def test_unreachable_is_a_final_state(capsys):
     assert main(["simulate", "--scene", "barrier", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["final_state"] == "unreachable"

@@ -6,7 +6,10 @@ import { RollingChart } from "./chart.js";
 import { WorkspaceView } from "./view.js";
 
 const $ = (sel) => document.querySelector(sel);
-const ACTIVE = new Set(["planning", "navigating", "ugv_lost", "link_too_slow"]);
+const ACTIVE = new Set(["planning", "navigating", "ugv_lost", "link_too_slow", "blocked"]);
+// The live-obstacle overlay changes with every frame: fetched at most this often, and only
+// while the status says there is something live to show.
+const LIVE_REFRESH_MS = 250;
 
 const view = new WorkspaceView($("#workspace"));
 const charts = {
@@ -34,6 +37,7 @@ const state = {
   planVersion: null,
   framesShown: 0,
   lastState: null,
+  live: { loading: false, at: 0, shown: false }, // the live.png overlay's fetches
   ugvs: [], // the newest status of every UGV
 };
 
@@ -114,6 +118,7 @@ function onStatus(msg) {
   if (!ugv) {
     $("#state").textContent = "no UGV";
     $("#state").className = "badge";
+    updateLive(null);
     view.invalidate();
     return;
   }
@@ -122,7 +127,8 @@ function onStatus(msg) {
   if (state.lastState && ACTIVE.has(state.lastState) && !ACTIVE.has(ugv.state)) loadRuns();
   state.lastState = ugv.state;
   if (ugv.state === "navigating") view.addPose(ugv);
-  showStatus(ugv);
+  showStatus(ugv, msg.t);
+  updateLive(ugv);
   const t = msg.t;
   charts.error.push(t, [ugv.distance_error_m === null ? null : 100 * ugv.distance_error_m]);
   charts.delay.push(t, [ugv.rtt_s, ugv.loop_delay_s, ugv.camera_latency_s]);
@@ -142,8 +148,45 @@ function updateUgvList(ugvs) {
   if (state.selected) select.value = state.selected;
 }
 
+/** Fetch the selected UGV's live overlay while its status counts live obstacles (at
+ * most every LIVE_REFRESH_MS, one fetch at a time); clear it when there are none. */
+function updateLive(ugv) {
+  const live = ugv && ugv.live;
+  const canvas = $("#workspace");
+  canvas.dataset.movers = String(live && live.movers ? live.movers.length : 0);
+  const something = live && (live.blocked_cells > 0 || live.obstacle_cells > 0);
+  if (!something || !view.layers.has("live")) {
+    if (state.live.shown) view.setLive(null);
+    state.live.shown = false;
+    state.live.at = 0;
+    return;
+  }
+  const now = performance.now();
+  if (state.live.loading || now - state.live.at < LIVE_REFRESH_MS || !state.api) return;
+  state.live.loading = true;
+  state.live.at = now;
+  const id = ugv.id;
+  state.api.image(`/api/ugvs/${encodeURIComponent(id)}/live.png?t=${Date.now()}`)
+    .then((blob) => {
+      // Shown unless the UGV was switched or the live obstacles went meanwhile.
+      if (state.selected === id && state.live.at !== 0) {
+        view.setLive(blob);
+        state.live.shown = true;
+      }
+    })
+    .catch(() => {
+      // Not yet (409) or gone: the next status after the interval tries again.
+    })
+    .finally(() => {
+      state.live.loading = false;
+    });
+}
+
 $("#ugv").addEventListener("change", (e) => {
   state.selected = e.target.value;
+  view.setLive(null);
+  state.live.shown = false;
+  state.live.at = 0;
   state.runId = undefined;
   state.planVersion = null;
   for (const chart of Object.values(charts)) chart.clear();
@@ -151,7 +194,7 @@ $("#ugv").addEventListener("change", (e) => {
 
 const fmt = (v, digits, unit) => (v === null || v === undefined ? "–" : `${v.toFixed(digits)} ${unit}`);
 
-function showStatus(ugv) {
+function showStatus(ugv, t) {
   const badge = $("#state");
   badge.textContent = ugv.state;
   badge.className = `badge ${ugv.state}`;
@@ -160,7 +203,9 @@ function showStatus(ugv) {
   };
   // A lost UGV says why (not seen, or its link dropped); so does a run that stopped.
   const why = ugv.error && !["planning", "navigating"].includes(ugv.state);
-  set("state", why ? `${ugv.state} (${ugv.error})` : ugv.state);
+  const since = ugv.live && ugv.live.blocked_since;
+  const waited = ugv.state === "blocked" && since ? ` for ${Math.max(0, t - since).toFixed(0)} s` : "";
+  set("state", `${ugv.state}${waited}${why ? ` (${ugv.error})` : ""}`);
   set("pose", ugv.pose
     ? `x ${ugv.pose.x.toFixed(3)} m, y ${ugv.pose.y.toFixed(3)} m, θ ${(ugv.pose.theta * 180 / Math.PI).toFixed(1)}°`
     : "not seen");
@@ -174,6 +219,13 @@ function showStatus(ugv) {
   set("lookahead", ugv.reference
     ? `δL ${ugv.reference.steps} (${ugv.reference.lookahead_m.toFixed(2)} m)` : "–");
   set("rejected", String(ugv.commands_rejected ?? 0));
+  const live = ugv.live;
+  set("replans", live ? `${live.replans_per_s.toFixed(1)} /s (${live.replans} in all)` : "live world off");
+  set("replan_p95", live && live.replan_ms ? `${live.replan_ms.p95.toFixed(1)} ms` : "–");
+  // A blocked UGV is stopped, waiting for a way to open: say so where it is seen first.
+  const stateField = document.querySelector('[data-field="state"]');
+  stateField.className = ugv.state === "blocked" ? "blocked" : "";
+  badge.title = ugv.error || "";
 }
 
 function onRunChanged(runId) {

@@ -12,6 +12,7 @@ const COLOURS = {
   arrows: "rgba(80, 170, 255, 0.85)",
   goal: "#ffd23c",
   replay: "#d08cff",
+  mover: "#ff8c1a",
 };
 const SCALE = 2;
 
@@ -32,6 +33,8 @@ export class WorkspaceView {
     this.estimate = [];
     this.truth = [];
     this.replay = null; // {samples, index}
+    this.live = null; // HTMLImageElement of the selected UGV's live.png (blob: URL)
+    this.liveSeq = 0;
     this.dirty = true;
     const loop = () => {
       if (this.dirty) this.draw();
@@ -97,6 +100,34 @@ export class WorkspaceView {
     this.dirty = true;
   }
 
+  /** Show the live-obstacle overlay from `blob` (null: clear it). The newest call wins,
+   * even over an earlier image that is still loading. */
+  setLive(blob) {
+    const seq = ++this.liveSeq;
+    const drop = () => {
+      if (this.live) URL.revokeObjectURL(this.live.src); // no longer drawn: free it
+      this.live = null;
+    };
+    if (blob) {
+      const img = new Image();
+      img.onload = () => {
+        if (seq !== this.liveSeq) {
+          URL.revokeObjectURL(img.src);
+          return;
+        }
+        drop();
+        this.live = img;
+        this.invalidate();
+      };
+      img.src = URL.createObjectURL(blob);
+    } else {
+      drop();
+      this.invalidate();
+    }
+    // For the browser tests: whether a live overlay is shown.
+    this.canvas.dataset.live = blob ? "shown" : "none";
+  }
+
   /** World (x, y) in meters of a click at client coordinates. */
   worldAt(clientX, clientY) {
     if (!this.workspace) return null;
@@ -151,7 +182,12 @@ export class WorkspaceView {
         ctx.drawImage(img, 0, 0, canvas.width, canvas.height);
       }
     }
+    const live = this.live;
+    if (this.layers.has("live") && live && live.complete && live.naturalWidth) {
+      ctx.drawImage(live, 0, 0, canvas.width, canvas.height);
+    }
     ctx.imageSmoothingEnabled = true;
+    if (this.layers.has("live") && this.ugv && this.ugv.live) this.drawMovers(this.ugv.live.movers);
     if (this.plan && this.layers.has("arrows")) this.drawArrows();
     if (this.plan && this.layers.has("path")) this.drawTrack(this.plan.path, COLOURS.path, 2);
     if (this.layers.has("truth")) this.drawTrack(this.truth, COLOURS.truth, 2);
@@ -200,6 +236,34 @@ export class WorkspaceView {
       }
     }
     ctx.stroke();
+  }
+
+  /** Each tracked mover: a circle of its radius and an arrow of where its velocity takes
+   * it in one second. */
+  drawMovers(movers) {
+    if (!movers || !movers.length) return;
+    const { ctx } = this;
+    const px = SCALE / this.workspace.resolution_m; // canvas pixels per meter
+    ctx.strokeStyle = COLOURS.mover;
+    ctx.lineWidth = 2;
+    for (const m of movers) {
+      const [cx, cy] = this.toCanvas(m.x, m.y);
+      ctx.beginPath();
+      ctx.arc(cx, cy, Math.max(3, m.radius_m * px), 0, 2 * Math.PI);
+      ctx.stroke();
+      const ex = cx + m.vx * px;
+      const ey = cy - m.vy * px;
+      if (Math.hypot(ex - cx, ey - cy) < 3) continue; // still: no arrow
+      ctx.beginPath();
+      ctx.moveTo(cx, cy);
+      ctx.lineTo(ex, ey);
+      const a = Math.atan2(ey - cy, ex - cx);
+      for (const s of [-1, 1]) {
+        ctx.moveTo(ex, ey);
+        ctx.lineTo(ex - 7 * Math.cos(a + s * 0.5), ey - 7 * Math.sin(a + s * 0.5));
+      }
+      ctx.stroke();
+    }
   }
 
   drawGoal(goal) {

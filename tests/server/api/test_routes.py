@@ -57,6 +57,8 @@ SHOWN: dict[tuple[str, str], set[int]] = {
     ("GET", "/api/workspace/overlay/{layer}.png"): {200, 401, 404, 422},
     ("GET", "/api/workspace/edges.png"): {200, 401, 404},
     ("GET", "/api/workspace/field.png"): {200, 401, 404},
+    # 404 unknown UGV or the live world off; 409 no frame compared yet (test_live_overlay)
+    ("GET", "/api/ugvs/{ugv_id}/live.png"): {200, 401, 404, 409, 422},
     # 400 a body that is not text; 404 unknown UGV; 409 not ready, unreachable,
     # cancelled, workspace replaced; 422 id, body, off the map, in an obstacle; 500
     # solver; 503 store
