@@ -78,7 +78,8 @@ def _shape(*shapes: str) -> Any:
 
 
 Obstacle = Annotated[
-    Annotated[Box, Tag("<box>")] | Annotated[Disc, Tag("<disc>")]
+    Annotated[Box, Tag("<box>")]
+    | Annotated[Disc, Tag("<disc>")]
     | Annotated[Polygon, Tag("<polygon>")],
     Discriminator(
         _shape("box", "disc", "polygon"),
@@ -99,9 +100,7 @@ class _Mover(_Strict):
 
     @field_validator("path")
     @classmethod
-    def _rising(
-        cls, path: list[tuple[float, float, float]]
-    ) -> list[tuple[float, float, float]]:
+    def _rising(cls, path: list[tuple[float, float, float]]) -> list[tuple[float, float, float]]:
         times = [k[0] for k in path]
         if any(b <= a for a, b in itertools.pairwise(times)):
             raise ValueError("keyframe times [t_s, x, y] must rise strictly")
@@ -164,9 +163,10 @@ class UGVEntry(_Strict):
 class Scenario(_Strict):
     name: str = Field(min_length=1, max_length=64)
     size_m: tuple[Positive, Positive] = (4.0, 3.0)
-    pixels: tuple[
-        Annotated[int, Field(ge=16, le=4096)], Annotated[int, Field(ge=16, le=4096)]
-    ] = (320, 240)
+    pixels: tuple[Annotated[int, Field(ge=16, le=4096)], Annotated[int, Field(ge=16, le=4096)]] = (
+        320,
+        240,
+    )
     obstacles: list[Obstacle] = Field(default_factory=list, max_length=10_000)
     movers: list[Mover] = Field(default_factory=list, max_length=1000)
     ugvs: list[UGVEntry] = Field(min_length=1, max_length=16)

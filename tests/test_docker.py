@@ -83,6 +83,7 @@ def test_the_netem_compose_file_uses_the_entrypoint():
     compose = (REPO / "docker-compose.netem.yml").read_text()
     assert compose.count('entrypoint: ["netem-entrypoint"]') == 2
     assert "distribution normal" not in compose.split("services:")[1]
-    assert "COPY docker/netem-entrypoint.sh /usr/local/bin/netem-entrypoint" in (
-        REPO / "Dockerfile"
-    ).read_text()
+    assert (
+        "COPY docker/netem-entrypoint.sh /usr/local/bin/netem-entrypoint"
+        in (REPO / "Dockerfile").read_text()
+    )

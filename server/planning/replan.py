@@ -47,7 +47,7 @@ FloatArray = npt.NDArray[np.float64]
 Int8Array = npt.NDArray[np.int8]
 
 _NEG_INF = -np.inf
-_GAP = 600.0  # coarse nodes do not interpolate to cells whose log s differs more
+_GAP = 3.0  # coarse nodes do not interpolate to cells whose log s differs more
 _FAR = 600.0  # log-ratios beyond this would overflow or underflow a double
 _FILL_STEP = math.log(0.8)  # log s one step beyond a known cell, for cells s lacks
 
@@ -774,7 +774,7 @@ _DENSE_CELLS = 100
 _COARSEST_CELLS = 200  # the coarsest level has at most this many cells
 _COARSEST_SWEEPS = 60
 _SWEEPS = 2  # Gauss-Seidel sweeps before and after each coarse correction
-_RESTART = 4  # GCR directions kept before a restart
+_RESTART = 6  # GCR directions kept before a restart
 _LOCAL_WORK = 4.0  # sweeps of the whole map spent relaxing around the change first
 _MARGIN = 6  # cells around the changed ones that the local relaxation covers
 

@@ -30,7 +30,11 @@ class Link:
         self.seq += 1
         echo = max((a for a in self.acks if a[1] <= self.t), default=None)
         command = VelocityCommand(
-            self.seq, self.t, v, 0.0, None if echo is None else echo[0],
+            self.seq,
+            self.t,
+            v,
+            0.0,
+            None if echo is None else echo[0],
             None if echo is None else echo[1],
         )
         arrival = self.t + self.down_s + self.offset_s  # on the UGV's clock
