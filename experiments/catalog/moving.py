@@ -148,6 +148,10 @@ def moving_report(rows: list[Row], out: Path) -> str:
     at_fault_slow = count_true(slow, "collided")
     arrived = count_true(live_rows, "arrived")
     notes = [
+        "- Paper: none to compare with; it assumes stationary obstacles and leaves moving "
+        "ones as future work.",
+        "- Ours: the live world (obstacles from every frame, movers inflated by the delay, "
+        "the field re-solved after each command) against the static map, below.",
         f"- Target: no at-fault collision with movers up to {SAFE_SPEED_MPS} m/s at every "
         f"delay. Live: {at_fault_slow} in {len(slow)} runs"
         + (" (met)." if at_fault_slow == 0 else " (NOT met)."),
@@ -211,7 +215,7 @@ def _plots(rows: list[Row], out: Path) -> None:
 
 EXPERIMENT = Experiment(
     "moving",
-    "beyond III",
+    "future work of III",
     "movers crossing, a closing door and an oncoming person",
     moving_specs,
     moving_report,
