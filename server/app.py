@@ -17,6 +17,10 @@ from server.settings import ServerSettings
 def create_app(settings: ServerSettings) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        if settings.live_world:
+            from server.planning.replan import compile_kernels
+
+            await asyncio.to_thread(compile_kernels)  # before it is ready: see its docstring
         runtime = ServerRuntime(settings)
         app.state.runtime = runtime
         watchdog = asyncio.create_task(runtime.watch_links())

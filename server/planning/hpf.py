@@ -41,7 +41,7 @@ from shared.errors import (
 from shared.geometry import GridGeometry
 
 if TYPE_CHECKING:
-    from server.planning.replan import LiveFieldSolver
+    from server.planning.replan import LiveField
 
 BoolGrid = npt.NDArray[np.bool_]
 FloatGrid = npt.NDArray[np.float64]
@@ -303,7 +303,7 @@ class HarmonicPlanner:
         self.geometry = geometry
         self.params = params or HPFParams()
         self.laplace = LaplaceMap(free, self.params)
-        self._live: LiveFieldSolver | None = None  # made at the first replan
+        self._live: LiveField | None = None  # made at the first replan
 
     def plan(self, start_xy: Point, goal_xy: Point) -> HarmonicPlan:
         """The field toward ``goal_xy``; GoalUnreachable if a barrier cuts off the start.
@@ -323,26 +323,29 @@ class HarmonicPlanner:
 
     def replan(self, free: BoolGrid, start_xy: Point, goal_xy: Point) -> HarmonicPlan:
         """The field toward ``goal_xy`` on a live map (this planner's map less what the
-        camera sees arrive), re-solved at frame rate by :class:`LiveFieldSolver`.
+        camera sees arrive), re-solved at frame rate by
+        :class:`~server.planning.replan.LiveField` on a coarser grid.
 
         GoalOccupied when something stands on the goal, GoalUnreachable when the live
         obstacles cut the UGV off from it (both may pass: the world moves).
         """
         if self._live is None:
-            from server.planning.replan import LiveFieldSolver  # it builds on this module
+            from server.planning.replan import LiveField  # it builds on this module
 
-            self._live = LiveFieldSolver(self.laplace.free, self.params)
-        goal = goal_cell(free, self.geometry, goal_xy)
+            self._live = LiveField(self.laplace.free, self.geometry, self.params)
+        goal_cell(free, self.geometry, goal_xy)
         start = map_cell(self.geometry, start_xy, "start")
-        field = self._live.field(free, goal)
+        live = self._live
+        field = live.field(free, goal_xy, start_xy)
         # A start inside a static obstacle's margin is allowed, as in plan(); one that
         # only the live obstacles cover is not: something is upon the UGV.
-        if self.laplace.free[start] and not field.reachable[start]:
+        if self.laplace.free[start] and not field.reachable[live.coarse_cell(start_xy)]:
             raise GoalUnreachable(
                 f"goal ({goal_xy[0]:.3f}, {goal_xy[1]:.3f}) m cannot be reached from "
                 f"({start_xy[0]:.3f}, {start_xy[1]:.3f}) m now: something in the way blocks it"
             )
-        return HarmonicPlan(field, self.geometry, start_xy, self.step_px)
+        step_px = max(1.0, self.step_px * self.geometry.resolution_m / live.geometry.resolution_m)
+        return HarmonicPlan(field, live.geometry, start_xy, step_px)
 
     @property
     def replan_method(self) -> str | None:

@@ -1,27 +1,34 @@
-"""Harmonic fields on a live map, re-solved at frame rate and never flat.
+"""Harmonic fields on a live map, re-solved every camera frame and never flat.
 
 The live map is the static map less what the camera sees arrive (people, a door, an
-oncoming robot) and changes every frame. Refactorizing it each frame costs what a cold
-:class:`~server.planning.hpf.LaplaceMap` costs, far more than a frame, so
-:class:`LiveFieldSolver` solves a *relative* problem instead:
+oncoming robot), so it changes every frame. Refactorizing it each frame costs what a
+cold :class:`~server.planning.hpf.LaplaceMap` costs, so :class:`LiveFieldSolver`
+iterates instead, on a *relative* problem:
 
-* the unknown is w = u / s, where s is a field already known on (nearly) the same map:
-  the previous frame's field, or for a new goal the static map's field (solved once per
-  goal with the static map's factorization). Where the map changed little, w is close
-  to 1, and w is of order one everywhere, however deep u is: the equation of a cell,
-  divided by s there, reads ``4 w_c - sum_n (s_n / s_c) w_n = 0``, with neighbour ratios
-  that are moderate numbers. So the whole solve works on ordinary doubles, which is the
-  log-space guarantee: log u = log s + log w never underflows and is never flat;
-* that system is solved by aggregation multigrid (2 x 2 aggregates, Galerkin coarse
-  operators, which follow obstacles of any shape) with Gauss-Seidel smoothing, warm
-  started from w = 1;
-* it stops on a per-cell *relative* residual, ``|r_c| / (4 w_c)``, the same quantity as
-  ``tests/fields.relative_harmonic_residual``; where w itself has become very small
-  (a gap closing), s is replaced by s * w and the solve repeats, the iterative
-  counterpart of the direct solver's log-space peeling;
-* a field that has not met the tolerance in its cycle budget, or that would have a
-  local maximum, is discarded and the map is solved exactly (``LaplaceMap``), so the
-  guarantee holds on every map; ``last_method`` tells which path a call took.
+* the unknown is w = u / s, where s is a field already known on nearly the same map:
+  the previous frame's field, or for a new goal the static map's field (one solve with
+  the static map's factorization, cached per goal). Divided by s, a cell's equation
+  reads ``4 w_c - sum_n (s_n / s_c) w_n = 0``: neighbour ratios of moderate size, and
+  w of order one however deep u is. So every number the iteration touches is an
+  ordinary double, and log u = log s + log w is as deep as it needs to be: the field is
+  never flat (DESIGN.md section 5), without the rescaled re-solves of the direct path;
+* the iteration is geometric multigrid, V(2, 2) cycles: Gauss-Seidel smoothing,
+  bilinear interpolation of the correction *in u* (where smoothing leaves the error
+  smooth), Galerkin coarse operators (which follow obstacles of any shape), all
+  written in the relative unknowns. A coarse node does not interpolate to cells
+  whose u differs from its own by more than e^3 (the far side of a thin wall, a gap
+  almost shut), which keeps corrections relative; a few local sweeps around the cells
+  that changed since the previous frame come first;
+* it stops on the relative residual of every cell, ``|r_c| / (4 w_c)``, the quantity
+  ``tests/fields.relative_harmonic_residual`` measures;
+* a field that misses the tolerance within its iteration budget, or that has a local
+  maximum, is discarded and the map is solved exactly (``LaplaceMap``): the guarantee
+  holds on every map, and ``last_method`` says which path a call took.
+
+The candidates measured and not chosen (bench/replan.py --alternatives) remain as
+options: scaling by the static field every frame (``warm=False``), GCR accelerated by
+the V-cycle (``krylov=True``: a lower median, a higher p95 and more fallbacks) and 2 x 2
+aggregation with a K-cycle (``multigrid="aggregation"``).
 """
 
 from __future__ import annotations
@@ -42,12 +49,13 @@ from server.planning.hpf import (
     LaplaceMap,
 )
 from shared.errors import NoFreeSpace
+from shared.geometry import GridGeometry
 
 FloatArray = npt.NDArray[np.float64]
 Int8Array = npt.NDArray[np.int8]
 
 _NEG_INF = -np.inf
-_GAP = 3.0  # coarse nodes do not interpolate to cells whose log s differs more
+_GAP = 3.0  # a coarse node does not interpolate to cells whose log s differs more
 _FAR = 600.0  # log-ratios beyond this would overflow or underflow a double
 _FILL_STEP = math.log(0.8)  # log s one step beyond a known cell, for cells s lacks
 
@@ -391,6 +399,41 @@ def _five_to_nine(act: Int8Array, diag: FloatArray, coef: FloatArray) -> FloatAr
 
 
 @numba.njit(cache=True)
+def _transfer_weights(
+    act: Int8Array, ls: FloatArray, ls2: FloatArray, h: int, w: int
+) -> tuple[FloatArray, FloatArray]:
+    """Restriction and prolongation weights between a level (log s ``ls``) and the next
+    coarser one (log s ``ls2``, -inf on inactive nodes): P_cI s_c / s_I and P_cI s_I / s_c
+    for each fine cell's (up to 4) parents, 0 where the two differ by more than _GAP."""
+    s = w + 2
+    h2 = h // 2
+    w2 = w // 2
+    s2 = w2 + 2
+    restrict = np.zeros((4, act.size))
+    prolong = np.zeros((4, act.size))
+    for i in range(1, h + 1):
+        ra, wa, rb, wb = _parent_rows(i, h2)
+        for j in range(1, w + 1):
+            k = i * s + j
+            if not act[k]:
+                continue
+            ca, va, cb, vb = _parent_rows(j, w2)
+            for m in range(4):
+                pr = ra if m < 2 else rb
+                pc = ca if m % 2 == 0 else cb
+                if pr < 0 or pc < 0:
+                    continue
+                gap = ls[k] - ls2[pr * s2 + pc]
+                if not abs(gap) <= _GAP:
+                    continue  # across a gap or a wall: u differs too much to share
+                weight = (wa if m < 2 else wb) * (va if m % 2 == 0 else vb)
+                ratio = math.exp(gap)
+                restrict[m, k] = weight * ratio
+                prolong[m, k] = weight / ratio
+    return restrict, prolong
+
+
+@numba.njit(cache=True)
 def _galerkin(
     act: Int8Array, a9: FloatArray, ls: FloatArray, h: int, w: int
 ) -> tuple[Int8Array, FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -411,8 +454,6 @@ def _galerkin(
     n2 = (h2 + 2) * s2
     act2 = np.zeros(n2, dtype=np.int8)
     ls2 = np.full(n2, _NEG_INF)
-    restrict = np.zeros((4, act.size))
-    prolong = np.zeros((4, act.size))
     for i in range(1, h + 1):
         ra, _wa, rb, _wb = _parent_rows(i, h2)
         for j in range(1, w + 1):
@@ -435,26 +476,7 @@ def _galerkin(
             own = 2 * pr * s + 2 * pc
             if act[own]:
                 ls2[pr * s2 + pc] = ls[own]
-    for i in range(1, h + 1):
-        ra, wa, rb, wb = _parent_rows(i, h2)
-        for j in range(1, w + 1):
-            k = i * s + j
-            if not act[k]:
-                continue
-            ca, va, cb, vb = _parent_rows(j, w2)
-            for m in range(4):
-                pr = ra if m < 2 else rb
-                pc = ca if m % 2 == 0 else cb
-                if pr < 0 or pc < 0:
-                    continue
-                p = pr * s2 + pc
-                gap = ls[k] - ls2[p]
-                if abs(gap) > _GAP:
-                    continue  # across a gap or a wall: u differs too much to share
-                weight = (wa if m < 2 else wb) * (va if m % 2 == 0 else vb)
-                ratio = math.exp(gap)
-                restrict[m, k] = weight * ratio
-                prolong[m, k] = weight / ratio
+    restrict, prolong = _transfer_weights(act, ls, ls2, h, w)
     a9c = np.zeros((9, n2))
     for i in range(1, h + 1):
         ra, _wa, rb, _wb = _parent_rows(i, h2)
@@ -463,32 +485,31 @@ def _galerkin(
             if not act[k]:
                 continue
             ca, _va, cb, _vb = _parent_rows(j, w2)
-            for m in range(4):
-                rw = restrict[m, k]
-                if rw == 0.0:
+            for q in range(9):
+                aq = a9[q, k]
+                if aq == 0.0:
                     continue
-                pr = ra if m < 2 else rb
-                pc = ca if m % 2 == 0 else cb
-                p = pr * s2 + pc
-                for q in range(9):
-                    aq = a9[q, k]
-                    if aq == 0.0:
+                ni = i + q // 3 - 1
+                nj = j + q % 3 - 1
+                nk = ni * s + nj
+                if not act[nk]:
+                    continue
+                na, _x1, nb, _x2 = _parent_rows(ni, h2)
+                nca, _x3, ncb, _x4 = _parent_rows(nj, w2)
+                for mm in range(4):
+                    pn = prolong[mm, nk]
+                    if pn == 0.0:
                         continue
-                    ni = i + q // 3 - 1
-                    nj = j + q % 3 - 1
-                    nk = ni * s + nj
-                    if not act[nk]:
-                        continue
-                    na, _x1, nb, _x2 = _parent_rows(ni, h2)
-                    nca, _x3, ncb, _x4 = _parent_rows(nj, w2)
-                    for mm in range(4):
-                        pn = prolong[mm, nk]
-                        if pn == 0.0:
+                    qr = na if mm < 2 else nb
+                    qc = nca if mm % 2 == 0 else ncb
+                    apn = aq * pn
+                    for m in range(4):
+                        rw = restrict[m, k]
+                        if rw == 0.0:
                             continue
-                        qr = na if mm < 2 else nb
-                        qc = nca if mm % 2 == 0 else ncb
-                        slot = (qr - pr + 1) * 3 + (qc - pc + 1)
-                        a9c[slot, p] += rw * aq * pn
+                        pr = ra if m < 2 else rb
+                        pc = ca if m % 2 == 0 else cb
+                        a9c[(qr - pr + 1) * 3 + (qc - pc + 1), pr * s2 + pc] += rw * apn
     for p in range(n2):
         if not act2[p]:
             a9c[4, p] = 1.0
@@ -651,7 +672,7 @@ def _dense_solve(
 
 
 class _Hierarchy:
-    """The multigrid levels of one relative system."""
+    """Aggregation levels of one relative system (an alternative; see the bench)."""
 
     def __init__(
         self, act: Int8Array, diag: FloatArray, coef: FloatArray, ls: FloatArray, h: int, w: int
@@ -726,11 +747,13 @@ class _Geometric:
         self.levels: list[tuple[Int8Array, FloatArray, int, int]] = []
         self.weights: list[FloatArray] = []
         self.prolongs: list[FloatArray] = []
+        self.scales: list[FloatArray] = []
         lact = act
         while True:
             lact, a9, ls, pr, pp = _galerkin(lact, a9, ls, h, w)
             self.weights.append(pr)
             self.prolongs.append(pp)
+            self.scales.append(ls)
             h, w = h // 2, w // 2
             self.levels.append((lact, a9, h, w))
             if h * w <= _DENSE_CELLS or h < 3 or w < 3:
@@ -784,12 +807,13 @@ class LiveFieldSolver:
 
     Method: multigrid on the relative unknown w = u / s, where s is the previous
     frame's field (or, for a new goal, the static map's field from its factorization):
-    local Gauss-Seidel around the cells that changed, then GCR iterations preconditioned
-    by an aggregation K-cycle. Why: a field's values span hundreds of decades, and in w
-    every number the iteration touches is of order one, so log u = log s + log w is as
-    deep as it needs to be and never flat; the frame-to-frame change is small, so the
-    previous field is an excellent start; and the coarse levels are Galerkin products,
-    so they follow any obstacle without geometry code. (The module docstring has more.)
+    local Gauss-Seidel around the cells that changed, then geometric multigrid V-cycles
+    (bilinear in u, Galerkin). Why: a field's values span hundreds
+    of decades, and in w every number the iteration touches is of order one, so
+    log u = log s + log w is as deep as it needs to be and never flat; the change from
+    one frame to the next is small, so the previous field is an excellent start; and
+    the coarse levels are Galerkin products, so they follow any obstacle without
+    geometry code. (The module docstring has more.)
 
     Guarantee: a returned field has, at every reachable cell but the goal, a relative
     harmonic residual ``|sum of neighbour u / u - 4| / 4`` below ``tolerance``, the
@@ -803,11 +827,11 @@ class LiveFieldSolver:
         static_free: BoolGrid,
         params: HPFParams | None = None,
         *,
-        tolerance: float = 1e-8,
-        max_iterations: int = 40,
+        tolerance: float = 1e-7,
+        max_iterations: int = 30,
         warm: bool = True,
         multigrid: str = "geometric",
-        krylov: bool = True,
+        krylov: bool = False,
     ) -> None:
         self.params = params or HPFParams()
         self.static = LaplaceMap(static_free, self.params)
@@ -818,7 +842,7 @@ class LiveFieldSolver:
         if multigrid not in ("geometric", "aggregation"):
             raise ValueError(f"unknown multigrid {multigrid!r}")
         self.multigrid = multigrid  # "aggregation": 2 x 2 aggregates and a K-cycle
-        self.restart = _RESTART if krylov else 0  # 0: plain cycles, no GCR
+        self.restart = _RESTART if krylov else 0  # 0: plain V-cycles (the default)
         self.last_method = "none"
         self.last_iterations = 0
         self._static_fields: dict[Cell, HarmonicField] = {}
@@ -910,8 +934,8 @@ class LiveFieldSolver:
         return HarmonicField(free, goal, log_u, 1)
 
     def _gcr(self, mg: _Hierarchy | _Geometric, x: FloatArray, rhs: FloatArray) -> bool:
-        """GCR on the fine level, preconditioned by a K-cycle; x in place. Whether every
-        cell's relative residual (recomputed from scratch) met the tolerance."""
+        """GCR on the fine level, preconditioned by one multigrid cycle; x in place. Whether
+        every cell's relative residual (recomputed from scratch) met the tolerance."""
         act, diag, coef, _h, w = mg.fine
         r = np.empty(x.size)
         _apply(act, diag, coef, x, w, r)
@@ -971,3 +995,87 @@ class _GoalCheck:
     def __init__(self, free: BoolGrid) -> None:
         self.free = free
         self.shape = (int(free.shape[0]), int(free.shape[1]))
+
+
+FIELD_CELL_M = 0.025
+"""The live field's cell. It is coarser than the camera's pixel (1.25 cm in the
+reference setup): the robot's margin (0.13 m) is still 5 cells, the narrowest way a
+scenario leaves (0.26 m) is 10, and a re-solve costs about a quarter as much."""
+LIVE_TOLERANCE = 1e-4
+"""The live field's relative harmonic residual at every cell. With the reachable set
+exact and no local maximum but the goal (both checked on every field), that is what
+guidance needs; tighter costs a third more time for no change in any streamline."""
+
+
+def field_factor(resolution_m: float, cell_m: float = FIELD_CELL_M) -> int:
+    """How many camera pixels a side of one live-field cell spans (at least 1)."""
+    return max(1, int(cell_m / resolution_m + 1e-9))
+
+
+def pool_free(free: BoolGrid, k: int) -> BoolGrid:
+    """A map ``k`` times coarser: a cell is free only when all its k x k pixels are.
+
+    Rows are dropped from the top and columns from the right when the sides do not
+    divide, so that the coarse grid keeps the world frame's origin (bottom-left).
+    """
+    if k == 1:
+        return free
+    h, w = free.shape
+    top = h % k
+    trimmed = free[top:, : w - w % k]
+    return np.asarray(trimmed.reshape(h // k, k, w // k, k).all(axis=(1, 3)), dtype=bool)
+
+
+class LiveField:
+    """Live fields on a grid :func:`field_factor` times coarser than the camera's: the
+    map is pooled conservatively (:func:`pool_free`) and solved by
+    :class:`LiveFieldSolver`, to :data:`LIVE_TOLERANCE`.
+
+    The start's and the goal's cells are free on the coarse grid whenever their pixels
+    are on the live map: pooling only ever shrinks free space, and it must not shut in
+    a UGV or its goal that stand a pixel from an obstacle's margin.
+    """
+
+    def __init__(
+        self, static_free: BoolGrid, geometry: GridGeometry, params: HPFParams | None = None
+    ) -> None:
+        self.k = field_factor(geometry.resolution_m)
+        self.fine = geometry
+        h, w = static_free.shape
+        self.geometry = GridGeometry(h // self.k, w // self.k, geometry.resolution_m * self.k)
+        self.solver = LiveFieldSolver(
+            pool_free(static_free, self.k), params, tolerance=LIVE_TOLERANCE
+        )
+
+    @property
+    def last_method(self) -> str:
+        return f"{self.solver.last_method}@{self.geometry.width}x{self.geometry.height}"
+
+    def coarse_cell(self, xy: tuple[float, float]) -> Cell:
+        return self.geometry.cell_of(*self.geometry.world_to_pixel(*xy))
+
+    def field(
+        self, free: BoolGrid, goal_xy: tuple[float, float], start_xy: tuple[float, float]
+    ) -> HarmonicField:
+        """The field toward ``goal_xy`` on the live map ``free`` (camera pixels), on the
+        coarse grid; the caller has checked that the goal's pixel is free."""
+        coarse = pool_free(free, self.k)
+        if self.k > 1:
+            for xy in (goal_xy, start_xy):
+                fine = self.fine.cell_of(*self.fine.world_to_pixel(*xy))
+                cell = self.coarse_cell(xy)
+                if free[fine] and self.geometry.contains_pixel(*cell):
+                    coarse[cell] = True
+        return self.solver.field(coarse, self.coarse_cell(goal_xy))
+
+
+def compile_kernels() -> None:
+    """Compile the solver's kernels now (numba caches them on disk): the first live
+    re-solve of a process would otherwise wait for the compiler, seconds on a cold
+    cache, with a UGV driving."""
+    free = np.ones((24, 32), dtype=bool)
+    solver = LiveFieldSolver(free)
+    live = free.copy()
+    live[6:14, 10:14] = False
+    solver.field(live, (20, 28))
+    solver.field(free, (20, 28))
