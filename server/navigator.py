@@ -191,6 +191,13 @@ class NavigatorParams(BaseModel):
         description="obstacles from every frame; None: the map of the upload or the "
         "first frame only (the paper's frozen world)",
     )
+    reaction_s: float = Field(
+        0.5,
+        ge=0.0,
+        le=10.0,
+        description="what the UGV needs to react to a mover and stop: each mover is "
+        "inflated by where it can be this much after its command acts, too",
+    )
     blocked_wait_s: float = Field(
         30.0,
         gt=0.0,
@@ -425,6 +432,7 @@ class Navigator:
         frame_s = 0.0 if self._last_capture is None else max(0.0, t_capture - self._last_capture)
         self._last_capture = t_capture
         horizon = (now - t_capture) + self.command_delay_s + min(frame_s, 0.5)
+        horizon += self.params.reaction_s
         disc = self._ugv_disc()  # where it was last seen, if not found now: still not new
         view = self.live.update(image, t_capture, [] if disc is None else [disc], horizon)
         if view.changed:
