@@ -179,6 +179,69 @@ class PlanResult:
     error: IspaceError | None
 
 
+@dataclass(frozen=True)
+class WorldJob:
+    """One frame's live-world work (:meth:`Navigator.world_job`): the frame against
+    the empty workspace, and a re-solved field if the live map calls for one. Pure
+    but for the live model and the planner's warm start it updates, which no one else
+    touches while it is out; so it may run on another thread."""
+
+    live: LiveObstacles
+    image: npt.NDArray[np.uint8]
+    t_capture: float
+    horizon_s: float
+    ugvs: tuple[Disc, ...]
+    follow: bool  # whether a run is under way that the live map steers
+    blocked: bool
+    start_xy: tuple[float, float] | None
+    goal_xy: tuple[float, float] | None
+    planner: Planner | None
+    make_planner: PlannerFactory
+    geometry: GridGeometry
+    live_version: int
+    plan_version: int
+    tried_version: int
+    generation: int
+
+    def run(self) -> WorldResult:
+        view = self.live.update(self.image, self.t_capture, list(self.ugvs), self.horizon_s)
+        version = self.live_version + 1 if view.changed else self.live_version
+        if self.blocked:
+            retry = self.tried_version != version  # something moved: perhaps a way opened
+        else:
+            # A plan on the static map holds while nothing live is in view.
+            retry = self.plan_version != version and (
+                self.plan_version != STATIC_MAP or bool(view.blocked.any())
+            )
+        if not (self.follow and retry):
+            return WorldResult(self, view, version)
+        assert self.start_xy is not None and self.goal_xy is not None
+        t0 = time.perf_counter()
+        plan: Plan | None = None
+        error: IspaceError | None = None
+        try:
+            if isinstance(self.planner, LivePlanner):
+                plan = self.planner.replan(view.free, self.start_xy, self.goal_xy)
+            else:
+                planner = self.make_planner(view.free, self.geometry)
+                plan = planner.plan(self.start_xy, self.goal_xy)
+        except (GoalUnreachable, GoalOccupied) as err:
+            error = err
+        ms = 1000 * (time.perf_counter() - t0)
+        return WorldResult(self, view, version, True, plan, error, ms)
+
+
+@dataclass(frozen=True)
+class WorldResult:
+    job: WorldJob
+    view: LiveView
+    live_version: int
+    replanned: bool = False
+    plan: Plan | None = None
+    error: IspaceError | None = None  # why there is no way now (with replanned and no plan)
+    replan_ms: float = 0.0
+
+
 class NavigatorParams(BaseModel):
     """The Navigator's own parameters (the controller and the GSM have theirs)."""
 
@@ -245,6 +308,10 @@ class Navigator:
         self._tried_version = STATIC_MAP  # the live map the last replan was tried on
         self._last_capture: float | None = None
         self._found = False  # whether the last frame showed the UGV
+        self._world_busy = False  # a WorldJob is out (see world_job)
+        # Bumped whenever a WorldJob's re-solve would no longer apply: a new map, goal
+        # or plan, a cancel.
+        self._generation = 0
 
     # -- the one place where state changes -----------------------------------------
     def _fire(self, event: Event) -> None:
@@ -264,6 +331,7 @@ class Navigator:
             raise ValueError("obstacle map does not match the camera geometry")
         self.obstacles = obstacles
         self._planner = None
+        self._generation += 1
         self.live = None
         self.live_view = None
         self._plan_version = STATIC_MAP
@@ -276,11 +344,13 @@ class Navigator:
         self.last_error = None
         self._job_issued = False
         self.blocked_since = None
+        self._generation += 1
         self._fire(Event.GOAL_SET)
 
     def cancel(self) -> None:
         self.goal_xy = None
         self.plan = None
+        self._generation += 1
         self._fire(Event.CANCEL)
 
     def next_job(self) -> PlanJob | None:
@@ -306,6 +376,7 @@ class Navigator:
         if result.plan is not None:
             self.plan = result.plan
             self._plan_version = STATIC_MAP  # so the next frame replans if need be
+            self._generation += 1
             self._fire(Event.PLAN_READY)
         elif isinstance(result.error, GoalUnreachable):
             self.last_error = result.error
@@ -418,44 +489,90 @@ class Navigator:
 
     def see(self, image: npt.NDArray[np.uint8], t_capture: float, now: float) -> None:
         """What the frame :meth:`on_frame` just took shows beyond the empty workspace,
-        and what follows from it: a re-solved field, a stop as BLOCKED, a way open again.
+        and what follows from it: :meth:`world_job`, run at once, then
+        :meth:`world_finished`. The server runs the job on a worker thread instead."""
+        job = self.world_job(image, t_capture, now)
+        if job is not None:
+            self.world_finished(job.run(), now)
+
+    def world_job(
+        self, image: npt.NDArray[np.uint8], t_capture: float, now: float
+    ) -> WorldJob | None:
+        """The live world's work for this frame: pure, safe on another thread while
+        frames and acknowledgements go on; None with the live world off, or while the
+        previous frame's job is still out.
 
         Call it once the frame's command is sent: the command is steered by the field
         already made, so this work costs the command nothing, and the next frame's
         command has the new field (hence the frame of margin in the inflation below).
         Each mover is inflated by where it can be when that command acts: the frame is
         ``now - t_capture`` old, a command acts ``command_delay_s`` after it is sent,
-        and the next frame comes a frame later.
+        the next frame comes a frame later, and the UGV needs ``reaction_s`` to react.
         """
-        if self.live is None:
-            return
+        if self.live is None or self._world_busy:
+            return None
         frame_s = 0.0 if self._last_capture is None else max(0.0, t_capture - self._last_capture)
         self._last_capture = t_capture
         horizon = (now - t_capture) + self.command_delay_s + min(frame_s, 0.5)
         horizon += self.params.reaction_s
         disc = self._ugv_disc()  # where it was last seen, if not found now: still not new
-        view = self.live.update(image, t_capture, [] if disc is None else [disc], horizon)
-        if view.changed:
-            self._live_version += 1
-        self.live_view = view
-        if self._found and self.state in (NavState.NAVIGATING, NavState.BLOCKED):
-            self._follow_world(now)
+        follow = self._found and self.state in (NavState.NAVIGATING, NavState.BLOCKED)
+        self._world_busy = True
+        return WorldJob(
+            live=self.live,
+            image=image,
+            t_capture=t_capture,
+            horizon_s=horizon,
+            ugvs=() if disc is None else (disc,),
+            follow=follow and self.goal_xy is not None and self.pose is not None,
+            blocked=self.state == NavState.BLOCKED,
+            start_xy=None if self.pose is None else (self.pose.x, self.pose.y),
+            goal_xy=self.goal_xy,
+            planner=self._planner,
+            make_planner=self.params.make_planner,
+            geometry=self.geometry,
+            live_version=self._live_version,
+            plan_version=self._plan_version,
+            tried_version=self._tried_version,
+            generation=self._generation,
+        )
 
-    def _follow_world(self, now: float) -> None:
-        """Re-solve the field when the live map is not the one the plan was made on;
-        stop as BLOCKED when it leaves no way, go on when one opens, give up when the
-        wait runs out."""
-        view = self.live_view
-        if view is not None:
-            if self.state == NavState.BLOCKED:
-                retry = self._tried_version != self._live_version  # perhaps a way opened
+    def world_abandoned(self) -> None:
+        """The job :meth:`world_job` handed out will not finish (it raised)."""
+        self._world_busy = False
+
+    def world_finished(self, result: WorldResult, now: float) -> None:
+        """Take a :class:`WorldJob`'s result: the live view, and the re-solved field or
+        its absence (BLOCKED; a way again: NAVIGATING). A result for a map, goal or plan
+        since replaced is dropped; the wait limit is checked either way."""
+        self._world_busy = False
+        job = result.job
+        if job.live is not self.live:
+            return  # a new map replaced the live world meanwhile
+        self.live_view = result.view
+        self._live_version = result.live_version
+        if result.replanned:
+            self.replans += 1
+            self.replan_log.append((now, result.replan_ms))
+        current = job.generation == self._generation and self.state in (
+            NavState.NAVIGATING,
+            NavState.BLOCKED,
+        )
+        if result.replanned and current:
+            self._tried_version = result.live_version
+            if result.plan is not None:
+                self._plan_version = result.live_version
+                self.plan = result.plan
+                if self.state == NavState.BLOCKED:
+                    self.blocked_since = None
+                    self.last_error = None
+                    self._fire(Event.PATH_CLEAR)
             else:
-                # A plan on the static map holds while nothing live is in view.
-                retry = self._plan_version != self._live_version and (
-                    self._plan_version != STATIC_MAP or bool(view.blocked.any())
-                )
-            if retry:
-                self._replan(view, now)
+                self._plan_version = NO_PLAN
+                if self.state == NavState.NAVIGATING:
+                    self.last_error = result.error
+                    self.blocked_since = now
+                    self._fire(Event.PATH_BLOCKED)
         if self.state == NavState.BLOCKED:
             assert self.blocked_since is not None
             if now - self.blocked_since >= self.params.blocked_wait_s:
@@ -464,35 +581,6 @@ class Navigator:
                     "(blocked_wait_s); set the goal again to retry"
                 )
                 self._fire(Event.WAIT_EXPIRED)
-
-    def _replan(self, view: LiveView, now: float) -> None:
-        assert self.goal_xy is not None and self.pose is not None
-        start = (self.pose.x, self.pose.y)
-        t0 = time.perf_counter()
-        try:
-            if isinstance(self._planner, LivePlanner):
-                plan = self._planner.replan(view.free, start, self.goal_xy)
-            else:
-                plan = self.params.make_planner(view.free, self.geometry).plan(start, self.goal_xy)
-        except (GoalUnreachable, GoalOccupied) as err:
-            plan = None
-            blocked_by: IspaceError = err
-        self.replans += 1
-        self.replan_log.append((now, 1000 * (time.perf_counter() - t0)))
-        self._tried_version = self._live_version
-        if plan is not None:
-            self._plan_version = self._live_version
-            self.plan = plan
-            if self.state == NavState.BLOCKED:
-                self.blocked_since = None
-                self.last_error = None
-                self._fire(Event.PATH_CLEAR)
-        else:
-            self._plan_version = NO_PLAN
-        if plan is None and self.state == NavState.NAVIGATING:
-            self.last_error = blocked_by
-            self.blocked_since = now
-            self._fire(Event.PATH_BLOCKED)
 
     def live_status(self) -> dict[str, Any] | None:
         """The live world as the status shows it (None: a frozen world)."""

@@ -221,7 +221,10 @@ class ServerRuntime:
                 )
             geometry = self._geometry_for(image.shape)
             obstacles = build_obstacle_map(detect_edges(image), geometry)
-            return geometry, obstacles, HarmonicPlanner(obstacles.free, geometry), image
+            planner = HarmonicPlanner(obstacles.free, geometry)
+            if self.settings.live_world:
+                planner.prepare_live()  # here, off the event loop
+            return geometry, obstacles, planner, image
 
         geometry, obstacles, planner, image = await asyncio.to_thread(work)
         self.geometry, self.obstacles, self.planner = geometry, obstacles, planner
@@ -483,11 +486,10 @@ class ServerRuntime:
         links = list(self.ugvs.values())  # a snapshot: a UGV may leave meanwhile
         sent = [link for link in links if self._drive(link, image, seq, t_capture, t_recv, source)]
         self.metrics.processing.observe(time.perf_counter() - t_recv)
-        # The commands are out before the live world is looked at (a re-solve takes a
-        # few ms): let the senders write them first.
-        await asyncio.sleep(0)
+        # The commands are out before the live world is looked at: its re-solve takes
+        # tens of ms, on a worker thread, while acknowledgements and other peers go on.
         for link in sent:
-            self._see(link, image, t_capture)
+            await self._see(link, image, t_capture)
         self.publish_telemetry(jpeg)  # after the command went out: never delays it
 
     async def _decode_frame(self, jpeg: bytes) -> npt.NDArray[np.uint8]:
@@ -528,11 +530,21 @@ class ServerRuntime:
         self._store_overdue(link, self.clock())
         return True
 
-    def _see(self, link: UGVLink, image: npt.NDArray[np.uint8], t_capture: float) -> None:
-        """The live world in a frame whose command is out (:meth:`Session.see`)."""
+    async def _see(self, link: UGVLink, image: npt.NDArray[np.uint8], t_capture: float) -> None:
+        """The live world in a frame whose command is out (:meth:`Session.see`, its
+        job on a worker thread). A frame whose job would find the previous one still
+        out is not looked at: newest wins."""
         nav = link.navigator
+        job = nav.world_job(image, t_capture, self.clock())
+        if job is None:
+            return
+        try:
+            result = await asyncio.to_thread(job.run)
+        except BaseException:
+            nav.world_abandoned()
+            raise
         replans = nav.replans
-        link.see(image, t_capture, self.clock())
+        link.world_finished(result, self.clock())
         if nav.replans > replans:
             self.metrics.replans.inc(nav.replans - replans)
             self.metrics.replan.observe(nav.replan_log[-1][1] / 1000)

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from server.navigator import Command, LinkTooSlow, Navigator, NavState
+from server.navigator import Command, LinkTooSlow, Navigator, NavState, WorldResult
 from server.planning.interfaces import Plan
 from server.planning.path_error import distance_to_path
 from shared.clock import ClockSync
@@ -167,10 +167,18 @@ class Session:
         return msg
 
     def see(self, image: npt.NDArray[np.uint8], t_capture: float, now: float) -> None:
-        """After the frame's command is sent: the live world the frame shows
-        (:meth:`Navigator.see`), which may block the run, free it, or give it up."""
+        """After the frame's command is sent: the live world the frame shows, which
+        may block the run, free it, or give it up (:meth:`world_job`, run at once,
+        and :meth:`world_finished`; the server runs the job on a worker thread)."""
+        job = self.navigator.world_job(image, t_capture, now)
+        if job is not None:
+            self.world_finished(job.run(), now)
+
+    def world_finished(self, result: WorldResult, now: float) -> None:
+        """Take a :class:`WorldJob`'s result (:meth:`Navigator.world_finished`), and end
+        the run if the wait for a way ran out."""
         before = self.navigator.state
-        self.navigator.see(image, t_capture, now)
+        self.navigator.world_finished(result, now)
         self._after_frame(before, now)
 
     def stop_command(self, now: float) -> CommandMsg:

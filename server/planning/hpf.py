@@ -321,6 +321,15 @@ class HarmonicPlanner:
             )
         return HarmonicPlan(field, self.geometry, start_xy, self.step_px)
 
+    def prepare_live(self) -> LiveField:
+        """The live field's solver for this map (made once: it factors the coarser
+        static map), so that the first re-solve of a run does not pay for it."""
+        if self._live is None:
+            from server.planning.replan import LiveField  # it builds on this module
+
+            self._live = LiveField(self.laplace.free, self.geometry, self.params)
+        return self._live
+
     def replan(self, free: BoolGrid, start_xy: Point, goal_xy: Point) -> HarmonicPlan:
         """The field toward ``goal_xy`` on a live map (this planner's map less what the
         camera sees arrive), re-solved at frame rate by
@@ -329,13 +338,9 @@ class HarmonicPlanner:
         GoalOccupied when something stands on the goal, GoalUnreachable when the live
         obstacles cut the UGV off from it (both may pass: the world moves).
         """
-        if self._live is None:
-            from server.planning.replan import LiveField  # it builds on this module
-
-            self._live = LiveField(self.laplace.free, self.geometry, self.params)
+        live = self.prepare_live()
         goal_cell(free, self.geometry, goal_xy)
         start = map_cell(self.geometry, start_xy, "start")
-        live = self._live
         field = live.field(free, goal_xy, start_xy)
         # A start inside a static obstacle's margin is allowed, as in plan(); one that
         # only the live obstacles cover is not: something is upon the UGV.

@@ -68,7 +68,7 @@ _FILL_STEP = math.log(0.8)  # log s one step beyond a known cell, for cells s la
 # (0, 1), (0, -1), (1, 0), (-1, 0).
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _fill_scale(ls: FloatArray, guide: FloatArray, unknown: Int8Array, stride: int) -> None:
     """Give every unknown cell without a finite log s one, breadth first from known ones.
 
@@ -111,7 +111,7 @@ def _fill_scale(ls: FloatArray, guide: FloatArray, unknown: Int8Array, stride: i
                 tail += 1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _fine_system(
     ls: FloatArray, unknown: Int8Array, goal: int, stride: int
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -140,7 +140,7 @@ def _fine_system(
     return diag, coef, rhs
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _coarsen(
     act: Int8Array, diag: FloatArray, coef: FloatArray, ls: FloatArray, h: int, w: int
 ) -> tuple[Int8Array, FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -200,7 +200,7 @@ def _coarsen(
     return act2, diag2, coef2, ls2, t
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _smooth(
     act: Int8Array,
     diag: FloatArray,
@@ -231,7 +231,7 @@ def _smooth(
                     ) / diag[k]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _restrict_residual(
     act: Int8Array,
     diag: FloatArray,
@@ -257,7 +257,7 @@ def _restrict_residual(
                 rhs2[((i + 1) // 2) * s2 + (j + 1) // 2] += t[k] * r
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _residual5(
     act: Int8Array,
     diag: FloatArray,
@@ -282,7 +282,7 @@ def _residual5(
             r[k] = 0.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _apply(
     act: Int8Array, diag: FloatArray, coef: FloatArray, x: FloatArray, w: int, y: FloatArray
 ) -> None:
@@ -301,7 +301,7 @@ def _apply(
             y[k] = 0.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _dot(a: FloatArray, b: FloatArray) -> float:
     total = 0.0
     for i in range(a.size):
@@ -309,14 +309,14 @@ def _dot(a: FloatArray, b: FloatArray) -> float:
     return total
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _axpy(y: FloatArray, a: float, x: FloatArray) -> None:
     """y += a x"""
     for i in range(y.size):
         y[i] += a * x[i]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _prolong_add(act: Int8Array, x: FloatArray, e2: FloatArray, h: int, w: int, a: float) -> None:
     s = w + 2
     s2 = (w + 1) // 2 + 2
@@ -327,7 +327,7 @@ def _prolong_add(act: Int8Array, x: FloatArray, e2: FloatArray, h: int, w: int, 
                 x[k] += a * e2[((i + 1) // 2) * s2 + (j + 1) // 2]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _relative(act: Int8Array, diag: FloatArray, r: FloatArray, x: FloatArray) -> float:
     """max over active cells of |r| / (diag x): the relative harmonic residual of each
     cell; inf if some x is not positive."""
@@ -343,7 +343,7 @@ def _relative(act: Int8Array, diag: FloatArray, r: FloatArray, x: FloatArray) ->
     return worst
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def has_false_maximum(log_u: FloatGrid, goal_r: int, goal_c: int) -> bool:
     """Whether a cell with u > 0 other than the goal has no neighbour of larger u."""
     h, w = log_u.shape
@@ -368,7 +368,7 @@ def has_false_maximum(log_u: FloatGrid, goal_r: int, goal_c: int) -> bool:
 # slot (di + 1) * 3 + (dj + 1); slot 4 is the diagonal.
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _parent_rows(i: int, n2: int) -> tuple[int, float, int, float]:
     """The (up to two) coarse rows a fine row i interpolates from, with weights; -1 for
     none (the Dirichlet ring)."""
@@ -383,7 +383,7 @@ def _parent_rows(i: int, n2: int) -> tuple[int, float, int, float]:
     return a, 0.5, b, 0.5
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _five_to_nine(act: Int8Array, diag: FloatArray, coef: FloatArray) -> FloatArray:
     """The fine 5-point operator in the 9-slot layout (A x = sum_q a[q] x[k + off_q])."""
     n = act.size
@@ -398,7 +398,7 @@ def _five_to_nine(act: Int8Array, diag: FloatArray, coef: FloatArray) -> FloatAr
     return a9
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _transfer_weights(
     act: Int8Array, ls: FloatArray, ls2: FloatArray, h: int, w: int
 ) -> tuple[FloatArray, FloatArray]:
@@ -433,7 +433,7 @@ def _transfer_weights(
     return restrict, prolong
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _galerkin(
     act: Int8Array, a9: FloatArray, ls: FloatArray, h: int, w: int
 ) -> tuple[Int8Array, FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -516,7 +516,7 @@ def _galerkin(
     return act2, a9c, ls2, restrict, prolong
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _smooth9(
     act: Int8Array,
     a9: FloatArray,
@@ -539,7 +539,7 @@ def _smooth9(
                 x[k] = t / a9[4, k]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _residual9(
     act: Int8Array, a9: FloatArray, x: FloatArray, rhs: FloatArray, w: int, r: FloatArray
 ) -> None:
@@ -555,7 +555,7 @@ def _residual9(
             r[k] = 0.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _bilinear_restrict(r: FloatArray, pw: FloatArray, h: int, w: int, rhs2: FloatArray) -> None:
     s = w + 2
     h2 = h // 2
@@ -580,7 +580,7 @@ def _bilinear_restrict(r: FloatArray, pw: FloatArray, h: int, w: int, rhs2: Floa
                 rhs2[rb * s2 + cb] += pw[3, k] * rk
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _bilinear_add(
     act: Int8Array, x: FloatArray, e2: FloatArray, pw: FloatArray, h: int, w: int
 ) -> None:
@@ -608,7 +608,7 @@ def _bilinear_add(
             x[k] += t
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _dense_matrix(
     act: Int8Array, a9: FloatArray, w: int
 ) -> tuple[npt.NDArray[np.int64], FloatArray]:
@@ -629,7 +629,7 @@ def _dense_matrix(
     return cells, dense
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _lu_in_place(dense: FloatArray) -> bool:
     """Doolittle LU without pivoting (the coarsest operator is a scaled M-matrix, whose
     LU needs none); whether every pivot was positive."""
@@ -647,7 +647,7 @@ def _lu_in_place(dense: FloatArray) -> bool:
     return True
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _dense_solve(
     cells: npt.NDArray[np.int64], lu: FloatArray, rhs: FloatArray, x: FloatArray
 ) -> None:
