@@ -15,9 +15,12 @@ radius 0.10 m plus the margin 0.03 m) with movers stamped on it frame by frame a
 - ``oncoming``: a disc coming the other way down a straight corridor 1.2 m wide;
 - ``crossing``: the crossing scene's own movers (a disc and a sliding door).
 
-Per frame it times our ``LiveFieldSolver.field`` and, on every K-th frame, the two
+Per frame it times ours, what the server runs (``LiveField``: the map pooled to a
+2.5 cm grid, warm multigrid to ``LIVE_TOLERANCE``), and, on every K-th frame, the
 baselines on the same map: ``scipy.sparse.linalg.spsolve`` on ``dirichlet_system``
-and a cold ``LaplaceMap(free).field(goal)`` (factorize, then solve). Guidance success
+and a cold ``LaplaceMap(free).field(goal)`` (factorize, then solve) at the camera's
+320 x 240, and the cold factorization on the pooled 2.5 cm map (``cold-2.5cm``: what
+the coarser grid alone buys). Guidance success
 is judged as bench/hpf.py judges it, on a uniform sample of start cells connected to
 the goal, plus the field's local maxima (any but the goal is a failure).
 ``--alternatives`` also times the candidates that were not chosen, each over all
@@ -44,7 +47,13 @@ from bench.hpf import spsolve_field
 from bench.maps import BenchMap
 from camera_sim.scenes import REFERENCE_GEOMETRY, Box, Round, Scene, draw_shapes, scene_by_name
 from server.planning.hpf import HarmonicField, LaplaceMap
-from server.planning.replan import LiveFieldSolver, has_false_maximum
+from server.planning.replan import (
+    LiveField,
+    LiveFieldSolver,
+    field_factor,
+    has_false_maximum,
+    pool_free,
+)
 from server.vision.obstacles import grow
 from shared.errors import GoalOccupied
 from shared.geometry import GridGeometry
@@ -247,9 +256,51 @@ def cold_field(frame: Frame) -> HarmonicField:
     return LaplaceMap(frame.free).field(frame.goal)
 
 
+def xy_of(cell: tuple[int, int]) -> tuple[float, float]:
+    return REFERENCE_GEOMETRY.pixel_to_world(cell[0] + 0.0, cell[1] + 0.0)
+
+
+def cold_coarse_field(frame: Frame) -> HarmonicField:
+    """Today's cold factorization on the live field's coarser grid: what the grid alone
+    buys."""
+    k = field_factor(REFERENCE_GEOMETRY.resolution_m)
+    free = pool_free(frame.free, k)
+    coarse = GridGeometry(free.shape[0], free.shape[1], REFERENCE_GEOMETRY.resolution_m * k)
+    goal = coarse.cell_of(*coarse.world_to_pixel(*xy_of(frame.goal)))
+    free[goal] = True
+    return LaplaceMap(free).field(goal)
+
+
+class Method:
+    """One candidate on one scenario, with the state it keeps between frames."""
+
+    def __init__(self, name: str, static: BoolGrid) -> None:
+        self.name = name
+        self.live = LiveField(static, REFERENCE_GEOMETRY) if name == OURS else None
+        self.solver = (
+            self.live.solver
+            if self.live is not None
+            else LiveFieldSolver(static, **ALTERNATIVES[name])  # type: ignore[arg-type]
+        )
+
+    @property
+    def last_method(self) -> str:
+        return self.live.last_method if self.live is not None else self.solver.last_method
+
+    def field(self, frame: Frame) -> HarmonicField:
+        if self.live is not None:
+            goal = xy_of(frame.goal)
+            return self.live.field(frame.free, goal, goal)
+        return self.solver.field(frame.free, frame.goal)
+
+
 OURS = "ours"
 ALTERNATIVES: dict[str, dict[str, object]] = {
-    OURS: {},  # warm start from the previous frame, geometric multigrid V-cycles
+    # What the server runs (server.planning.replan.LiveField): warm multigrid V-cycles
+    # on a 2.5 cm grid pooled from the camera's 1.25 cm one, to LIVE_TOLERANCE.
+    OURS: {},
+    # The same solver on the camera's own grid, to 1e-7.
+    "full-grid": {},
     "static-scale": {"warm": False},  # scaled by the static field every frame
     "gcr": {"krylov": True},  # GCR accelerated by the V-cycle
     "aggregation": {"multigrid": "aggregation"},  # 2 x 2 aggregates, K-cycle
@@ -258,15 +309,13 @@ ALTERNATIVES: dict[str, dict[str, object]] = {
 
 def run(args: argparse.Namespace) -> dict[str, object]:
     methods = list(ALTERNATIVES) if args.alternatives else [OURS]
-    results: dict[str, Timings] = {m: Timings() for m in [*methods, "spsolve", "cold"]}
-    paired: dict[str, list[float]] = {"ours": [], "spsolve": [], "cold": []}
+    baselines = ("spsolve", "cold", "cold-2.5cm")
+    results: dict[str, Timings] = {m: Timings() for m in [*methods, *baselines]}
+    paired: dict[str, list[float]] = {"ours": [], "spsolve": [], "cold": [], "cold-2.5cm": []}
     per_scenario: dict[str, dict[str, object]] = {}
     rng = np.random.default_rng(0)
     for sc in scenarios(args.frames):
-        solvers = {
-            m: LiveFieldSolver(sc.static, **ALTERNATIVES[m])  # type: ignore[arg-type]
-            for m in methods
-        }
+        solvers = {m: Method(m, sc.static) for m in methods}
         ours_ms: list[float] = []
         for i, frame in enumerate(sc.frames):
             try:
@@ -274,7 +323,7 @@ def run(args: argparse.Namespace) -> dict[str, object]:
             except GoalOccupied:
                 continue  # a mover stands on the goal: nothing to plan this frame
             for m, solver in solvers.items():
-                ms, fld = timed(partial(solver.field, frame.free, frame.goal))
+                ms, fld = timed(partial(solver.field, frame))
                 t = results[m]
                 t.ms.append(ms)
                 t.methods[solver.last_method] = t.methods.get(solver.last_method, 0) + 1
@@ -288,8 +337,12 @@ def run(args: argparse.Namespace) -> dict[str, object]:
             ms_sp, log_u = timed(partial(spsolve_field, bm))
             sp = HarmonicField(frame.free, frame.goal, log_u)
             ms_cold, cold = timed(partial(cold_field, frame))
+            ms_coarse, coarse = timed(partial(cold_coarse_field, frame))
             results["spsolve"].ms.append(ms_sp)
             results["cold"].ms.append(ms_cold)
+            results["cold-2.5cm"].ms.append(ms_coarse)
+            results["cold-2.5cm"].add_success(*guidance(coarse, rng))
+            paired["cold-2.5cm"].append(ms_coarse)
             results["spsolve"].add_success(*guidance(sp, rng))
             results["cold"].add_success(*guidance(cold, rng))
             paired["ours"].append(ours_ms[-1])
@@ -311,12 +364,12 @@ def run(args: argparse.Namespace) -> dict[str, object]:
             )
     ratio = {
         b: statistics.median(paired[b]) / statistics.median(paired["ours"])
-        for b in ("spsolve", "cold")
+        for b in baselines
         if paired["ours"]
     }
     ratio_p95 = {
         b: float(np.percentile(paired[b], 95) / np.percentile(paired["ours"], 95))
-        for b in ("spsolve", "cold")
+        for b in baselines
         if paired["ours"]
     }
     return {
@@ -361,7 +414,9 @@ def main() -> None:
     args = p.parse_args()
     # Compile every kernel once (numba caches them), so no timing includes the JIT.
     warm = np.ones((40, 40), bool)
-    for kw in ALTERNATIVES.values():
+    for name, kw in ALTERNATIVES.items():
+        if name == OURS:
+            continue
         solver = LiveFieldSolver(warm, **kw)  # type: ignore[arg-type]
         for k in range(3):
             live = warm.copy()
