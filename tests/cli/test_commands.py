@@ -161,6 +161,31 @@ def test_demo_refuses_a_bad_goal_before_starting_anything(capsys, monkeypatch, g
     assert says in one_error_line(capsys, "demo")
 
 
+def test_demo_takes_a_scenario_and_checks_it_first(capsys, monkeypatch, tmp_path):
+    import experiments.launcher
+
+    started = []
+
+    class Recorded:
+        def __init__(self, scene, delay_s, jitter_s, scenario=None):
+            started.append((scene, scenario))
+            raise RuntimeError("recorded")  # stop here: no processes in this test
+
+    monkeypatch.setattr(experiments.launcher, "LocalSystem", Recorded)
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"name": "x", "ugvs": [{"id": "u", "start": [1, 1, 0], "goal": [9, 9]}]}')
+    assert main(["demo", "--scenario", str(bad)]) == 2  # the goal is off the map
+    assert "off the 4.00 x 3.00 m map" in one_error_line(capsys, "demo")
+    assert not started
+    from camera_sim.scenes import SCENARIO_DIR
+
+    path = SCENARIO_DIR / "patrol.json"
+    with pytest.raises(RuntimeError, match="recorded"):
+        main(["demo", "--scenario", str(path)])
+    ((scene, scenario),) = started
+    assert scene.name == "patrol" and scene.movers and scenario == path
+
+
 def test_demo_accepts_the_scenes_own_goals():
     from camera_sim.scenes import SCENES
     from experiments.demo_command import check_goal
