@@ -8,11 +8,15 @@ goes to a worker thread so frames and commands keep flowing.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import itertools
 import logging
 import math
+import os
+import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -159,6 +163,9 @@ class ServerRuntime:
         self._camera_sources = itertools.count(1)
         self._uploading = False
         self._cameras = 0  # camera connections open now
+        # The live world's jobs, one at a time, on a thread that yields the CPU to the
+        # frame loop: a re-solve is never what a command waits for.
+        self._world_pool = ThreadPoolExecutor(1, "ispace-world", initializer=_lower_priority)
         self.close_interrupted_runs()
 
     def close_interrupted_runs(self) -> list[int]:
@@ -179,6 +186,7 @@ class ServerRuntime:
         return closed
 
     def close(self) -> None:
+        self._world_pool.shutdown(wait=False, cancel_futures=True)
         for link in self.ugvs.values():
             link.end_run("server_stopped", self.clock())
         try:
@@ -539,7 +547,7 @@ class ServerRuntime:
         if job is None:
             return
         try:
-            result = await asyncio.to_thread(job.run)
+            result = await asyncio.get_running_loop().run_in_executor(self._world_pool, job.run)
         except BaseException:
             nav.world_abandoned()
             raise
@@ -611,3 +619,12 @@ class ServerRuntime:
             self.store.add_sample(sample)
             if any(lk.closing for lk in self.ugvs.values()):
                 self.finish_runs()
+
+
+WORLD_NICE = 10
+
+
+def _lower_priority() -> None:
+    """Run this thread at a lower priority (Linux schedules threads one by one)."""
+    with contextlib.suppress(AttributeError, OSError):  # not Linux, or not allowed
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), WORLD_NICE)
