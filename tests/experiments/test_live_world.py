@@ -84,3 +84,40 @@ def test_a_crossing_mover_is_avoided_where_the_static_map_collides():
     assert static.collided
     assert live.arrived and not live.collided, live.summary()
     assert live.replans > 0 and math.isfinite(live.min_clearance_cm)
+
+
+def test_a_world_job_is_one_at_a_time_and_a_stale_one_changes_no_plan():
+    from camera_sim.camera import Camera
+    from experiments.harness import navigator_for
+    from server.maps import image_map
+    from shared.images import decode_image
+
+    scene = scene_of(cases(0.1)["crossing-0.5"][0])
+    camera = Camera(scene)
+    nav = navigator_for(RunConfig(scene))
+    empty = decode_image(camera.jpeg_of(camera.empty_frame()))
+    nav.set_obstacle_map(image_map(empty, scene.geometry.size_m).obstacles, background=empty)
+
+    def frame(t):
+        image = decode_image(camera.jpeg(scene.start, t))
+        nav.on_frame(image, int(t * 15), t, now=t)
+        return image
+
+    frame(0.0)
+    nav.set_goal(scene.goal_xy)
+    nav.plan_finished(nav.next_job().run())
+    static_plan = nav.plan
+    t = 5.0  # the person is in the room, near the UGV's way
+    for _ in range(4):  # a few frames, for the persistence rule
+        image = frame(t)
+        nav.see(image, t, t)
+        t += 1 / 15
+    assert nav.replans > 0 and nav.plan is not static_plan
+    image = frame(t)
+    job = nav.world_job(image, t, t)
+    assert job is not None and nav.world_job(image, t, t) is None  # one at a time
+    nav.set_goal(scene.goal_xy)  # meanwhile a new goal: the job's field is for the old one
+    before = nav.plan
+    nav.world_finished(job.run(), t)
+    assert nav.plan is before and nav.state.value == "planning"
+    assert nav.world_job(image, t, t) is not None  # free again
