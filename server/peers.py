@@ -134,6 +134,13 @@ class Outbox:
         self._dropped = PeerDropped(reason, kind)
         self.close()
 
+    async def flush(self, timeout_s: float) -> None:
+        """Wait (at most ``timeout_s``) until what is offered has been handed to the
+        socket: before a close, so that the reasons a peer was sent reach it first."""
+        deadline = time.monotonic() + timeout_s
+        while self.pending and not self.closed and time.monotonic() < deadline:
+            await asyncio.sleep(0.005)
+
     def peek(self, slot: str) -> Payload | None:
         """What waits in ``slot`` (None if nothing)."""
         return self._slots.get(slot)

@@ -26,6 +26,7 @@ from shared.wire import AckMsg, ErrorMsg, SyncMsg, WireError, decode_json, encod
 router = APIRouter()
 POLICY_VIOLATION = 1008
 UNSUPPORTED = 1003
+FLUSH_BEFORE_CLOSE_S = 0.5
 CLOSE_WAIT_S = 0.5  # a close frame to a peer that reads nothing would wait for ever
 MAX_BAD_IN_A_ROW = 20
 MAX_MESSAGES_PER_S = 200.0
@@ -101,6 +102,9 @@ async def _serve(ws: WebSocket, outbox: Outbox, handle: Handler, flood: Flood, w
                 bad += 1
                 _error(outbox, err if isinstance(err, IspaceError) else str(err))
             if bad >= MAX_BAD_IN_A_ROW:
+                # The error replies first: buffered messages are read without a pause,
+                # so the sender may not have had a turn yet.
+                await outbox.flush(FLUSH_BEFORE_CLOSE_S)
                 await _close(ws, UNSUPPORTED, f"{bad} bad {what} in a row")
                 return
     except WebSocketDisconnect:

@@ -78,3 +78,24 @@ def test_a_closed_outbox_takes_nothing_more():
     box.close()
     box.put_latest("cmd", "x")
     assert not box.put("y") and box.pending == 0
+
+
+def test_flush_lets_the_sender_hand_over_what_waits_and_gives_up_on_a_stalled_one():
+    async def main(stalled):
+        socket = Socket(stalled=stalled)
+        box = Outbox(socket, send_timeout_s=5.0)
+        pump = asyncio.create_task(box.pump())
+        for k in range(3):
+            box.put_error(f"error{k}")
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        await box.flush(0.3)
+        waited = loop.time() - t0
+        box.close()
+        pump.cancel()
+        return socket.got, waited
+
+    got, waited = asyncio.run(main(stalled=False))
+    assert got == ["error0", "error1", "error2"] and waited < 0.3
+    got, waited = asyncio.run(main(stalled=True))
+    assert got == [] and waited >= 0.3
