@@ -224,16 +224,7 @@ export class WorkspaceView {
     ctx.beginPath();
     for (const [x, y, dx, dy] of this.plan.arrows) {
       const [cx, cy] = this.toCanvas(x, y);
-      const ex = cx + dx * len;
-      const ey = cy - dy * len;
-      ctx.moveTo(cx, cy);
-      ctx.lineTo(ex, ey);
-      // Arrow head: two short strokes back from the tip.
-      const a = Math.atan2(ey - cy, ex - cx);
-      for (const s of [-1, 1]) {
-        ctx.moveTo(ex, ey);
-        ctx.lineTo(ex - 3.5 * Math.cos(a + s * 0.5), ey - 3.5 * Math.sin(a + s * 0.5));
-      }
+      arrow(ctx, cx, cy, cx + dx * len, cy - dy * len, 3.5);
     }
     ctx.stroke();
   }
@@ -255,13 +246,7 @@ export class WorkspaceView {
       const ey = cy - m.vy * px;
       if (Math.hypot(ex - cx, ey - cy) < 3) continue; // still: no arrow
       ctx.beginPath();
-      ctx.moveTo(cx, cy);
-      ctx.lineTo(ex, ey);
-      const a = Math.atan2(ey - cy, ex - cx);
-      for (const s of [-1, 1]) {
-        ctx.moveTo(ex, ey);
-        ctx.lineTo(ex - 7 * Math.cos(a + s * 0.5), ey - 7 * Math.sin(a + s * 0.5));
-      }
+      arrow(ctx, cx, cy, ex, ey, 7);
       ctx.stroke();
     }
   }
@@ -324,5 +309,17 @@ export class WorkspaceView {
     if (s && s.est_x !== null) {
       this.drawUgv({ x: s.est_x, y: s.est_y, theta: s.est_theta || 0 });
     }
+  }
+}
+
+/** Add an arrow from (x0, y0) to (x1, y1) to the current path: the shaft, and a head of
+ * two strokes ``head`` canvas pixels back from the tip. */
+function arrow(ctx, x0, y0, x1, y1, head) {
+  ctx.moveTo(x0, y0);
+  ctx.lineTo(x1, y1);
+  const a = Math.atan2(y1 - y0, x1 - x0);
+  for (const s of [-1, 1]) {
+    ctx.moveTo(x1, y1);
+    ctx.lineTo(x1 - head * Math.cos(a + s * 0.5), y1 - head * Math.sin(a + s * 0.5));
   }
 }
