@@ -121,6 +121,10 @@ class PoseMsg(_Message):
     theta: Finite
     linear_x: Finite = 0.0
     angular_z: Finite = 0.0
+    # Which UGV this is and the marker on its top (``shared.markers``), so that a camera
+    # that follows several UGVs draws each with its own; None: the single-UGV marking.
+    id: str | None = Field(None, max_length=32)
+    marker: int | None = Field(None, ge=0, le=49)
 
 
 class SyncMsg(_Message):
