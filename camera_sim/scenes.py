@@ -210,12 +210,19 @@ STILL_SCENES: tuple[str, ...] = (
     "barrier",
 )
 DEFAULT_SCENE = "several-boxes"
+FLEET_DIR = SCENARIO_DIR / "fleet"
+"""Built-in scenarios with several UGVs (seen at 640 x 480, for their markers)."""
+FLEET_SCENES: tuple[str, ...] = tuple(sorted(p.stem for p in FLEET_DIR.glob("*.json")))
 
 
 def builtin_scenario(name: str) -> Scenario:
     """The built-in scenario called ``name``; InvalidParameter naming the choices."""
+    if name in FLEET_SCENES:
+        return load_scenario(FLEET_DIR / f"{name}.json")
     if name not in SCENES:
-        raise InvalidParameter(f"unknown scene {name!r}; built-in scenes: {', '.join(SCENES)}")
+        raise InvalidParameter(
+            f"unknown scene {name!r}; built-in scenes: {', '.join(SCENES + FLEET_SCENES)}"
+        )
     return load_scenario(SCENARIO_DIR / f"{name}.json")
 
 

@@ -24,8 +24,10 @@ import numpy as np
 
 from camera_sim.scenes import (
     DEFAULT_SCENE,
+    FLEET_SCENES,
     SCENES,
     Scene,
+    builtin_scenario,
     scene_by_name,
     scene_from_scenario,
     user_workspace,
@@ -38,7 +40,7 @@ from server.maps import read_bytes
 from server.settings import ServerSettings
 from shared.errors import GoalOutOfBounds, InvalidParameter, StartOccupied, StartOutOfBounds
 from shared.images import decode_image
-from shared.scenario import load_scenario
+from shared.scenario import Scenario, load_scenario
 from ugv_client.kinematics import UGVParams
 
 
@@ -52,7 +54,8 @@ def register(sub: Any) -> None:
     src.add_argument(
         "--scene",
         default=None,
-        help=f"built-in scene: {', '.join(SCENES)} (default {DEFAULT_SCENE})",
+        help=f"built-in scene: {', '.join(SCENES)}; with several UGVs: "
+        f"{', '.join(FLEET_SCENES)} (default {DEFAULT_SCENE})",
     )
     src.add_argument(
         "--scenario",
@@ -206,6 +209,9 @@ def run_command(args: argparse.Namespace) -> int:
     if args.delay < 0 or args.jitter < 0 or args.max_time <= 0:
         raise InvalidParameter("--delay and --jitter must be >= 0 and --max-time > 0")
     controller = parse_lookahead(args.lookahead)
+    spec = fleet_spec(args)
+    if spec is not None:
+        return run_fleet_command(args, spec, controller)
     scene = build_scene(args)
     start = scene.start
     if args.start is not None:
@@ -256,6 +262,64 @@ def run_command(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
     else:
         print(_human(scene, start, goal, args, summary, result.reference_path))
+    return 0
+
+
+def fleet_spec(args: argparse.Namespace) -> Scenario | None:
+    """The scenario when it has several UGVs (a file's, or a built-in fleet scene's)."""
+    spec = None
+    if args.workspace is None and args.scenario is not None:
+        spec = load_scenario(args.scenario)
+    elif args.workspace is None and args.scene in FLEET_SCENES:
+        spec = builtin_scenario(args.scene)
+    if spec is None or len(spec.ugvs) < 2:
+        return None
+    if args.start is not None or args.goal is not None or args.plot is not None:
+        raise InvalidParameter(
+            "--start, --goal and --plot are for one UGV; a scenario with several gives "
+            "each its start and goal"
+        )
+    return spec
+
+
+def run_fleet_command(args: argparse.Namespace, spec: Scenario, controller: QuadraticParams) -> int:
+    """Every UGV of the scenario at once (:mod:`experiments.fleet_harness`)."""
+    from experiments.fleet_harness import run_fleet
+
+    gsm = None if args.gsm == "off" else GsmOptions.from_variant(GSM_VARIANTS[args.gsm])
+    base = RunConfig(
+        scene_from_scenario(spec),
+        delay_s=args.delay,
+        jitter_s=args.jitter,
+        controller=controller,
+        gsm=gsm,
+        seed=args.seed,
+        max_time_s=args.max_time,
+        live=not args.static_map,
+    )
+    result = run_fleet(spec, base)
+    summary = result.summary()
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    lines = [
+        f"scenario  {spec.name}: {len(spec.ugvs)} UGVs under one camera",
+        f"network   {args.delay:.2f} s added loop delay (half on each link), "
+        f"look-ahead {args.lookahead}, GSM {args.gsm}, seed {args.seed}",
+        f"outcome   {'all arrived' if summary['arrived'] else 'not all arrived'}; "
+        f"{summary['ugv_collisions']} UGV-UGV contacts"
+        + ("; a collision" if summary["collided"] else ""),
+        f"time      {summary['time_s']:.2f} s simulated in {summary['wall_s']:.2f} s of wall time",
+    ]
+    for ugv_id, s in summary["ugvs"].items():
+        err = s["distance_error_cm"]
+        lines.append(
+            f"{ugv_id:<9} {s['final_state']:<11} {s['time_s']:6.2f} s, "
+            f"{s['path_length_m']:.2f} m, yielded {s['yielding_s']:.1f} s, "
+            f"blocked {s['blocked_s']:.1f} s, error mean {err['mean']:.2f} cm"
+            + (f": {s['error']}" if s["error"] else "")
+        )
+    print("\n".join(lines))
     return 0
 
 

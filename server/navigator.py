@@ -43,6 +43,7 @@ from server.control.quadratic import (
 )
 from server.errors import InvalidTransition, UGVLinkDown
 from server.errors import LinkTooSlow as LinkTooSlow  # the session imports it from here
+from server.fleet import Peer, Priority, keep_out, peer_block, reachable, yield_point
 from server.planning.hpf import HarmonicPlanner
 from server.planning.interfaces import Plan, Planner
 from server.vision.live import LiveObstacles, LiveParams, LiveView
@@ -78,6 +79,7 @@ class NavState(StrEnum):
     UGV_LOST = "ugv_lost"
     LINK_TOO_SLOW = "link_too_slow"
     BLOCKED = "blocked"  # no way to the goal now: stopped, waiting for one to open
+    YIELDING = "yielding"  # out of a higher-priority UGV's way (server.fleet), then waits
 
 
 # A run is under way in these states (a lost UGV's run resumes when it is seen again,
@@ -90,8 +92,15 @@ ACTIVE_STATES = frozenset(
         NavState.UGV_LOST,
         NavState.LINK_TOO_SLOW,
         NavState.BLOCKED,
+        NavState.YIELDING,
     }
 )
+# What the fleet's other UGVs treat as under way: it will move, and it may yield.
+MOVING_STATES = frozenset(
+    {NavState.NAVIGATING, NavState.BLOCKED, NavState.YIELDING, NavState.LINK_TOO_SLOW}
+)
+# A run is steered by the live world in these states.
+_LIVE_STATES = (NavState.NAVIGATING, NavState.BLOCKED, NavState.YIELDING)
 
 
 class Event(StrEnum):
@@ -106,6 +115,7 @@ class Event(StrEnum):
     PATH_BLOCKED = "path_blocked"
     PATH_CLEAR = "path_clear"
     WAIT_EXPIRED = "wait_expired"
+    YIELD = "yield"
     CANCEL = "cancel"
 
 
@@ -131,6 +141,13 @@ TRANSITIONS: dict[tuple[NavState, Event], NavState] = {
     (S.BLOCKED, E.WAIT_EXPIRED): S.UNREACHABLE,
     (S.BLOCKED, E.UGV_LOST): S.UGV_LOST,
     (S.BLOCKED, E.GOAL_SET): S.PLANNING,
+    (S.NAVIGATING, E.YIELD): S.YIELDING,
+    (S.BLOCKED, E.YIELD): S.YIELDING,
+    (S.YIELDING, E.PATH_CLEAR): S.NAVIGATING,
+    (S.YIELDING, E.UGV_LOST): S.UGV_LOST,
+    (S.YIELDING, E.LINK_TOO_SLOW): S.LINK_TOO_SLOW,
+    (S.YIELDING, E.GOAL_SET): S.PLANNING,
+    (S.YIELDING, E.PATH_BLOCKED): S.BLOCKED,
     **{(state, E.CANCEL): S.IDLE for state in NavState},
 }
 
@@ -202,33 +219,92 @@ class WorldJob:
     plan_version: int
     tried_version: int
     generation: int
+    # The fleet (server.fleet): the other UGVs, this UGV's priority, its radius plus
+    # margin, whether it is yielding, and the cells the others blocked last time.
+    peers: tuple[Peer, ...] = ()
+    priority: Priority = ()
+    grow_m: float = 0.13
+    yielding: bool = False
+    peer_cells: BoolGrid | None = None
+    yield_xy: tuple[float, float] | None = None  # where it waits now, kept while clear
 
     def run(self) -> WorldResult:
         view = self.live.update(self.image, self.t_capture, list(self.ugvs), self.horizon_s)
-        version = self.live_version + 1 if view.changed else self.live_version
-        if self.blocked:
+        cells = None
+        if self.peers:
+            cells = peer_block(
+                self.peers, self.geometry, self.horizon_s, self.grow_m, self.start_xy
+            )
+        before = self.peer_cells
+        moved = (cells is None) != (before is None) or (
+            cells is not None and before is not None and not np.array_equal(cells, before)
+        )
+        version = self.live_version + 1 if view.changed or moved else self.live_version
+        free = view.free if cells is None else view.free & ~cells
+        if self.blocked or self.yielding:
             retry = self.tried_version != version  # something moved: perhaps a way opened
         else:
             # A plan on the static map holds while nothing live is in view.
             retry = self.plan_version != version and (
-                self.plan_version != STATIC_MAP or bool(view.blocked.any())
+                self.plan_version != STATIC_MAP
+                or bool(view.blocked.any())
+                or (cells is not None and bool(cells.any()))
             )
         if not (self.follow and retry):
-            return WorldResult(self, view, version)
+            return WorldResult(self, view, version, peer_cells=cells)
         assert self.start_xy is not None and self.goal_xy is not None
         t0 = time.perf_counter()
-        plan: Plan | None = None
-        error: IspaceError | None = None
+        higher = tuple(p for p in self.peers if p.active and p.priority < self.priority)
+        avoid = keep_out(higher, self.geometry, self.grow_m) if higher else None
+        if self.yielding and avoid is not None:
+            # Back on the way only along a way that keeps clear of those yielded to.
+            plan, error = self._plan(free & ~avoid, self.goal_xy)
+        else:
+            plan, error = self._plan(free, self.goal_xy)
+        stuck_by_peers = plan is None and (
+            self.yielding or reachable(view.free, self.geometry, self.start_xy, self.goal_xy)
+        )
+        if stuck_by_peers and avoid is not None:
+            target = self.yield_xy
+            if target is None or not _clear(free & ~avoid, self.geometry, target):
+                target = yield_point(free, self.geometry, self.start_xy, avoid)
+            if target is not None:
+                near = math.dist(target, self.start_xy) <= 2 * self.geometry.resolution_m
+                way = None if near else self._plan(free, target)[0]
+                ms = 1000 * (time.perf_counter() - t0)
+                if near or way is not None:
+                    return WorldResult(
+                        self,
+                        view,
+                        version,
+                        True,
+                        way,
+                        error,
+                        ms,
+                        cells,
+                        target,
+                        tuple(p.ugv_id for p in higher),
+                    )
+        ms = 1000 * (time.perf_counter() - t0)
+        return WorldResult(self, view, version, True, plan, error, ms, cells)
+
+    def _plan(
+        self, free: BoolGrid, goal_xy: tuple[float, float]
+    ) -> tuple[Plan | None, IspaceError | None]:
+        assert self.start_xy is not None
         try:
             if isinstance(self.planner, LivePlanner):
-                plan = self.planner.replan(view.free, self.start_xy, self.goal_xy)
-            else:
-                planner = self.make_planner(view.free, self.geometry)
-                plan = planner.plan(self.start_xy, self.goal_xy)
+                return self.planner.replan(free, self.start_xy, goal_xy), None
+            planner = self.make_planner(free, self.geometry)
+            return planner.plan(self.start_xy, goal_xy), None
         except (GoalUnreachable, GoalOccupied) as err:
-            error = err
-        ms = 1000 * (time.perf_counter() - t0)
-        return WorldResult(self, view, version, True, plan, error, ms)
+            return None, err
+
+
+def _clear(free: BoolGrid, geometry: GridGeometry, xy: tuple[float, float]) -> bool:
+    row, col = geometry.world_to_pixel(*xy)
+    r, c = int(round(row)), int(round(col))
+    return 0 <= r < free.shape[0] and 0 <= c < free.shape[1] and bool(free[r, c])
 
 
 @dataclass(frozen=True)
@@ -240,6 +316,11 @@ class WorldResult:
     plan: Plan | None = None
     error: IspaceError | None = None  # why there is no way now (with replanned and no plan)
     replan_ms: float = 0.0
+    peer_cells: BoolGrid | None = None  # the cells the other UGVs blocked
+    # Set when the UGV is to yield: where to wait (``plan`` leads there; None: it is
+    # there already), and to whom.
+    yield_xy: tuple[float, float] | None = None
+    yielding_to: tuple[str, ...] = ()
 
 
 class NavigatorParams(BaseModel):
@@ -312,6 +393,14 @@ class Navigator:
         # Bumped whenever a WorldJob's re-solve would no longer apply: a new map, goal
         # or plan, a cancel.
         self._generation = 0
+        # The fleet (server.fleet): the other UGVs as last seen, set by the glue before
+        # each world job; this UGV's priority; where it waits while it yields.
+        self.peers: tuple[Peer, ...] = ()
+        self.priority: Priority = ()
+        self.yield_xy: tuple[float, float] | None = None
+        self.yielding_to: tuple[str, ...] = ()
+        self._yield_plan: Plan | None = None  # the plan that leads to yield_xy
+        self._peer_cells: BoolGrid | None = None
 
     # -- the one place where state changes -----------------------------------------
     def _fire(self, event: Event) -> None:
@@ -341,6 +430,7 @@ class Navigator:
     def set_goal(self, goal_xy: tuple[float, float]) -> None:
         self.goal_xy = goal_xy
         self.plan = None
+        self.yield_xy = None
         self.last_error = None
         self._job_issued = False
         self.blocked_since = None
@@ -350,6 +440,7 @@ class Navigator:
     def cancel(self) -> None:
         self.goal_xy = None
         self.plan = None
+        self.yield_xy = None
         self._generation += 1
         self._fire(Event.CANCEL)
 
@@ -391,7 +482,7 @@ class Navigator:
         """The UGV's command link dropped. Its own watchdog stops it; here a run pauses
         as lost, and goes on once the link is back and the UGV is seen again."""
         self.link_up = False
-        if self.state in (NavState.NAVIGATING, NavState.LINK_TOO_SLOW, NavState.BLOCKED):
+        if self.state in MOVING_STATES:
             self.last_error = UGVLinkDown("the UGV's command link dropped; waiting for it")
             self._fire(Event.UGV_LOST)
 
@@ -404,9 +495,9 @@ class Navigator:
         """The UGV refuses our commands as too old. It stands still (it executes
         nothing it refuses); here a run pauses, saying why, until :meth:`on_link_fast`."""
         self.link_too_slow = err
-        if self.state in (NavState.NAVIGATING, NavState.LINK_TOO_SLOW):
+        if self.state in (NavState.NAVIGATING, NavState.LINK_TOO_SLOW, NavState.YIELDING):
             self.last_error = err
-            if self.state == NavState.NAVIGATING:
+            if self.state != NavState.LINK_TOO_SLOW:
                 self._fire(Event.LINK_TOO_SLOW)
 
     def on_link_fast(self) -> None:
@@ -416,10 +507,16 @@ class Navigator:
             self.last_error = None
         if self.state == NavState.LINK_TOO_SLOW:
             self._fire(Event.LINK_FAST)
+            self._resumed()
+
+    def _resumed(self) -> None:
+        """A run that paused while yielding goes back to yielding, not to its goal."""
+        if self.state == NavState.NAVIGATING and self.yield_xy is not None:
+            self._fire(Event.YIELD)
 
     def on_frames_stopped(self) -> None:
         """The camera has gone quiet: a UGV we cannot see is a UGV we must not drive."""
-        if self.state in (NavState.NAVIGATING, NavState.LINK_TOO_SLOW, NavState.BLOCKED):
+        if self.state in MOVING_STATES:
             self._fire(Event.UGV_LOST)
 
     def on_frame(
@@ -429,12 +526,15 @@ class Navigator:
         t_capture: float,
         now: float | None = None,
         source: int = 0,
+        seen: PoseEstimate | UGVNotFound | None = None,
     ) -> Command | None:
         """Localize, update the state, and return the command for this frame.
 
         ``now`` is when the frame is processed (default: its capture time); ``source``
-        tells cameras (or one camera's connections) apart. With the Gain Scheduler
-        Middleware a stale or out-of-order frame is discarded: None, send nothing.
+        tells cameras (or one camera's connections) apart; ``seen`` is where the fleet's
+        one pass over the frame found this UGV (:func:`server.fleet.locate`; None: look
+        for the disc marking here). With the Gain Scheduler Middleware a stale or
+        out-of-order frame is discarded: None, send nothing.
         """
         now = t_capture if now is None else now
         if self.gsm is not None:
@@ -443,7 +543,9 @@ class Navigator:
             self.gsm.on_frame_latency(now - t_capture)
         hint = (self.pose.row, self.pose.col) if self.pose is not None else None
         try:
-            self.pose = localize(image, self.geometry, hint=hint)
+            if isinstance(seen, UGVNotFound):
+                raise seen
+            self.pose = seen if seen is not None else localize(image, self.geometry, hint=hint)
             found = True
         except UGVNotFound as err:
             found = False
@@ -463,15 +565,18 @@ class Navigator:
         twist = STOP
         if self.state == NavState.UGV_LOST and found and self.link_up:
             self._fire(Event.UGV_FOUND)
+            self._resumed()
         if self.state == NavState.NAVIGATING and self.link_too_slow is not None:
             self.last_error = self.link_too_slow
             self._fire(Event.LINK_TOO_SLOW)
         self._found = found
-        if self.state in (NavState.NAVIGATING, NavState.LINK_TOO_SLOW, NavState.BLOCKED):
+        if self.state in MOVING_STATES:
             if not found or not self.link_up:
                 self._fire(Event.UGV_LOST)
             elif self.state == NavState.NAVIGATING:
                 twist = self._drive(t_capture, now)
+            elif self.state == NavState.YIELDING:
+                twist = self._yield(t_capture, now)
         gain = 1.0
         if self.gsm is not None:
             if twist is STOP:
@@ -516,14 +621,20 @@ class Navigator:
         horizon = (now - t_capture) + self.command_delay_s + min(frame_s, 0.5)
         horizon += self.params.reaction_s
         disc = self._ugv_disc()  # where it was last seen, if not found now: still not new
-        follow = self._found and self.state in (NavState.NAVIGATING, NavState.BLOCKED)
+        follow = self._found and self.state in _LIVE_STATES
+        assert self.params.live is not None
+        res = self.geometry.resolution_m
+        discs = [] if disc is None else [disc]
+        for p in self.peers:  # the others are never live obstacles: they are peers
+            row, col = self.geometry.world_to_pixel(p.x, p.y)
+            discs.append(Disc(row, col, p.radius_m / res + self.params.live.ugv_mask_margin_px))
         self._world_busy = True
         return WorldJob(
             live=self.live,
             image=image,
             t_capture=t_capture,
             horizon_s=horizon,
-            ugvs=() if disc is None else (disc,),
+            ugvs=tuple(discs),
             follow=follow and self.goal_xy is not None and self.pose is not None,
             blocked=self.state == NavState.BLOCKED,
             start_xy=None if self.pose is None else (self.pose.x, self.pose.y),
@@ -535,6 +646,12 @@ class Navigator:
             plan_version=self._plan_version,
             tried_version=self._tried_version,
             generation=self._generation,
+            peers=self.peers,
+            priority=self.priority,
+            grow_m=self.params.live.robot_radius_m + self.params.live.margin_m,
+            yielding=self.state == NavState.YIELDING,
+            peer_cells=self._peer_cells,
+            yield_xy=self.yield_xy if self.state == NavState.YIELDING else None,
         )
 
     def world_abandoned(self) -> None:
@@ -551,25 +668,39 @@ class Navigator:
             return  # a new map replaced the live world meanwhile
         self.live_view = result.view
         self._live_version = result.live_version
+        self._peer_cells = result.peer_cells
         if result.replanned:
             self.replans += 1
             self.replan_log.append((now, result.replan_ms))
-        current = job.generation == self._generation and self.state in (
-            NavState.NAVIGATING,
-            NavState.BLOCKED,
-        )
+        current = job.generation == self._generation and self.state in _LIVE_STATES
         if result.replanned and current:
             self._tried_version = result.live_version
-            if result.plan is not None:
+            if result.yield_xy is not None:
+                self._plan_version = NO_PLAN  # no way to the goal: retried as things move
+                self.yield_xy = result.yield_xy
+                self.yielding_to = result.yielding_to
+                if result.plan is not None:
+                    self.plan = result.plan
+                    self._yield_plan = result.plan
+                    self._generation += 1
+                if self.state != NavState.YIELDING:
+                    self.blocked_since = None
+                    self.last_error = None
+                    self._fire(Event.YIELD)
+            elif result.plan is not None:
                 self._plan_version = result.live_version
                 self.plan = result.plan
-                if self.state == NavState.BLOCKED:
+                self.yield_xy = None
+                self.yielding_to = ()
+                if self.state in (NavState.BLOCKED, NavState.YIELDING):
                     self.blocked_since = None
                     self.last_error = None
                     self._fire(Event.PATH_CLEAR)
             else:
                 self._plan_version = NO_PLAN
-                if self.state == NavState.NAVIGATING:
+                if self.state in (NavState.NAVIGATING, NavState.YIELDING):
+                    self.yield_xy = None
+                    self.yielding_to = ()
                     self.last_error = result.error
                     self.blocked_since = now
                     self._fire(Event.PATH_BLOCKED)
@@ -606,6 +737,8 @@ class Navigator:
             },
             "replan_method": method,
             "blocked_since": self.blocked_since,
+            "yield_point": None if self.yield_xy is None else list(self.yield_xy),
+            "yielding_to": list(self.yielding_to),
             "obstacle_cells": 0 if view is None else int(view.obstacles.sum()),
             "blocked_cells": 0 if view is None else int(view.blocked.sum()),
             "movers": []
@@ -623,12 +756,25 @@ class Navigator:
             ],
         }
 
+    def _yield(self, t_capture: float, now: float) -> Twist:
+        """To the place out of the way (``yield_xy``), then still until a way opens."""
+        assert self.pose is not None and self.yield_xy is not None
+        gx, gy = self.yield_xy
+        there = math.hypot(self.pose.x - gx, self.pose.y - gy) <= self.params.goal_tolerance_m
+        if there or self.plan is None or self.plan is not self._yield_plan:
+            return STOP
+        return self._steer(t_capture, now)
+
     def _drive(self, t_capture: float, now: float) -> Twist:
         assert self.pose is not None and self.plan is not None
         gx, gy = self.plan.goal_xy
         if math.hypot(self.pose.x - gx, self.pose.y - gy) <= self.params.goal_tolerance_m:
             self._fire(Event.ARRIVED)
             return STOP
+        return self._steer(t_capture, now)
+
+    def _steer(self, t_capture: float, now: float) -> Twist:
+        assert self.pose is not None and self.plan is not None
         pose = (self.pose.x, self.pose.y, self.pose.theta)
         if self.gsm is not None:
             pose = self.gsm.prepare(pose, t_capture, now)

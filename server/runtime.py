@@ -35,6 +35,7 @@ from server.errors import (
     WorkspaceBusy,
     WorkspaceReplaced,
 )
+from server.fleet import Seen, locate_fleet, tell_peers
 from server.navigator import ACTIVE_STATES, Navigator, NavigatorParams, NavState, PlanResult
 from server.planning.goal_check import goal_cell, map_cell
 from server.planning.hpf import HarmonicPlanner
@@ -166,6 +167,7 @@ class ServerRuntime:
         # The live world's jobs, one at a time, on a thread that yields the CPU to the
         # frame loop: a re-solve is never what a command waits for.
         self._world_pool = ThreadPoolExecutor(1, "ispace-world", initializer=_lower_priority)
+        self._world_tasks: set[asyncio.Task[None]] = set()
         self.close_interrupted_runs()
 
     def close_interrupted_runs(self) -> list[int]:
@@ -296,10 +298,12 @@ class ServerRuntime:
             self.ugvs[ugv_id] = UGVLink(ugv_id, self._new_navigator())
         return self.ugvs[ugv_id]
 
-    def ugv_connected(self, ugv_id: str, sender: Sender) -> UGVLink:
+    def ugv_connected(self, ugv_id: str, sender: Sender, marker: int | None = None) -> UGVLink:
         """Attach a UGV's command connection; UGVBusy if one is attached already (a
-        second client with the same id must not steal the UGV's commands), or if the
-        server already follows as many UGVs as it may (each costs work on every frame)."""
+        second client with the same id must not steal the UGV's commands), if another
+        UGV carries the same ``marker`` (the fiducial marker on its top: the camera
+        could not tell them apart), or if the server already follows as many UGVs as it
+        may (each costs work on every frame)."""
         if ugv_id not in self.ugvs and len(self.ugvs) >= self.settings.max_ugvs:
             self._prune_links()
             if len(self.ugvs) >= self.settings.max_ugvs:
@@ -307,10 +311,19 @@ class ServerRuntime:
                     f"the server already follows {len(self.ugvs)} UGVs, its limit "
                     "(ISPACE_SERVER_MAX_UGVS)"
                 )
+        if marker is not None:
+            other = next(
+                (k for k, lk in self.ugvs.items() if lk.marker == marker and k != ugv_id), None
+            )
+            if other is not None and self.ugvs[other].sender is not None:
+                raise UGVBusy(
+                    f"marker {marker} is UGV {other!r}'s already: each UGV needs its own marker"
+                )
         link = self.link(ugv_id, create=True)
         if link.sender is not None:
             raise UGVBusy(f"UGV {ugv_id!r} is already connected: one connection per UGV")
         link.sender = sender
+        link.marker = marker
         link.navigator.on_link_up()
         return link
 
@@ -492,12 +505,26 @@ class ServerRuntime:
         self.last_frame = time.monotonic()
         self.frame_shape = (int(image.shape[0]), int(image.shape[1]))
         links = list(self.ugvs.values())  # a snapshot: a UGV may leave meanwhile
-        sent = [link for link in links if self._drive(link, image, seq, t_capture, t_recv, source)]
+        seen = locate_fleet(links, image, self.geometry)  # every marker, in one pass
+        sent = [
+            link
+            for link in links
+            if self._drive(link, image, seq, t_capture, t_recv, source, seen[link.ugv_id])
+        ]
         self.metrics.processing.observe(time.perf_counter() - t_recv)
         # The commands are out before the live world is looked at: its re-solve takes
         # tens of ms, on a worker thread, while acknowledgements and other peers go on.
-        for link in sent:
-            await self._see(link, image, t_capture)
+        tell_peers(links)
+        if len(sent) == 1:
+            await self._see(sent[0], image, t_capture)
+        else:
+            # A fleet's re-solves would add up to more than a frame: each goes on by
+            # itself, and the next frame is read meanwhile (a UGV whose job is still
+            # out skips the live world of that frame: newest wins).
+            for link in sent:
+                task = asyncio.create_task(self._see(link, image, t_capture))
+                self._world_tasks.add(task)
+                task.add_done_callback(self._world_done)
         self.publish_telemetry(jpeg)  # after the command went out: never delays it
 
     async def _decode_frame(self, jpeg: bytes) -> npt.NDArray[np.uint8]:
@@ -525,9 +552,10 @@ class ServerRuntime:
         t_capture: float,
         t_recv: float,
         source: int = 0,
+        seen: Seen = None,
     ) -> bool:
         """The command for this frame, sent; False when the GSM dropped the frame."""
-        msg = link.on_frame(image, frame_seq, t_capture, self.clock(), source)
+        msg = link.on_frame(image, frame_seq, t_capture, self.clock(), source, seen)
         if link.camera_latency_s is not None:
             self.metrics.camera_latency.set(link.camera_latency_s)
         if msg is None:
@@ -556,6 +584,11 @@ class ServerRuntime:
         if nav.replans > replans:
             self.metrics.replans.inc(nav.replans - replans)
             self.metrics.replan.observe(nav.replan_log[-1][1] / 1000)
+
+    def _world_done(self, task: asyncio.Task[None]) -> None:
+        self._world_tasks.discard(task)
+        if not task.cancelled() and task.exception() is not None:
+            log.error("a live-world job failed", exc_info=task.exception())
 
     def _drop_if_silent(self, link: UGVLink, now: float) -> None:
         """Give up on a UGV connection that acknowledges none of its commands: whatever

@@ -37,6 +37,7 @@ import numpy.typing as npt
 from server.navigator import Command, LinkTooSlow, Navigator, NavState, WorldResult
 from server.planning.interfaces import Plan
 from server.planning.path_error import distance_to_path
+from server.vision.localize import PoseEstimate, UGVNotFound
 from shared.clock import ClockSync
 from shared.wire import AckMsg, CommandMsg
 
@@ -98,6 +99,7 @@ class Session:
     ugv_id: str
     navigator: Navigator
     run_id: int | None = None
+    marker: int | None = None  # the fiducial marker on its top (None: the disc marking)
     sent: OrderedDict[int, float] = field(default_factory=OrderedDict)
     rtt_s: float | None = None
     loop_delay_s: float | None = None
@@ -133,12 +135,15 @@ class Session:
         t_capture: float,
         now: float,
         source: int = 0,
+        seen: PoseEstimate | UGVNotFound | None = None,
     ) -> CommandMsg | None:
-        """The command for this frame, numbered; None when the GSM dropped the frame."""
+        """The command for this frame, numbered; None when the GSM dropped the frame.
+        ``seen``: where the fleet's one pass over the frame found this UGV (see
+        :meth:`Navigator.on_frame`)."""
         nav = self.navigator
         before = nav.state
         self.camera_latency_s = now - t_capture
-        command = nav.on_frame(image, frame_seq, t_capture, now=now, source=source)
+        command = nav.on_frame(image, frame_seq, t_capture, now=now, source=source, seen=seen)
         if command is None:
             return None
         self._observe_pose(t_capture)
@@ -371,6 +376,11 @@ class Session:
         assert self._plan_cache is not None
         return self._plan_cache[1]
 
+    def cached_reference(self) -> npt.NDArray[np.float64] | None:
+        """The ideal path last computed (of the current plan or an earlier one), without
+        computing one: the way the UGV means to go, as the fleet's others see it."""
+        return None if self._plan_cache is None else self._plan_cache[1]
+
     def distance_error_m(self) -> float | None:
         path, pose = self.reference_path(), self.navigator.pose
         if path is None or pose is None or len(path) == 0:
@@ -384,6 +394,7 @@ class Session:
         cmd = self.last_command
         return {
             "id": self.ugv_id,
+            "marker": self.marker,
             "connected": nav.link_up,
             "state": nav.state.value,
             "pose": None if pose is None else {"x": pose.x, "y": pose.y, "theta": pose.theta},

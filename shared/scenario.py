@@ -150,6 +150,9 @@ class UGVEntry(_Strict):
     id: str
     start: tuple[Meters, Meters, Annotated[float, Field(allow_inf_nan=False)]]
     goal: Point
+    # The ArUco marker on its top (shared.markers); default: its place in the list when
+    # the scenario has several UGVs, none (the disc marking) for a single one.
+    marker: int | None = Field(None, ge=0, le=15)
 
     @field_validator("id")
     @classmethod

@@ -50,6 +50,14 @@ def register(sub: Any) -> None:
     u.add_argument(
         "--seed", type=int, default=None, help="seed of the wheel-speed noise (default 0)"
     )
+    u.add_argument(
+        "--marker",
+        type=int,
+        default=None,
+        metavar="N",
+        help="the ArUco marker (DICT_4X4_50, 0-15) on its top, for a fleet under one "
+        "camera (default: none, the single UGV's disc marking)",
+    )
     u.set_defaults(run=run)
 
 
@@ -69,7 +77,9 @@ def run(args: argparse.Namespace) -> int:
     from shared.startup import freeze_startup_heap, given, invalid_settings
     from ugv_client.process import UGVSettings, main
 
-    extra = given(args, server="server", id="id", truth_port="truth_port", seed="seed")
+    extra = given(
+        args, server="server", id="id", truth_port="truth_port", seed="seed", marker="marker"
+    )
     if args.start is not None:
         extra.update(start_pose(args.start))
     try:

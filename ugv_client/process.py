@@ -47,6 +47,13 @@ class UGVSettings(BaseSettings):
     start_y: float = 0.30
     start_theta_deg: float = 0.0
     seed: int = 0
+    marker: int | None = Field(
+        None,
+        ge=0,
+        le=15,
+        description="the ArUco marker (DICT_4X4_50) on its top, for a fleet under one "
+        "camera; None: the single UGV's disc marking",
+    )
     cmd_timeout_s: float = Field(0.5, gt=0)
     max_age_s: float = Field(
         MAX_COMMAND_AGE_S,
@@ -85,7 +92,16 @@ class SimulatedUGV:
     def pose_msg(self) -> PoseMsg:
         s = self.body.state
         v, w = s.twist(self.body.params.track_m)
-        return PoseMsg(t=time.time(), x=s.x, y=s.y, theta=s.theta, linear_x=v, angular_z=w)
+        return PoseMsg(
+            t=time.time(),
+            x=s.x,
+            y=s.y,
+            theta=s.theta,
+            linear_x=v,
+            angular_z=w,
+            id=self.settings.id,
+            marker=self.settings.marker,
+        )
 
     # -- the truth endpoint (for the camera and scoring) ----------------------------
     async def truth(self, ws: ServerConnection) -> None:
@@ -109,6 +125,8 @@ class SimulatedUGV:
 
     async def link(self) -> None:
         uri = f"{self.settings.server.rstrip('/')}/ws/ugv/{self.settings.id}"
+        if self.settings.marker is not None:
+            uri += f"?marker={self.settings.marker}"  # so the server knows which is ours
         headers = {"Authorization": f"Bearer {self.settings.token}"}
         async for ws in connect(
             uri, additional_headers=headers, proxy=None, compression=None, open_timeout=5

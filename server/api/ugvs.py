@@ -8,6 +8,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from server.api.arrows import DEFAULT_STEP, field_arrows
 from server.api.deps import RuntimeDep
 from server.api.errors import error_responses
+from server.fleet import priority_key
 from shared.ids import UGV_ID_PATTERN, UGV_ID_RULE
 
 # Under /api: the token dependency is the parent router's (server.app).
@@ -79,6 +80,9 @@ class Reference(_Open):
 
 class UGVStatus(_Open):
     id: str
+    marker: int | None = Field(
+        None, description="the ArUco marker (DICT_4X4_50) on its top; null: the disc marking"
+    )
     connected: bool = Field(description="whether the UGV's command link is up")
     state: str = Field(description="the navigation state: idle, planning, navigating, ...")
     pose: Pose | None = Field(description="the pose estimated from the camera")
@@ -121,6 +125,18 @@ async def set_goal(ugv_id: UGVId, goal: GoalIn, runtime: RuntimeDep) -> dict[str
 def stop(ugv_id: UGVId, runtime: RuntimeDep) -> Status:
     """Cancel the goal: the UGV stops. The UGV's status after it."""
     return runtime.cancel(ugv_id)
+
+
+class UGVList(BaseModel):
+    ugvs: list[UGVStatus] = Field(description="every UGV the server follows, by priority")
+
+
+@router.get("", response_model=UGVList)
+def list_ugvs(runtime: RuntimeDep) -> dict[str, Any]:
+    """Every UGV the server follows, with its state: first the highest priority (the
+    lowest id in natural order, which the others yield to; see docs/fleet.md)."""
+    links = sorted(runtime.ugvs.values(), key=lambda lk: priority_key(lk.ugv_id))
+    return {"ugvs": [link.status() for link in links]}
 
 
 @router.get("/{ugv_id}", response_model=UGVStatus, responses=error_responses(404))

@@ -19,8 +19,9 @@ from server.peers import Outbox, PeerDropped
 from server.runtime import ServerRuntime
 from server.telemetry import TelemetryClient
 from shared.clock import ClockSync
-from shared.errors import InvalidUGVId, IspaceError
+from shared.errors import InvalidParameter, InvalidUGVId, IspaceError
 from shared.ids import check_ugv_id
+from shared.markers import check_marker
 from shared.wire import AckMsg, ErrorMsg, SyncMsg, WireError, decode_json, encode_json
 
 router = APIRouter()
@@ -190,6 +191,15 @@ async def camera(ws: WebSocket) -> None:
         runtime.camera_disconnected()
 
 
+def _marker(text: str | None) -> int | None:
+    """The ``?marker=N`` a UGV connects with: the fiducial marker on its top."""
+    if text is None:
+        return None
+    if not text.isdigit() or len(text) > 3:
+        raise InvalidParameter(f"marker {text[:20]!r} is not a marker number")
+    return check_marker(int(text))
+
+
 @router.websocket("/ws/ugv/{ugv_id}")
 async def ugv(ws: WebSocket, ugv_id: str) -> None:
     if not websocket_token_ok(ws):
@@ -197,7 +207,8 @@ async def ugv(ws: WebSocket, ugv_id: str) -> None:
         return
     try:
         check_ugv_id(ugv_id)  # the HTTP routes' rule too: an id that drives can be addressed
-    except InvalidUGVId as err:
+        marker = _marker(ws.query_params.get("marker"))
+    except (InvalidUGVId, InvalidParameter) as err:
         await ws.accept()
         await _close(ws, close_code_of(err), str(err))
         return
@@ -205,7 +216,7 @@ async def ugv(ws: WebSocket, ugv_id: str) -> None:
     await ws.accept()
     outbox = _outbox(runtime, ws)
     try:
-        link = runtime.ugv_connected(ugv_id, outbox)
+        link = runtime.ugv_connected(ugv_id, outbox, marker)
     except UGVBusy as err:
         await _close(ws, close_code_of(err), str(err))
         return

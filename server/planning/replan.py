@@ -846,7 +846,10 @@ class LiveFieldSolver:
         self.last_method = "none"
         self.last_iterations = 0
         self._static_fields: dict[Cell, HarmonicField] = {}
-        self._previous: HarmonicField | None = None
+        # The last field toward each goal, newest last: the warm start of the next. Per
+        # goal, because a fleet's UGVs (and a yielding UGV's waiting place) share the
+        # planner of one map while they head for different goals.
+        self._previous: dict[Cell, HarmonicField] = {}
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -872,7 +875,10 @@ class LiveFieldSolver:
         if result is None:
             result = LaplaceMap(free, self.params).field(cell)
             self.last_method = "direct"
-        self._previous = result
+        self._previous.pop(cell, None)
+        self._previous[cell] = result
+        while len(self._previous) > _WARM_GOALS:
+            del self._previous[next(iter(self._previous))]
         return result
 
     def _iterate(self, free: BoolGrid, goal: Cell) -> HarmonicField | None:
@@ -881,8 +887,8 @@ class LiveFieldSolver:
         if not self.static.free[goal]:
             return None  # no static field to start from; rare (the goal was blocked)
         guide = self.static_field(goal).log_u
-        prev = self._previous
-        warm = self.warm and prev is not None and prev.goal == goal
+        prev = self._previous.get(goal)
+        warm = self.warm and prev is not None
         start = prev.log_u if warm and prev is not None else guide
         h, w = self.shape
         _, labels = cv2.connectedComponents(free.astype(np.uint8), connectivity=4)
@@ -997,6 +1003,7 @@ class _GoalCheck:
         self.shape = (int(free.shape[0]), int(free.shape[1]))
 
 
+_WARM_GOALS = 32  # warm starts kept: a fleet of 16, each with a goal and a waiting place
 FIELD_CELL_M = 0.025
 """The live field's cell. It is coarser than the camera's pixel (1.25 cm in the
 reference setup): the robot's margin (0.13 m) is still 5 cells, the narrowest way a

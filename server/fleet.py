@@ -1,0 +1,303 @@
+"""A fleet under one camera: every UGV seen in one pass over the frame, and each UGV an
+obstacle for the others, with a rule that keeps two of them from standing forever.
+
+This is pure core, shared by the server's frame loop and the virtual-time harness (so
+that a fleet experiment is about the deployed code):
+
+* :func:`locate` finds every UGV's marker in a frame at once (``shared.markers``); a
+  UGV that carries none is left to the Navigator's own disc localizer (one UGV only).
+* :func:`peers_of` says what each UGV's Navigator needs to know of the others: where
+  each was seen, the command the server last sent it (so its motion is predicted from
+  what it was told to do, better than an unknown mover's from its past), whether it is
+  under way, and the rest of its way to its goal.
+* :func:`peer_block` turns the others into configuration-space obstacles: each one's
+  disc, swept along the arc its last command drives over the horizon, grown by this
+  UGV's radius and margin.
+
+**The yielding rule (no deadlock).** Priority goes by id in natural order (``ugv2``
+before ``ugv10``); the lower id has the higher priority. A UGV with no way to its goal
+that would have one without the other UGVs *yields* if any of those under way has a
+higher priority: it drives to the nearest place (by the way there, not as the crow
+flies) clear of every higher-priority UGV's disc and of the rest of its way, and
+waits there (``yielding``) until a way to its own goal exists that keeps clear of them
+too. A UGV blocked only by lower-priority ones waits (``blocked``): they yield. The
+highest-priority UGV never yields, so among any set of UGVs that block each other one
+always moves; a yielding UGV keeps out of the higher one's way, so the higher one is
+never blocked by it for long. What the rule cannot resolve: a UGV parked (arrived, or
+idle) in a passage is a static obstacle, and the one that needs the passage waits until
+``blocked_wait_s`` and gives up.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+import skfmm
+
+from server.planning.replan import field_factor, pool_free
+from server.vision.localize import PoseEstimate, UGVNotFound
+from server.vision.obstacles import Disc
+from shared.geometry import GridGeometry
+
+if TYPE_CHECKING:
+    from server.session import Session
+
+BoolGrid = npt.NDArray[np.bool_]
+Priority = tuple[tuple[int, int | str], ...]
+PREDICT_STEP_S = 0.1
+# A yielding UGV waits this much farther from the other's way than the other's planner
+# needs: its own goal tolerance, the other's tracking error, and the sweep of its
+# predicted motion, so that where it waits never blocks the way it cleared.
+YIELD_MARGIN_M = 0.10  # the arc a peer's command drives is sampled this often
+_SHIFT = 4  # cv2 drawing at 1/16 px
+
+
+def priority_key(ugv_id: str) -> Priority:
+    """Natural order of ids: digit runs compare as numbers (``ugv2`` < ``ugv10``)."""
+    parts = re.findall(r"\d+|\D+", ugv_id)
+    return tuple((0, int(p)) if p.isdigit() else (1, p) for p in parts)
+
+
+@dataclass(frozen=True)
+class Peer:
+    """Another UGV, as one UGV's Navigator sees it (world frame, SI units)."""
+
+    ugv_id: str
+    x: float
+    y: float
+    theta: float
+    linear_x: float  # the command the server last sent it
+    angular_z: float
+    radius_m: float
+    active: bool  # pursuing a goal: it will move, and may yield
+    path: npt.NDArray[np.float64] | None = None  # the rest of its way, (N, 2) xy
+
+    @property
+    def priority(self) -> Priority:
+        return priority_key(self.ugv_id)
+
+
+def predict(peer: Peer, horizon_s: float) -> list[tuple[float, float]]:
+    """Where ``peer`` is over ``horizon_s`` if it drives its last command: the unicycle
+    arc from its pose, sampled every :data:`PREDICT_STEP_S` (the first point is now)."""
+    points = [(peer.x, peer.y)]
+    x, y, th = peer.x, peer.y, peer.theta
+    v, w = peer.linear_x, peer.angular_z
+    steps = max(1, math.ceil(horizon_s / PREDICT_STEP_S)) if abs(v) > 1e-4 else 0
+    dt = horizon_s / steps if steps else 0.0
+    for _ in range(steps):
+        if abs(w) < 1e-6:
+            x, y = x + v * dt * math.cos(th), y + v * dt * math.sin(th)
+        else:
+            x += v / w * (math.sin(th + w * dt) - math.sin(th))
+            y -= v / w * (math.cos(th + w * dt) - math.cos(th))
+            th += w * dt
+        points.append((x, y))
+    return points
+
+
+def _stroke(
+    canvas: npt.NDArray[np.uint8],
+    points: Sequence[tuple[float, float]],
+    geometry: GridGeometry,
+    radius_m: float,
+) -> None:
+    """Paint every cell within ``radius_m`` of the polyline through ``points``."""
+    k = 1 << _SHIFT
+    px = [geometry.world_to_pixel(x, y) for x, y in points]
+    pts = np.array([[c * k, r * k] for r, c in px], np.float64).round().astype(np.int32)
+    radius = radius_m / geometry.resolution_m
+    for p in pts:
+        cv2.circle(
+            canvas, (int(p[0]), int(p[1])), int(round(radius * k)), 1, -1, cv2.LINE_8, _SHIFT
+        )
+    if len(pts) > 1:
+        # A line as thick as the discs joins them (its ends are the discs).
+        thickness = max(1, int(round(2 * radius)))
+        cv2.polylines(canvas, [pts], False, 1, thickness, cv2.LINE_8, _SHIFT)
+
+
+def peer_block(
+    peers: Sequence[Peer],
+    geometry: GridGeometry,
+    horizon_s: float,
+    grow_m: float,
+    me: tuple[float, float] | None = None,
+) -> BoolGrid:
+    """The cells the ``peers`` block for a UGV ``grow_m`` in radius (its body and
+    margin): each peer's disc along its predicted arc, grown by ``grow_m``.
+
+    Cells within ``grow_m`` of ``me`` (this UGV's own position) are left free when the
+    bodies do not overlap there, so that a UGV close to another still has a start cell
+    and its field (zero on the peer) drives it away."""
+    canvas = np.zeros((geometry.height, geometry.width), np.uint8)
+    for peer in peers:
+        _stroke(canvas, predict(peer, horizon_s), geometry, peer.radius_m + grow_m)
+    if me is not None and canvas.any():
+        pocket = np.zeros_like(canvas)
+        _stroke(pocket, [me], geometry, grow_m * 0.5)
+        canvas[pocket.astype(bool)] = 0
+    return canvas.astype(bool)
+
+
+def keep_out(peers: Sequence[Peer], geometry: GridGeometry, grow_m: float) -> BoolGrid:
+    """What a yielding UGV keeps clear of: each peer's disc and the rest of its way,
+    grown by the peer's radius and ``grow_m``."""
+    canvas = np.zeros((geometry.height, geometry.width), np.uint8)
+    for peer in peers:
+        way = [(peer.x, peer.y)]
+        if peer.path is not None and len(peer.path):
+            way += [(float(x), float(y)) for x, y in peer.path]
+        _stroke(canvas, way, geometry, peer.radius_m + grow_m + YIELD_MARGIN_M)
+    return canvas.astype(bool)
+
+
+def remaining(
+    path: npt.NDArray[np.float64] | None, x: float, y: float
+) -> npt.NDArray[np.float64] | None:
+    """The part of ``path`` from its point nearest (x, y) on: the rest of the way."""
+    if path is None or len(path) == 0:
+        return None
+    nearest = int(np.argmin(np.hypot(path[:, 0] - x, path[:, 1] - y)))
+    return path[nearest:]
+
+
+def _coarse(geometry: GridGeometry) -> tuple[int, GridGeometry]:
+    k = field_factor(geometry.resolution_m)
+    return k, GridGeometry(geometry.height // k, geometry.width // k, geometry.resolution_m * k)
+
+
+def _cell(geometry: GridGeometry, xy: tuple[float, float]) -> tuple[int, int] | None:
+    row, col = geometry.world_to_pixel(*xy)
+    r, c = int(round(row)), int(round(col))
+    if 0 <= r < geometry.height and 0 <= c < geometry.width:
+        return r, c
+    return None
+
+
+def reachable(
+    free: BoolGrid,
+    geometry: GridGeometry,
+    start_xy: tuple[float, float],
+    goal_xy: tuple[float, float],
+) -> bool:
+    """Whether ``free`` joins start and goal, on the live field's coarse grid (4-connected,
+    as the field's stencil is): a cheap test of whether a way exists."""
+    k, coarse = _coarse(geometry)
+    grid = pool_free(free, k)
+    start, goal = _cell(coarse, start_xy), _cell(coarse, goal_xy)
+    if start is None or goal is None or not grid[goal]:
+        return False
+    grid = grid.copy()
+    grid[start] = True  # the UGV stands where it stands
+    _, labels = cv2.connectedComponents(grid.astype(np.uint8), connectivity=4)
+    return bool(labels[start] == labels[goal])
+
+
+def yield_point(
+    free: BoolGrid, geometry: GridGeometry, start_xy: tuple[float, float], avoid: BoolGrid
+) -> tuple[float, float] | None:
+    """The nearest place, by the way there through ``free``, that is free and clear of
+    ``avoid``; None when none can be reached. On the coarse grid (a coarse cell is free
+    only when all its pixels are, so the point is a valid goal on ``free``)."""
+    k, coarse = _coarse(geometry)
+    passable = pool_free(free, k)
+    target = pool_free(free & ~avoid, k)
+    start = _cell(coarse, start_xy)
+    if start is None or not target.any():
+        return None
+    passable = passable.copy()
+    passable[start] = True
+    phi = np.ones(passable.shape)
+    phi[start] = -1.0
+    try:
+        dist = skfmm.distance(np.ma.MaskedArray(phi, ~passable), dx=coarse.resolution_m)
+    except ValueError:  # no zero contour reachable: the start is walled in
+        return None
+    d = np.ma.filled(dist, np.inf).astype(np.float64)
+    d[~target] = np.inf
+    if target[start]:
+        d[start] = 0.0
+    best = int(np.argmin(d))
+    if not math.isfinite(d.flat[best]):
+        return None
+    r, c = divmod(best, coarse.width)
+    return coarse.pixel_to_world(r, c)
+
+
+def located_disc(pose: PoseEstimate, geometry: GridGeometry, radius_m: float) -> Disc:
+    return Disc(pose.row, pose.col, radius_m / geometry.resolution_m)
+
+
+Seen = PoseEstimate | UGVNotFound | None
+
+
+def locate(
+    markers: dict[str, int | None], image: npt.NDArray[np.uint8], geometry: GridGeometry
+) -> dict[str, Seen]:
+    """Every UGV in ``image`` in one pass: by the marker each carries (``markers``: id to
+    marker). A UGV with no marker gets None: its Navigator looks for the disc marking."""
+    from server.vision.markers import localize_markers
+
+    wanted = {m for m in markers.values() if m is not None}
+    found = localize_markers(image, geometry) if wanted else {}
+    out: dict[str, Seen] = {}
+    for ugv_id, marker in markers.items():
+        if marker is None:
+            out[ugv_id] = None
+        elif marker in found:
+            out[ugv_id] = found[marker]
+        else:
+            out[ugv_id] = UGVNotFound(f"marker {marker} of UGV {ugv_id!r} is not in view")
+    return out
+
+
+def peers_of(sessions: Sequence[Session]) -> dict[str, tuple[Peer, ...]]:
+    """For each session's UGV, the others as :class:`Peer` (those seen at least once)."""
+    from server.navigator import MOVING_STATES
+
+    everyone: list[Peer] = []
+    for s in sessions:
+        nav = s.navigator
+        if nav.pose is None:
+            continue
+        cmd = s.last_command
+        radius = nav.params.live.robot_radius_m if nav.params.live is not None else 0.10
+        active = nav.state in MOVING_STATES
+        everyone.append(
+            Peer(
+                s.ugv_id,
+                nav.pose.x,
+                nav.pose.y,
+                nav.pose.theta,
+                0.0 if cmd is None else cmd.linear_x,
+                0.0 if cmd is None else cmd.angular_z,
+                radius,
+                active,
+                remaining(s.cached_reference(), nav.pose.x, nav.pose.y) if active else None,
+            )
+        )
+    return {s.ugv_id: tuple(p for p in everyone if p.ugv_id != s.ugv_id) for s in sessions}
+
+
+def locate_fleet(
+    sessions: Sequence[Session], image: npt.NDArray[np.uint8], geometry: GridGeometry
+) -> dict[str, Seen]:
+    """:func:`locate` for these sessions' UGVs, by the markers they carry."""
+    return locate({s.ugv_id: s.marker for s in sessions}, image, geometry)
+
+
+def tell_peers(sessions: Sequence[Session]) -> None:
+    """Give each session's Navigator the others (:func:`peers_of`) and its priority:
+    call it once a frame's commands are out, before the live world is looked at."""
+    peers = peers_of(sessions) if len(sessions) > 1 else {}
+    for s in sessions:
+        s.navigator.peers = peers.get(s.ugv_id, ())
+        s.navigator.priority = priority_key(s.ugv_id)
