@@ -130,15 +130,21 @@ def peer_block(
     horizon_s: float,
     grow_m: float,
     me: tuple[float, float] | None = None,
+    goal: tuple[float, float] | None = None,
 ) -> BoolGrid:
     """The cells the ``peers`` block for a UGV ``grow_m`` in radius (its body and
     margin): each peer's disc along its predicted arc, grown by ``grow_m``.
 
     Cells within ``grow_m`` of ``me`` (this UGV's own position) are left free when the
     bodies do not overlap there, so that a UGV close to another still has a start cell
-    and its field (zero on the peer) drives it away."""
+    and its field (zero on the peer) drives it away. A peer under way that stands on
+    this UGV's ``goal`` is not an obstacle until it has left it (it is leaving: two UGVs
+    that swap places would otherwise each wait for the other's goal to clear)."""
     canvas = np.zeros((geometry.height, geometry.width), np.uint8)
     for peer in peers:
+        if goal is not None and peer.active:
+            if math.dist(goal, (peer.x, peer.y)) <= peer.radius_m + grow_m:
+                continue
         _stroke(canvas, predict(peer, horizon_s), geometry, peer.radius_m + grow_m)
     if me is not None and canvas.any():
         pocket = np.zeros_like(canvas)

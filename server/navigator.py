@@ -233,7 +233,7 @@ class WorldJob:
         cells = None
         if self.peers:
             cells = peer_block(
-                self.peers, self.geometry, self.horizon_s, self.grow_m, self.start_xy
+                self.peers, self.geometry, self.horizon_s, self.grow_m, self.start_xy, self.goal_xy
             )
         before = self.peer_cells
         moved = (cells is None) != (before is None) or (

@@ -1,0 +1,108 @@
+"""The fleet's pure core: priorities, predicted peers, yielding places."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from server.fleet import (
+    Peer,
+    keep_out,
+    peer_block,
+    predict,
+    priority_key,
+    reachable,
+    remaining,
+    yield_point,
+)
+from shared.geometry import GridGeometry
+
+GEO = GridGeometry(240, 320, 0.0125)  # 4 x 3 m
+
+
+def peer(x: float, y: float, theta: float = 0.0, v: float = 0.0, w: float = 0.0, **kw) -> Peer:
+    return Peer("ugv2", x, y, theta, v, w, 0.10, kw.pop("active", True), kw.pop("path", None))
+
+
+def test_priority_is_natural_order_of_ids():
+    ids = ["ugv10", "ugv2", "ugv1", "alpha", "ugv1b"]
+    assert sorted(ids, key=priority_key) == ["alpha", "ugv1", "ugv1b", "ugv2", "ugv10"]
+    assert priority_key("ugv2") < priority_key("ugv10")
+
+
+def test_prediction_follows_the_commanded_arc():
+    straight = predict(peer(1.0, 1.0, 0.0, v=0.5), 1.0)
+    assert straight[0] == (1.0, 1.0)
+    assert straight[-1] == pytest.approx((1.5, 1.0))
+    # A quarter turn of radius 0.5 m: v = 0.5, w = 1 over pi/2 s.
+    arc = predict(peer(1.0, 1.0, 0.0, v=0.5, w=1.0), math.pi / 2)
+    assert arc[-1] == pytest.approx((1.5, 1.5), abs=1e-9)
+    assert predict(peer(1.0, 1.0), 1.0) == [(1.0, 1.0)]  # standing: where it stands
+
+
+def cell(xy: tuple[float, float]) -> tuple[int, int]:
+    r, c = GEO.world_to_pixel(*xy)
+    return int(round(r)), int(round(c))
+
+
+def test_a_peer_blocks_its_disc_grown_and_swept_along_its_command():
+    block = peer_block([peer(2.0, 1.5, 0.0, v=0.4)], GEO, 1.0, 0.13)
+    assert block[cell((2.0, 1.5))] and block[cell((2.4, 1.5))]
+    assert block[cell((2.0, 1.5 + 0.22))]  # within 0.10 + 0.13 of the centre
+    assert not block[cell((2.0, 1.5 + 0.25))]
+    assert not block[cell((1.7, 1.5))]  # behind it: not where it goes
+    assert not block[cell((2.7, 1.5))]  # beyond the horizon
+
+
+def test_the_ugv_keeps_a_start_cell_next_to_a_peer():
+    me = (2.0, 1.72)  # 0.22 m from the peer: inside its grown disc, bodies apart
+    block = peer_block([peer(2.0, 1.5)], GEO, 0.5, 0.13, me=me)
+    assert not block[cell(me)]
+    assert block[cell((2.0, 1.5))]
+
+
+def test_keep_out_covers_the_rest_of_the_way_with_margin():
+    path = np.array([[1.0, 1.5], [2.0, 1.5], [3.0, 1.5]])
+    avoid = keep_out([peer(1.0, 1.5, path=path)], GEO, 0.13)
+    assert avoid[cell((2.5, 1.5))] and avoid[cell((2.5, 1.5 + 0.3))]
+    assert not avoid[cell((2.5, 1.5 + 0.36))]
+    assert remaining(path, 2.1, 1.6) is not None
+    assert remaining(path, 2.1, 1.6).tolist() == [[2.0, 1.5], [3.0, 1.5]]
+
+
+def corridor_map() -> np.ndarray:
+    """Two rooms joined by a corridor along y = 1.5 (free space as a planner has it)."""
+    free = np.ones((GEO.height, GEO.width), bool)
+    for x0, x1, y0, y1 in [(1.5, 2.5, 1.6, 3.0), (1.5, 2.5, 0.0, 1.4)]:
+        r0, c0 = cell((x0, y1))
+        r1, c1 = cell((x1, y0))
+        free[r0 : r1 + 1, c0 : c1 + 1] = False
+    return free
+
+
+def test_reachable_sees_a_corridor_cut_by_a_peer():
+    free = corridor_map()
+    assert reachable(free, GEO, (0.5, 1.5), (3.5, 1.5))
+    cut = free & ~peer_block([peer(2.0, 1.5)], GEO, 0.0, 0.13)
+    assert not reachable(cut, GEO, (0.5, 1.5), (3.5, 1.5))
+    assert reachable(cut, GEO, (0.5, 1.5), (0.5, 2.5))
+
+
+def test_the_yielding_place_is_the_nearest_by_the_way_clear_of_the_other():
+    free = corridor_map()
+    # The other comes from the left down the corridor and goes on to (3.5, 1.5); this
+    # UGV stands in the corridor's right end and must get out of its way.
+    path = np.array([[x, 1.5] for x in np.linspace(0.5, 3.5, 31)])
+    other = peer(1.0, 1.5, path=path)
+    avoid = keep_out([other], GEO, 0.13)
+    me = (2.3, 1.5)
+    place = yield_point(free, GEO, me, avoid)
+    assert place is not None
+    x, y = place
+    assert x > 2.5  # out of the corridor, on its own side: the way back, not through
+    assert abs(y - 1.5) > 0.10 + 0.13 + 0.10  # clear of the other's way, with margin
+    assert not avoid[cell(place)] and free[cell(place)]
+    # Walled in: no place.
+    assert yield_point(free & ~avoid, GEO, (2.0, 1.5), avoid) is None
