@@ -19,14 +19,23 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from camera_sim.scenes import DEFAULT_SCENE, SCENES, Scene, scene_by_name, scene_from_scenario
+from camera_sim.scenes import (
+    DEFAULT_SCENE,
+    SCENES,
+    Scene,
+    builtin_scenario,
+    scene_by_name,
+    scene_from_scenario,
+)
 from shared.errors import InvalidParameter
-from shared.scenario import load_scenario
+from shared.scenario import Scenario, load_scenario
 
 if TYPE_CHECKING:
     from experiments.launcher import LocalSystem
 
 HELP = "run server, UGV and camera locally and drive to a goal"
+FLEET_DEMO = "fleet-swap"
+MAX_DEMO_UGVS = 4
 
 
 def register(sub: Any) -> None:
@@ -54,6 +63,14 @@ def register(sub: Any) -> None:
         metavar="FILE",
         help="a scenario file (JSON): obstacles, movers (moving in real time from the "
         "camera's start) and the UGV's start and goal",
+    )
+    src.add_argument(
+        "--ugvs",
+        type=int,
+        default=None,
+        metavar="N",
+        help=f"a fleet of N (2-{MAX_DEMO_UGVS}) UGVs under one camera, each with its own "
+        f"marker, swapping the corners of the built-in {FLEET_DEMO} scene",
     )
     p.add_argument(
         "--goal", default=None, metavar="X,Y", help="goal in meters (default: the scene's)"
@@ -103,6 +120,9 @@ def run_demo(args: argparse.Namespace) -> int:
 
     if args.delay < 0 or args.jitter < 0 or not args.timeout > 0:
         raise InvalidParameter("--delay and --jitter must be >= 0 and --timeout > 0")
+    fleet = fleet_scenario(args)
+    if fleet is not None:
+        return run_fleet_demo(args, *fleet)
     if args.scenario is not None:
         scene = scene_from_scenario(load_scenario(args.scenario))
     else:
@@ -119,6 +139,96 @@ def run_demo(args: argparse.Namespace) -> int:
     except Stopped as stopped:
         print(f"stopped by signal {stopped.signum}; the server, UGV and camera are stopped")
         return stopped.exit_status
+
+
+def fleet_scenario(args: argparse.Namespace) -> tuple[Scenario, Path | None] | None:
+    """The scenario of a fleet demo (and its file, if the user gave one): ``--ugvs N``,
+    or a ``--scenario`` with several UGVs; None for one UGV."""
+    if args.ugvs is not None:
+        if not 2 <= args.ugvs <= MAX_DEMO_UGVS:
+            raise InvalidParameter(f"--ugvs must be 2 to {MAX_DEMO_UGVS}, got {args.ugvs}")
+        spec = builtin_scenario(FLEET_DEMO)
+        return spec.model_copy(update={"ugvs": spec.ugvs[: args.ugvs]}), None
+    if args.scenario is not None:
+        spec = load_scenario(args.scenario)
+        if len(spec.ugvs) > 1:
+            return spec, args.scenario
+    return None
+
+
+def run_fleet_demo(args: argparse.Namespace, spec: Scenario, path: Path | None) -> int:
+    """One UGV process per entry under one camera; each driven to its own goal."""
+    from experiments.launcher import LocalSystem, Stopped, fleet_of, stop_on_signals
+
+    if args.goal is not None:
+        raise InvalidParameter("--goal is for one UGV; a fleet's scenario gives each its goal")
+    scene = scene_from_scenario(spec)
+    for entry in spec.ugvs:
+        check_goal(scene, (entry.goal[0], entry.goal[1]))
+    try:
+        with stop_on_signals():
+            system = LocalSystem(scene, args.delay, args.jitter, scenario=path, ugvs=fleet_of(spec))
+            try:
+                return drive_fleet(system, spec, args.timeout, args.stay)
+            finally:
+                system.stop()
+    except Stopped as stopped:
+        print(f"stopped by signal {stopped.signum}; the server, UGVs and camera are stopped")
+        return stopped.exit_status
+
+
+def drive_fleet(system: LocalSystem, spec: Scenario, timeout_s: float, stay: bool) -> int:
+    from experiments.launcher import completed_run
+    from server.navigator import ACTIVE_STATES
+
+    base = system.base
+    with system.client() as http:
+        print(f"dashboard  {base}/#token={system.token}")
+        print(f"server     {base} (API docs {base}/docs; logs in {system.work})", flush=True)
+        workspace = system.prepare(http)
+        print(
+            f"workspace  {spec.name}: {100 * workspace['obstacle_fraction']:.1f} % obstacles, "
+            f"{len(spec.ugvs)} UGVs with markers {', '.join(str(u.marker) for u in system.ugvs)}"
+        )
+        runs: dict[str, int] = {}
+        for entry in spec.ugvs:
+            gx, gy = entry.goal
+            r = http.post(f"/api/ugvs/{entry.id}/goal", json={"x": gx, "y": gy})
+            if r.status_code != 202:
+                print(f"goal of {entry.id} refused ({r.status_code}): {r.json().get('detail')}")
+                return 2
+            runs[entry.id] = r.json()["run_id"]
+            print(f"goal       {entry.id} to ({gx:.2f}, {gy:.2f}) m, run {runs[entry.id]}")
+        t0 = time.monotonic()
+        states: dict[str, str] = {}
+        while time.monotonic() - t0 < timeout_s:
+            listed = http.get("/api/ugvs").json()["ugvs"]
+            states = {u["id"]: u["state"] for u in listed if u["id"] in runs}
+            cells = []
+            for u in listed:
+                if u["id"] not in runs:
+                    continue
+                dist = u["distance_to_goal_m"]
+                cells.append(f"{u['id']} {u['state']:<10} {'-' if dist is None else f'{dist:.2f}'}")
+            print(f"  {time.monotonic() - t0:5.1f} s  " + " | ".join(cells), flush=True)
+            if not any(state in ACTIVE_STATES for state in states.values()):
+                break
+            time.sleep(1.0)
+        for ugv_id, run_id in runs.items():
+            run = completed_run(http, run_id, timeout_s=5.0)
+            metrics = run.get("metrics") or {}
+            err = metrics.get("err_mean_cm")
+            print(
+                f"result     {ugv_id}: {run['end_state'] or 'running'}, "
+                f"{len(run['samples'])} control steps"
+                + ("" if err is None else f", distance to its ideal path mean {err:.2f} cm")
+            )
+        if stay:
+            print(f"staying up: the dashboard is {base}/#token={system.token} (Ctrl-C ends)")
+            with contextlib.suppress(KeyboardInterrupt):
+                while True:
+                    time.sleep(1.0)
+        return 0 if all(state == "arrived" for state in states.values()) else 1
 
 
 def drive(system: LocalSystem, goal: tuple[float, float], timeout_s: float, stay: bool) -> int:

@@ -20,7 +20,8 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -29,8 +30,9 @@ import cv2
 import httpx
 
 from camera_sim.camera import Camera
-from camera_sim.scenes import Scene
+from camera_sim.scenes import Pose, Scene
 from shared.errors import InvalidParameter, SolverFailed
+from shared.scenario import Scenario
 
 # A kill, or the terminal closing, must stop the children too; Ctrl-C (SIGINT) already
 # does, as KeyboardInterrupt. None of them may cut a stop short.
@@ -136,10 +138,30 @@ def start_proxy(
     return f"ws://127.0.0.1:{listen}"
 
 
+@dataclass(frozen=True)
+class UGVLaunch:
+    """One UGV process to start: its id, start pose and the marker on its top."""
+
+    ugv_id: str
+    start: Pose
+    marker: int | None = None
+
+
+def fleet_of(spec: Scenario) -> list[UGVLaunch]:
+    """The UGVs of a scenario, each with its marker (see ``markers_of``)."""
+    from experiments.fleet_harness import markers_of
+
+    return [
+        UGVLaunch(u.id, (u.start[0], u.start[1], math.radians(u.start[2])), m)
+        for u, m in zip(spec.ugvs, markers_of(spec), strict=True)
+    ]
+
+
 class LocalSystem:
     """Server, UGV and camera (and a netem proxy per link when there is delay) started
     as child processes on free loopback ports with a random token; ``stop`` ends them.
-    With ``scenario`` (the file ``scene`` was made from) the camera renders its movers."""
+    With ``scenario`` (the file ``scene`` was made from) the camera renders its movers;
+    with ``ugvs``, one UGV process each, all under the one camera."""
 
     def __init__(
         self,
@@ -148,12 +170,15 @@ class LocalSystem:
         jitter_s: float = 0.0,
         prefix: str = "ispace-demo-",
         scenario: Path | None = None,
+        ugvs: Sequence[UGVLaunch] | None = None,
     ) -> None:
         if delay_s < 0 or jitter_s < 0:
             raise InvalidParameter("--delay and --jitter must be >= 0")
         self.scene = scene
+        self.ugvs = list(ugvs) if ugvs else [UGVLaunch("ugv1", scene.start)]
         self.token = secrets.token_urlsafe(24)
-        self.port, truth_port = free_port(), free_port()
+        self.port = free_port()
+        truth_ports = [free_port() for _ in self.ugvs]
         self.work = Path(tempfile.mkdtemp(prefix=prefix))
         self.base = f"http://127.0.0.1:{self.port}"
         self.children = Children()
@@ -163,7 +188,6 @@ class LocalSystem:
             "ISPACE_SERVER_DB_PATH": str(self.work / "runs.sqlite3"),
         }
         ws = f"ws://127.0.0.1:{self.port}"
-        x, y, theta = scene.start
         try:
             self.children.start(["server", "--port", str(self.port)], env, self.work / "server.log")
             camera_ws, ugv_ws = ws, ws
@@ -180,28 +204,32 @@ class LocalSystem:
                     )
                     for name in ("camera", "ugv")
                 )
-            self.children.start(
-                [
-                    "ugv",
-                    "--server",
-                    ugv_ws,
-                    "--id",
-                    "ugv1",
-                    "--truth-port",
-                    str(truth_port),
-                    "--start",
-                    f"{x},{y},{math.degrees(theta)}",
-                ],
-                env,
-                self.work / "ugv.log",
-            )
+            for ugv, truth_port in zip(self.ugvs, truth_ports, strict=True):
+                x, y, theta = ugv.start
+                marker = [] if ugv.marker is None else ["--marker", str(ugv.marker)]
+                self.children.start(
+                    [
+                        "ugv",
+                        "--server",
+                        ugv_ws,
+                        "--id",
+                        ugv.ugv_id,
+                        "--truth-port",
+                        str(truth_port),
+                        "--start",
+                        f"{x},{y},{math.degrees(theta)}",
+                        *marker,
+                    ],
+                    env,
+                    self.work / ("ugv.log" if len(self.ugvs) == 1 else f"ugv-{ugv.ugv_id}.log"),
+                )
+            truths = [f for p in truth_ports for f in ("--ugv-truth", f"ws://127.0.0.1:{p}")]
             self.children.start(
                 [
                     "camera",
                     "--server",
                     camera_ws,
-                    "--ugv-truth",
-                    f"ws://127.0.0.1:{truth_port}",
+                    *truths,
                     *(
                         ["--scenario", str(scenario.resolve())]
                         if scenario is not None
@@ -235,10 +263,11 @@ class LocalSystem:
         up.raise_for_status()
 
         def seen() -> bool:
-            r = http.get("/api/ugvs/ugv1")
-            return r.status_code == 200 and r.json()["pose"] is not None
+            r = http.get("/api/ugvs")
+            poses = {u["id"]: u["pose"] for u in r.json()["ugvs"]} if r.status_code == 200 else {}
+            return all(poses.get(u.ugv_id) is not None for u in self.ugvs)
 
-        wait_for(seen, 60, "the camera to see the UGV")
+        wait_for(seen, 60, "the camera to see the UGV" + ("s" if len(self.ugvs) > 1 else ""))
         summary: dict[str, Any] = up.json()
         return summary
 

@@ -112,9 +112,11 @@ class TimedController:
 
 
 def execute(spec: RunSpec) -> dict[str, Any]:
-    """One simulated run, as a CSV row."""
+    """One simulated run, as a CSV row (a fleet's run: one row for all its UGVs)."""
     from server.control.quadratic import QuadraticCurveController
 
+    if spec.scenario is not None and len(spec.scenario.get("ugvs", ())) > 1:
+        return execute_fleet(spec)
     scene = spec.make_scene()
     timed = TimedController(QuadraticCurveController(spec.controller()))
     gsm, schedule = spec.gsm_config()
@@ -134,6 +136,79 @@ def execute(spec: RunSpec) -> dict[str, Any]:
     )
     result = run(config, controller=timed)
     return row(spec, result, timed, scene.start)
+
+
+def execute_fleet(spec: RunSpec) -> dict[str, Any]:
+    """A run of a scenario's several UGVs at once (:mod:`experiments.fleet_harness`):
+    the fleet's outcome, and each UGV's time as ``time_<id>`` and yielding as
+    ``yield_<id>``."""
+    from experiments.fleet_harness import run_fleet
+
+    assert spec.scenario is not None
+    scenario = parse_scenario(spec.scenario)
+    scene = scene_from_scenario(scenario)
+    gsm, schedule = spec.gsm_config()
+    base = RunConfig(
+        scene,
+        delay_s=spec.delay_s,
+        jitter_s=spec.jitter_s,
+        gsm=gsm,
+        gsm_schedule=schedule,
+        controller=spec.controller(),
+        make_planner=PLANNERS[spec.planner],
+        seed=spec.seed,
+        max_time_s=spec.max_time_s,
+        live=spec.live,
+    )
+    result = run_fleet(scenario, base)
+    s = result.summary()
+    runs = list(result.ugvs.values())
+    errors = [r.distance_error_cm for r in runs]
+    out: dict[str, Any] = {
+        "experiment": spec.experiment,
+        "scene": spec.scene,
+        "planner": spec.planner,
+        "lookahead": spec.lookahead,
+        "delta_l": "",
+        "delay_s": spec.delay_s,
+        "jitter_s": spec.jitter_s,
+        "gsm": spec.gsm,
+        "fixed_gain": "",
+        "mean_gain": round(
+            sum(x.gain for r in runs for x in r.samples)
+            / max(sum(len(r.samples) for r in runs), 1),
+            3,
+        ),
+        "seed": spec.seed,
+        "start_theta_deg": "",
+        "arrived": s["arrived"],
+        "collided": s["collided"],
+        "final_state": ";".join(f"{k}:{r.final_state}" for k, r in result.ugvs.items()),
+        "time_s": s["time_s"],
+        "path_length_m": round(sum(r.path_length_m for r in runs), 4),
+        "err_mean_cm": round(sum(e["mean"] for e in errors) / len(errors), 3),
+        "err_median_cm": round(sum(e["median"] for e in errors) / len(errors), 3),
+        "err_max_cm": round(max(e["max"] for e in errors), 3),
+        "min_clearance_cm": round(min(r.min_clearance_cm for r in runs), 2),
+        "cycles": sum(len(r.samples) for r in runs),
+        "work_per_cycle": "",
+        "control_us_per_cycle": "",
+        "wall_s": s["wall_s"],
+        "live": spec.live,
+        "struck": any(r.struck for r in runs),
+        "replans": sum(r.replans for r in runs),
+        "replan_p95_ms": max(
+            (v["replan_ms"]["p95"] for v in s["ugvs"].values() if v["replan_ms"]["p95"]),
+            default="",
+        ),
+        "blocked_s": round(max(r.blocked_s for r in runs), 3),
+        "ugv_collisions": s["ugv_collisions"],
+    }
+    for k, v in s["ugvs"].items():
+        out[f"time_{k}"] = v["time_s"]
+        out[f"yield_{k}"] = v["yielding_s"]
+    out.update(spec.extra)
+    return out
 
 
 def row(

@@ -14,6 +14,7 @@ from experiments.catalog import (
     cost,
     delay,
     dynamic_lookahead,
+    fleet,
     gsm,
     hpf_vs_fm,
     lookahead,
@@ -47,6 +48,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         cost,
         gsm,
         moving,
+        fleet,
     )
 }
 
