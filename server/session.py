@@ -126,6 +126,7 @@ class Session:
     plan_version: int = 0
     _last_seen: tuple[float, float, float] | None = None  # (t_capture, x, y)
     _plan_cache: tuple[Plan, npt.NDArray[np.float64]] | None = None
+    _run_reference: npt.NDArray[np.float64] | None = None  # the ideal path of the run
 
     # -- frames in, commands out ------------------------------------------------------
     def on_frame(
@@ -300,6 +301,9 @@ class Session:
     # -- runs -------------------------------------------------------------------------
     def start_run(self, run_id: int) -> None:
         self.run_id = run_id
+        # The run is scored against the ideal path of its start: the live world's later
+        # plans start wherever the UGV was then, and would score it against themselves.
+        self._run_reference = self.reference_path()
 
     def end_run(self, state: str, now: float) -> None:
         """End the run (if one is under way) as ``state``; it is handed over by
@@ -310,12 +314,15 @@ class Session:
             ClosingRun(
                 run_id=self.run_id,
                 state=state,
-                reference=self.reference_path(),
+                reference=self._run_reference
+                if self._run_reference is not None
+                else self.reference_path(),
                 final=self.status(),
                 deadline=now + self.ack_wait_s(),
             )
         )
         self.run_id = None
+        self._run_reference = None
 
     def ready_runs(
         self, now: float, force: bool = False
@@ -382,7 +389,9 @@ class Session:
         return None if self._plan_cache is None else self._plan_cache[1]
 
     def distance_error_m(self) -> float | None:
-        path, pose = self.reference_path(), self.navigator.pose
+        path, pose = self._run_reference, self.navigator.pose
+        if path is None:
+            path = self.reference_path()
         if path is None or pose is None or len(path) == 0:
             return None
         return distance_to_path((pose.x, pose.y), path)
