@@ -1,6 +1,7 @@
 """Loop latency of the real networked system on loopback, with no injected delay.
 
     python -m bench.loop_latency [--seconds 20] [--scenario FILE]
+    python -m bench.loop_latency --ugvs 4 [--seconds 20]
 
 Starts the server, the UGV and the camera as processes, drives to the scene's goal, and
 reads every control step from the run store. It does so twice in one run: in the still
@@ -13,6 +14,12 @@ default scene (the baseline) and in a live scene whose movers keep the field rep
 
 Targets at 320 x 240 and 15 fps: processing <= 2 ms p99, end to end <= 10 ms p99. The
 baseline beside them is the frame period (66.7 ms), the budget one cycle has.
+
+With ``--ugvs N`` it measures a fleet instead: N UGV processes under one camera in the
+built-in ``fleet-swap`` scene (640 x 480, a marker each), swapping corners, against one
+UGV with a marker in the same scene, in the same run. A frame's processing is then from
+the frame received to the last of its N commands sent (the largest of its UGVs'); the
+target is p99 <= 2x that of one UGV.
 """
 
 from __future__ import annotations
@@ -45,11 +52,78 @@ def measure(seconds: float, scenario: Path | None) -> tuple[list[dict[str, Any]]
     return run["samples"], status
 
 
+def measure_fleet(seconds: float, n: int) -> tuple[list[float], list[float], int]:
+    """Per frame of a run of ``n`` UGVs under one camera: processing (frame received to
+    its last command sent) and end to end (the largest of its UGVs'), in ms; and the
+    replans the UGVs made."""
+    from camera_sim.scenes import builtin_scenario, scene_from_scenario
+    from experiments.launcher import LocalSystem, UGVLaunch, fleet_of
+
+    spec = builtin_scenario("fleet-swap")
+    spec = spec.model_copy(update={"ugvs": spec.ugvs[:n]})
+    ugvs = [UGVLaunch(u.ugv_id, u.start, k) for k, u in enumerate(fleet_of(spec))]
+    system = LocalSystem(scene_from_scenario(spec), prefix="ispace-bench-", ugvs=ugvs)
+    try:
+        with system.client() as http:
+            system.prepare(http)
+            runs = []
+            for entry in spec.ugvs:
+                r = http.post(
+                    f"/api/ugvs/{entry.id}/goal", json={"x": entry.goal[0], "y": entry.goal[1]}
+                )
+                r.raise_for_status()
+                runs.append(r.json()["run_id"])
+            time.sleep(seconds)
+            listed = http.get("/api/ugvs").json()["ugvs"]
+            samples = [s for k in runs for s in http.get(f"/api/runs/{k}").json()["samples"]]
+    finally:
+        system.stop()
+    frames: dict[float, tuple[float, float]] = {}
+    for s in samples:
+        if s["processing_s"] is None or s["loop_delay_s"] is None:
+            continue
+        # The frame's capture time (samples keep when the command went out, and how
+        # old the frame was then): the same for all of a frame's UGVs, to rounding.
+        frame = round(s["t"] - s["camera_latency_s"], 4)
+        p0, e0 = frames.get(frame, (0.0, 0.0))
+        frames[frame] = (max(p0, s["processing_s"]), max(e0, s["loop_delay_s"]))
+    replans = sum((u.get("live") or {}).get("replans", 0) for u in listed)
+    return [1e3 * p for p, _ in frames.values()], [1e3 * e for _, e in frames.values()], replans
+
+
+def fleet_main(seconds: float, n: int) -> None:
+    one_p, one_e, one_r = measure_fleet(seconds, 1)
+    many_p, many_e, many_r = measure_fleet(seconds, n)
+    print(
+        f"fleet-swap at 640 x 480, 15 fps, {seconds:.0f} s each: 1 UGV ({len(one_p)} frames, "
+        f"{one_r} replans) against {n} UGVs ({len(many_p)} frames, {many_r} replans)\n"
+    )
+    print(
+        f"| measure, per frame | 1 UGV p50 (ms) | 1 UGV p99 (ms) | {n} UGVs p50 (ms) "
+        f"| {n} UGVs p99 (ms) | p99 ratio | target |"
+    )
+    print("|---|---:|---:|---:|---:|---:|---|")
+    for name, a, b, target in (
+        ("server processing", one_p, many_p, "ratio <= 2"),
+        ("end to end (capture to applied)", one_e, many_e, "-"),
+    ):
+        a50, a99 = np.percentile(a, [50, 99])
+        b50, b99 = np.percentile(b, [50, 99])
+        print(
+            f"| {name} | {a50:.2f} | {a99:.2f} | {b50:.2f} | {b99:.2f} | {b99 / a99:.2f} "
+            f"| {target} |"
+        )
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--scenario", type=Path, default=SCENARIO_DIR / "patrol.json")
+    p.add_argument("--ugvs", type=int, default=None, help="measure a fleet of N (2-16)")
     args = p.parse_args()
+    if args.ugvs is not None:
+        fleet_main(args.seconds, args.ugvs)
+        return
     still, _ = measure(args.seconds, None)
     samples, status = measure(args.seconds, args.scenario)
     live = status.get("live") or {}

@@ -51,7 +51,9 @@ def test_two_ugvs_under_one_camera_reach_their_goals(fleet):
             assert math.dist((u["pose"]["x"], u["pose"]["y"]), entry.start[:2]) < 0.03
         runs = {}
         for entry in spec.ugvs:
-            r = http.post(f"/api/ugvs/{entry.id}/goal", json=dict(zip("xy", entry.goal)))
+            r = http.post(
+                f"/api/ugvs/{entry.id}/goal", json={"x": entry.goal[0], "y": entry.goal[1]}
+            )
             assert r.status_code == 202, r.text
             runs[entry.id] = r.json()["run_id"]
         assert len(set(runs.values())) == 2  # a run each
