@@ -142,9 +142,12 @@ def peer_block(
     that swap places would otherwise each wait for the other's goal to clear)."""
     canvas = np.zeros((geometry.height, geometry.width), np.uint8)
     for peer in peers:
-        if goal is not None and peer.active:
-            if math.dist(goal, (peer.x, peer.y)) <= peer.radius_m + grow_m:
-                continue
+        if (
+            goal is not None
+            and peer.active
+            and math.dist(goal, (peer.x, peer.y)) <= peer.radius_m + grow_m
+        ):
+            continue
         _stroke(canvas, predict(peer, horizon_s), geometry, peer.radius_m + grow_m)
     if me is not None and canvas.any():
         pocket = np.zeros_like(canvas)
@@ -270,9 +273,12 @@ def peers_of(sessions: Sequence[Session]) -> dict[str, tuple[Peer, ...]]:
     from server.navigator import MOVING_STATES
 
     everyone: list[Peer] = []
+    # UGVs without a marker are all found at the one disc marking: they are told apart
+    # only when there is just one of them.
+    unmarked = sum(1 for s in sessions if s.marker is None)
     for s in sessions:
         nav = s.navigator
-        if nav.pose is None:
+        if nav.pose is None or (s.marker is None and unmarked > 1):
             continue
         cmd = s.last_command
         radius = nav.params.live.robot_radius_m if nav.params.live is not None else 0.10

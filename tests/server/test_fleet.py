@@ -106,3 +106,31 @@ def test_the_yielding_place_is_the_nearest_by_the_way_clear_of_the_other():
     assert not avoid[cell(place)] and free[cell(place)]
     # Walled in: no place.
     assert yield_point(free & ~avoid, GEO, (2.0, 1.5), avoid) is None
+
+
+def session(ugv_id: str, marker: int | None, xy: tuple[float, float]):
+    from server.navigator import Navigator
+    from server.session import Session
+    from server.vision.localize import PoseEstimate
+
+    nav = Navigator(GEO)
+    row, col = GEO.world_to_pixel(*xy)
+    nav.pose = PoseEstimate(xy[0], xy[1], 0.0, row, col, 100.0)
+    return Session(ugv_id, nav, marker=marker)
+
+
+def test_peers_are_the_others_and_unmarked_ugvs_cannot_be_told_apart():
+    from server.fleet import peers_of, tell_peers
+
+    fleet = [session("ugv1", 0, (1.0, 1.0)), session("ugv2", 1, (2.0, 1.0))]
+    peers = peers_of(fleet)
+    assert [p.ugv_id for p in peers["ugv1"]] == ["ugv2"]
+    assert peers["ugv2"][0].x == 1.0 and not peers["ugv2"][0].active  # idle: parked
+    # Two UGVs without markers are both "found" at the one disc marking: neither is a
+    # peer (each would see the other where it stands itself).
+    twins = [session("ugv1", None, (1.0, 1.0)), session("stall", None, (1.0, 1.0))]
+    tell_peers(twins)
+    assert all(s.navigator.peers == () for s in twins)
+    # One unmarked UGV among marked ones is told apart by its marking.
+    mixed = [session("ugv1", None, (1.0, 1.0)), session("ugv2", 1, (2.0, 1.0))]
+    assert [p.ugv_id for p in peers_of(mixed)["ugv2"]] == ["ugv1"]
