@@ -2,13 +2,16 @@
 
 A frame is the static workspace (a textured floor under a mild lighting gradient, and
 the obstacles, seen through a slightly soft lens) with the UGV drawn at its true pose,
-then sensor noise and JPEG encoding. The UGV's top marking is a disc, yellow on its
-front half and blue on its back half, so that both position and heading can be seen.
+then sensor noise and JPEG encoding. A lone UGV's top marking is a disc, yellow on its
+front half and blue on its back half, so that both position and heading can be seen. A
+fleet's UGVs each carry an ArUco marker instead (``shared/markers.py``): a white disc of
+the body's radius with the marker's square in its middle, its top edge to the front.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from functools import lru_cache
 
 import cv2
@@ -18,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from camera_sim.scenes import Box, Pose, Round, Scene, draw_shapes
 from shared.geometry import GridGeometry
+from shared.markers import MARKER_SIDE_M, marker_cells
 
 UGV_RADIUS_M = 0.10
 # BGR colours of the marking; the localizer looks for exactly these hues.
@@ -29,6 +33,9 @@ _FULL_TURN = np.linspace(0.0, 2 * math.pi, 96, endpoint=False)
 _NOISE_POOL = 12
 OBSTACLE_BGR = (70.0, 75.0, 85.0)  # a dark brown-gray
 MOVER_BGR = (60.0, 55.0, 120.0)  # a person's dark red coat: no hue the localizer seeks
+# A marked UGV's top: off-white and off-black, so that sensor noise does not clip.
+WHITE_BGR = (235.0, 235.0, 235.0)
+BLACK_BGR = (25.0, 25.0, 25.0)
 
 
 @lru_cache(maxsize=8192)
@@ -60,6 +67,47 @@ def _marking(
     a_front = cv2.resize(front, (size, size), interpolation=cv2.INTER_AREA).astype(np.float32)
     a_back = cv2.resize(back, (size, size), interpolation=cv2.INTER_AREA).astype(np.float32)
     return a_front / np.float32(255), a_back / np.float32(255)
+
+
+@lru_cache(maxsize=1024)  # a patch is 11 KB at 640 x 480, 40 KB at 1280 x 960
+def _marked(
+    col16: int, row16: int, heading4: int, radius64: int, side64: int, marker: int, size: int
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+    """Coverage (0-1) of the white and the black parts of a marked UGV's top in a
+    size x size patch: a disc of radius ``radius64 / 64`` px and, in its middle, the
+    ArUco ``marker``'s square of side ``side64 / 64`` px turned to the heading, its top
+    row to the front.
+
+    As in :func:`_marking`: the centre is at (col16 / 16, row16 / 16) in patch
+    coordinates with pixel edges at integers; sampled at 4 x 4 points a pixel and
+    averaged down, so edges are anti-aliased.
+    """
+    s = _SUPERSAMPLE
+    fine = (np.arange(size * s, dtype=np.float64) + 0.5) / s  # sample points, patch coords
+    dc = fine[None, :] - col16 / 16
+    dr = fine[:, None] - row16 / 16
+    theta = math.radians(heading4 / 4)
+    # The UGV's front and its right in image (col, row) coordinates; rows grow downward.
+    front_c, front_r = math.cos(theta), -math.sin(theta)
+    right_c, right_r = math.sin(theta), math.cos(theta)
+    cells = marker_cells(marker)
+    n = cells.shape[0]
+    cell = side64 / 64 / n
+    # Marker coordinates in cells: u to its right, v down from its top (front) edge.
+    u = (dc * right_c + dr * right_r) / cell + n / 2
+    v = -(dc * front_c + dr * front_r) / cell + n / 2
+    square = (u >= 0) & (u < n) & (v >= 0) & (v < n)
+    iu = np.clip(np.floor(u).astype(np.intp), 0, n - 1)
+    iv = np.clip(np.floor(v).astype(np.intp), 0, n - 1)
+    black = square & (cells[iv, iu] == 0)
+    disc = dc**2 + dr**2 <= (radius64 / 64) ** 2
+    white = (disc | square) & ~black
+
+    def coverage(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.float32]:
+        out = mask.reshape(size, s, size, s).mean(axis=(1, 3), dtype=np.float32)
+        return np.asarray(out, dtype=np.float32)
+
+    return coverage(white), coverage(black)
 
 
 class CameraParams(BaseModel):
@@ -155,10 +203,78 @@ def draw_ugv(
     region += pa * np.array(FRONT_BGR, np.float32) + pb * np.array(BACK_BGR, np.float32)
 
 
+def draw_marked_ugv(
+    image: npt.NDArray[np.float32],
+    scene: Scene,
+    pose: Pose,
+    marker: int,
+    radius_m: float,
+    origin: tuple[int, int] = (0, 0),
+) -> None:
+    """Blend a marked UGV's top (``shared/markers.py``: a white disc of ``radius_m``,
+    ArUco ``marker``'s square of side ``MARKER_SIDE_M`` in its middle, the marker's top
+    edge to the front) into a float32 BGR image in place, anti-aliased.
+
+    ``image`` may be a patch of the frame whose top-left pixel is ``origin``.
+    """
+    geo = scene.geometry
+    x, y, theta = pose
+    col = x / geo.resolution_m - origin[1]  # continuous coordinates, pixel edges at integers
+    row = geo.height - y / geo.resolution_m - origin[0]
+    radius = radius_m / geo.resolution_m
+    side = MARKER_SIDE_M / geo.resolution_m
+    half = int(math.ceil(max(radius, side / math.sqrt(2)))) + 2
+    r0, c0 = int(math.floor(row)) - half, int(math.floor(col)) - half
+    size = 2 * half + 1
+    # Quantised as for the disc marking: 1/16 px and 1/4 degree, far below the noise.
+    a_white, a_black = _marked(
+        round((col - c0) * 16),
+        round((row - r0) * 16),
+        round(math.degrees(theta) * 4) % 1440,
+        round(radius * 64),
+        round(side * 64),
+        marker,
+        size,
+    )
+    h, w = image.shape[:2]
+    top, left = max(r0, 0), max(c0, 0)
+    bottom, right = min(r0 + size, h), min(c0 + size, w)
+    if bottom <= top or right <= left:
+        return
+    pw = a_white[top - r0 : bottom - r0, left - c0 : right - c0, None]
+    pb = a_black[top - r0 : bottom - r0, left - c0 : right - c0, None]
+    region = image[top:bottom, left:right]
+    region *= 1.0 - pw - pb
+    region += pw * np.array(WHITE_BGR, np.float32) + pb * np.array(BLACK_BGR, np.float32)
+
+
 def _to_uint8(image: npt.NDArray[np.float32]) -> npt.NDArray[np.uint8]:
     # cv2's saturating conversion rounds and clips in one pass (no negative input).
     out = cv2.convertScaleAbs(np.maximum(image, 0.0))
     return np.asarray(out, dtype=np.uint8)
+
+
+def _merge_overlapping(
+    groups: list[tuple[list[int], list[tuple[Pose, int | None]]]],
+) -> list[tuple[list[int], list[tuple[Pose, int | None]]]]:
+    """Patches (top, left, bottom, right) with the UGVs drawn in them, those that
+    overlap merged into their bounding box until none overlaps another (so that no
+    patch overwrites a UGV another drew)."""
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(groups)):
+            for j in range(i + 1, len(groups)):
+                a, b = groups[i][0], groups[j][0]
+                if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
+                    box = [min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])]
+                    groups[i] = (box, groups[i][1] + groups[j][1])
+                    del groups[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return groups
 
 
 class Camera:
@@ -188,26 +304,54 @@ class Camera:
 
     def frame(self, pose: Pose | None, t_s: float = 0.0) -> npt.NDArray[np.uint8]:
         """The frame as BGR uint8, before compression (``pose`` None: no UGV in view),
-        with the scene's movers where they are ``t_s`` seconds after the run started."""
+        with the scene's movers where they are ``t_s`` seconds after the run started.
+        The UGV carries the disc marking (yellow front, blue back)."""
+        return self.frame_ugvs([] if pose is None else [(pose, None)], t_s)
+
+    def frame_ugvs(
+        self, ugvs: Sequence[tuple[Pose, int | None]], t_s: float = 0.0
+    ) -> npt.NDArray[np.uint8]:
+        """The frame as BGR uint8 with every UGV of ``ugvs`` in it, each ``(pose,
+        marker)``: ArUco ``marker`` on a white disc, or for None the disc marking of
+        :meth:`frame`; movers where they are ``t_s`` seconds after the run started.
+
+        Each UGV's patch is redone from the clean background (marking, lens blur, then
+        noise); patches that overlap are done as one, their union's bounding box.
+        """
         k = int(self._rng.integers(_NOISE_POOL))
         image = self._noisy[k].copy()
         clean = self._draw_movers(image, k, t_s) if self.scene.movers else self.background
-        if pose is None:
-            return image
         geo = self.scene.geometry
-        row, col = geo.world_to_pixel(pose[0], pose[1])
-        half = int(self.params.ugv_radius_m / geo.resolution_m) + 5
-        top, left = max(int(row) - half, 0), max(int(col) - half, 0)
-        bottom = min(int(row) + half + 1, image.shape[0])
-        right = min(int(col) + half + 1, image.shape[1])
-        if bottom <= top or right <= left:
-            return image
-        # Redo this patch from the clean background: UGV, lens blur, then noise.
-        patch = clean[top:bottom, left:right].copy()
-        draw_ugv(patch, self.scene, pose, self.params.ugv_radius_m, origin=(top, left))
-        if self.params.blur_sigma > 0:
-            patch = np.asarray(cv2.GaussianBlur(patch, (0, 0), self.params.blur_sigma), np.float32)
-        image[top:bottom, left:right] = _to_uint8(patch + self._noise[k][top:bottom, left:right])
+        radius_px = self.params.ugv_radius_m / geo.resolution_m
+        half = int(max(radius_px, MARKER_SIDE_M / geo.resolution_m / math.sqrt(2))) + 5
+        groups: list[tuple[list[int], list[tuple[Pose, int | None]]]] = []
+        for pose, marker in ugvs:
+            row, col = geo.world_to_pixel(pose[0], pose[1])
+            # The disc marking's patch as it has always been (frames stay bit-identical).
+            h = int(radius_px) + 5 if marker is None else half
+            top, left = max(int(row) - h, 0), max(int(col) - h, 0)
+            bottom = min(int(row) + h + 1, image.shape[0])
+            right = min(int(col) + h + 1, image.shape[1])
+            if bottom <= top or right <= left:
+                continue  # out of view
+            groups.append(([top, left, bottom, right], [(pose, marker)]))
+        groups = _merge_overlapping(groups)
+        for (top, left, bottom, right), members in groups:
+            patch = clean[top:bottom, left:right].copy()
+            for pose, marker in members:
+                if marker is None:
+                    draw_ugv(patch, self.scene, pose, self.params.ugv_radius_m, (top, left))
+                else:
+                    draw_marked_ugv(
+                        patch, self.scene, pose, marker, self.params.ugv_radius_m, (top, left)
+                    )
+            if self.params.blur_sigma > 0:
+                patch = np.asarray(
+                    cv2.GaussianBlur(patch, (0, 0), self.params.blur_sigma), np.float32
+                )
+            image[top:bottom, left:right] = _to_uint8(
+                patch + self._noise[k][top:bottom, left:right]
+            )
         return image
 
     def _draw_movers(
@@ -261,6 +405,10 @@ class Camera:
     def jpeg(self, pose: Pose | None, t_s: float = 0.0) -> bytes:
         """The frame JPEG-encoded at the camera's quality: what goes over the wire."""
         return self.jpeg_of(self.frame(pose, t_s))
+
+    def jpeg_ugvs(self, ugvs: Sequence[tuple[Pose, int | None]], t_s: float = 0.0) -> bytes:
+        """:meth:`frame_ugvs` JPEG-encoded at the camera's quality."""
+        return self.jpeg_of(self.frame_ugvs(ugvs, t_s))
 
     def jpeg_of(self, image: npt.NDArray[np.uint8]) -> bytes:
         """An image JPEG-encoded at the camera's quality."""

@@ -74,3 +74,66 @@ def test_user_workspace():
         user_workspace("bad", image, np.zeros((5, 5), bool), (4.0, 3.0), (0, 0, 0), (1, 1))
     with pytest.raises(InvalidParameter, match="unknown scene"):
         scene_by_name("moon")
+
+
+def _marked_scene():
+    from camera_sim.scenes import builtin_scenario, scene_from_scenario
+
+    spec = builtin_scenario("several-boxes").model_copy(update={"pixels": (640, 480)})
+    return scene_from_scenario(spec)
+
+
+def test_frame_is_frame_ugvs_with_the_disc_marking():
+    for scene in (scene_by_name("several-boxes"), scene_by_name("crossing")):
+        a, b = Camera(scene, seed=6), Camera(scene, seed=6)
+        for pose, t in (((1.0, 2.0, 0.5), 0.0), (None, 1.0), ((3.9, 0.05, -2.0), 3.5)):
+            ugvs = [] if pose is None else [(pose, None)]
+            assert np.array_equal(a.frame(pose, t), b.frame_ugvs(ugvs, t))
+        assert a.jpeg((2.0, 1.0, 1.0), 2.0) == b.jpeg_ugvs([((2.0, 1.0, 1.0), None)], 2.0)
+
+
+def test_marked_ugv_shows_its_marker_cells_turned_to_the_heading():
+    from camera_sim.camera import BLACK_BGR, WHITE_BGR
+    from shared.markers import MARKER_SIDE_M, marker_cells
+
+    scene = _marked_scene()
+    geo = scene.geometry
+    camera = Camera(scene, CameraParams(noise_sigma=0.0, blur_sigma=0.0), seed=0)
+    cells = marker_cells(9)
+    n = cells.shape[0]
+    cell_m = MARKER_SIDE_M / n
+    for theta in (math.pi / 2, 0.0, 2.2):
+        x0, y0 = 2.0, 1.5
+        frame = camera.frame_ugvs([((x0, y0, theta), 9)])
+        front = np.array([math.cos(theta), math.sin(theta)])  # world frame
+        right = np.array([math.sin(theta), -math.cos(theta)])
+        for i in range(n):  # marker rows, the top (front) first
+            for j in range(n):
+                x, y = (x0, y0) + ((n / 2 - i - 0.5) * front + (j + 0.5 - n / 2) * right) * cell_m
+                row, col = geo.cell_of(*geo.world_to_pixel(x, y))
+                want = WHITE_BGR if cells[i, j] else BLACK_BGR
+                assert np.abs(frame[row, col].astype(float) - want).max() < 40, (theta, i, j)
+        # The white disc around the square, and the floor beyond the body.
+        for angle in np.linspace(0.0, 2 * math.pi, 12, endpoint=False):
+            for r_m, white in ((0.097, True), (0.115, False)):
+                x, y = x0 + r_m * math.cos(angle), y0 + r_m * math.sin(angle)
+                value = frame[geo.cell_of(*geo.world_to_pixel(x, y))].astype(float)
+                assert (np.abs(value - WHITE_BGR).max() < 30) == white, (theta, angle, r_m)
+
+
+def test_overlapping_ugvs_do_not_corrupt_each_other():
+    scene = _marked_scene()
+    geo = scene.geometry
+    camera = Camera(scene, CameraParams(noise_sigma=0.0), seed=0)
+    a, b = ((2.0, 1.5, 0.3), 3), ((2.22, 1.52, 2.0), None)  # patches overlap
+    both = camera.frame_ugvs([a, b]).astype(int)
+    for (pose, _), alone in ((a, camera.frame_ugvs([a])), (b, camera.frame_ugvs([b]))):
+        other = b[0] if pose is a[0] else a[0]
+        rows, cols = np.mgrid[0 : geo.height, 0 : geo.width]
+        xs, ys = (cols + 0.5) * geo.resolution_m, (geo.height - rows - 0.5) * geo.resolution_m
+        mine = np.hypot(xs - pose[0], ys - pose[1]) < 0.10
+        far = np.hypot(xs - other[0], ys - other[1]) > 0.10 + 4 * geo.resolution_m
+        assert (mine & far).sum() > 300
+        # Where the other UGV's blur cannot reach, each looks as it does alone.
+        assert np.array_equal(both[mine & far], alone.astype(int)[mine & far])
+    assert decode_image(camera.jpeg_ugvs([a, b])).shape == (480, 640, 3)
