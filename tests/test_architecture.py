@@ -58,7 +58,11 @@ SHELLS: dict[str, set[str]] = {
         "maps.py",  # reads map files
     },
     "ugv_client": {"process.py"},
-    "camera_sim": {"process.py"},
+    "camera_sim": {
+        "process.py",
+        "source.py",  # VideoCapture on a reader thread
+        "video.py",  # writes video files
+    },
     "netem": {"proxy.py", "control.py"},
     "experiments": {
         "runner.py",  # worker pool and CSV
