@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Iterator
 from typing import Any
 
 import pytest
 
+from camera_sim.scenes import builtin_scenario, scene_from_scenario
+from experiments.launcher import LocalSystem, fleet_of
 from tests.integration.system import System, wait_until
 
 pytestmark = pytest.mark.integration
@@ -161,3 +164,186 @@ def test_the_page_fits_a_narrow_screen(browser, live, shots):
         assert tab.unexpected_errors() == []
     finally:
         tab.context.close()
+
+
+# -- a fleet ---------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def fleet(browser) -> Iterator[LocalSystem]:
+    """Two UGV processes (ugv1, ugv2) under one camera, the workspace uploaded, both seen.
+    (After ``browser``: without Chromium nothing is started.)"""
+    spec = builtin_scenario("fleet-swap")
+    spec = spec.model_copy(update={"ugvs": spec.ugvs[:2]})
+    system = LocalSystem(scene_from_scenario(spec), prefix="ispace-fleet-", ugvs=fleet_of(spec))
+    try:
+        with system.client() as http:
+            system.prepare(http)
+        yield system
+    finally:
+        system.stop()
+
+
+def canvas_pixel(page: Any, system: LocalSystem, x: float, y: float) -> tuple[int, int, int]:
+    """The workspace canvas's colour at world (x, y) meters, from its pixels."""
+    w_m, h_m = system.scene.geometry.size_m
+    rgba = page.evaluate(
+        """([fx, fy]) => {
+            const c = document.querySelector("#workspace");
+            const px = Math.min(c.width - 1, Math.round(fx * c.width));
+            const py = Math.min(c.height - 1, Math.round(fy * c.height));
+            return Array.from(c.getContext("2d").getImageData(px, py, 1, 1).data);
+        }""",
+        [x / w_m, 1 - y / h_m],
+    )
+    r, g, b = rgba[:3]
+    return r, g, b
+
+
+def hex_rgb(colour: str | None) -> tuple[int, int, int]:
+    assert colour is not None and re.fullmatch(r"#[0-9a-fA-F]{6}", colour), colour
+    return int(colour[1:3], 16), int(colour[3:5], 16), int(colour[5:7], 16)
+
+
+def near(a: tuple[int, ...], b: tuple[int, ...], tol: int = 24) -> bool:
+    return all(abs(p - q) <= tol for p, q in zip(a, b, strict=True))
+
+
+def test_a_fleet_is_drawn_in_its_colours_and_a_click_sends_the_selected_ugv(browser, fleet, shots):
+    system = fleet
+    tab = Page(browser, system)
+    try:
+        page = tab.page
+        page.locator("#connection", has_text="live").wait_for(timeout=15_000)
+        wait_until(lambda: tab.frames() >= 1, 15, "a camera frame")
+        entries = page.locator("#fleet li")
+        wait_until(lambda: entries.count() == 2, 10, "both UGVs in the list")
+        canvas = page.locator("#workspace")
+        wait_until(lambda: canvas.get_attribute("data-ugvs") == "2", 10, "both UGVs drawn")
+        ids = [entries.nth(i).get_attribute("data-ugv") for i in range(2)]
+        assert ids == ["ugv1", "ugv2"]  # by priority, as GET /api/ugvs
+        # A colour each: the list's swatch is the colour drawn.
+        colours = {i: entries.nth(k).get_attribute("data-colour") for k, i in enumerate(ids)}
+        assert len(set(colours.values())) == 2, colours
+        for k, ugv_id in enumerate(ids):
+            swatch = entries.nth(k).locator(".swatch")
+            shown = swatch.evaluate("el => getComputedStyle(el).backgroundColor")
+            assert shown == "rgb({}, {}, {})".format(*hex_rgb(colours[ugv_id]))
+            assert entries.nth(k).get_attribute("data-state") == "idle"
+            assert "idle" in entries.nth(k).inner_text()
+        # The first is selected at first; every UGV is drawn where it stands, in its colour.
+        assert canvas.get_attribute("data-selected") == "ugv1"
+        assert "selected" in (entries.nth(0).get_attribute("class") or "")
+        with system.client() as http:
+            listed = {u["id"]: u for u in http.get("/api/ugvs").json()["ugvs"]}
+        for ugv_id, u in listed.items():
+            want = hex_rgb(colours[ugv_id])
+            wait_until(
+                lambda u=u, want=want: near(
+                    canvas_pixel(page, system, u["pose"]["x"], u["pose"]["y"]), want
+                ),
+                5,
+                f"{ugv_id} drawn in {colours[ugv_id]}",
+            )
+
+        # Chosen in the list, ugv2 is selected (the <select> follows) ...
+        page.locator('#fleet li[data-ugv="ugv2"] button').click()
+        wait_until(lambda: canvas.get_attribute("data-selected") == "ugv2", 5, "ugv2 selected")
+        assert page.locator("#ugv").input_value() == "ugv2"
+        assert "ugv2" in page.locator("#status-ugv").inner_text()
+        # ... and a click on the workspace sends ugv2, not ugv1.
+        goal = (3.3, 0.6)
+        tab.click_world(system, *goal)
+        page.locator("#message", has_text="Goal (").wait_for(timeout=10_000)
+        assert "error" not in (page.locator("#message").get_attribute("class") or "")
+        with system.client() as http:
+            ugv2 = http.get("/api/ugvs/ugv2").json()
+            ugv1 = http.get("/api/ugvs/ugv1").json()
+        assert ugv2["goal"] is not None
+        assert math.dist((ugv2["goal"]["x"], ugv2["goal"]["y"]), goal) < 0.03
+        assert ugv1["goal"] is None and ugv1["state"] == "idle"
+        entry2 = page.locator('#fleet li[data-ugv="ugv2"]')
+        wait_until(
+            lambda: entry2.get_attribute("data-state") in ("navigating", "arrived"),
+            15,
+            "ugv2 to navigate",
+        )
+        assert re.search(r"\d+\.\d\d m", entry2.inner_text())  # its distance to the goal
+        # Its goal is marked in its colour; ugv1 is still drawn, in its own.
+        wait_until(
+            lambda: near(canvas_pixel(page, system, *goal), hex_rgb(colours["ugv2"])),
+            5,
+            "ugv2's goal marked in its colour",
+        )
+        p1 = listed["ugv1"]["pose"]
+        assert near(canvas_pixel(page, system, p1["x"], p1["y"]), hex_rgb(colours["ugv1"]))
+        page.wait_for_timeout(1500)  # a little of the way, for the picture
+        page.screenshot(path=shots / "fleet.png")
+
+        # The <select> still selects, and the list follows; ugv2's path is then drawn as
+        # one of the others' (fetched from its plan).
+        page.select_option("#ugv", "ugv1")
+        wait_until(lambda: canvas.get_attribute("data-selected") == "ugv1", 5, "ugv1 selected")
+        assert "selected" in (entries.nth(0).get_attribute("class") or "")
+        assert "selected" not in (entries.nth(1).get_attribute("class") or "")
+        wait_until(lambda: canvas.get_attribute("data-paths") == "1", 10, "ugv2's path")
+        assert tab.unexpected_errors() == []
+    finally:
+        tab.context.close()
+
+
+def test_a_yielding_ugv_shows_where_it_yields(browser, shots):
+    """Head-on in a corridor too narrow for both, ugv2 (the lower priority) gets out of
+    ugv1's way: the list says so and its yield point is drawn, in its colour."""
+    spec = builtin_scenario("fleet-corridor")
+    system = LocalSystem(scene_from_scenario(spec), prefix="ispace-fleet-", ugvs=fleet_of(spec))
+    tab = None
+    try:
+        with system.client() as http:
+            system.prepare(http)
+            tab = Page(browser, system)
+            page = tab.page
+            page.locator("#connection", has_text="live").wait_for(timeout=15_000)
+            canvas = page.locator("#workspace")
+            wait_until(lambda: canvas.get_attribute("data-ugvs") == "2", 10, "both UGVs drawn")
+            page.locator('#fleet li[data-ugv="ugv2"] button').click()  # drawn thicker
+            wait_until(lambda: canvas.get_attribute("data-selected") == "ugv2", 5, "ugv2 selected")
+            for entry in spec.ugvs:
+                r = http.post(
+                    f"/api/ugvs/{entry.id}/goal", json={"x": entry.goal[0], "y": entry.goal[1]}
+                )
+                assert r.status_code == 202, r.text
+            entry2 = page.locator('#fleet li[data-ugv="ugv2"]')
+            wait_until(
+                lambda: entry2.get_attribute("data-state") == "yielding", 20, "ugv2 to yield"
+            )
+            assert "yielding to ugv1" in (entry2.get_attribute("title") or "")
+            wait_until(lambda: canvas.get_attribute("data-yield-points") == "1", 5, "a yield point")
+            colour = hex_rgb(entry2.get_attribute("data-colour"))
+
+            def ring_drawn() -> bool:
+                # A hollow circle of 8 canvas px around the yield point, in ugv2's colour.
+                u = http.get("/api/ugvs/ugv2").json()
+                yp = u["live"]["yield_point"]
+                if u["state"] != "yielding" or yp is None:
+                    return False
+                w_m, _ = system.scene.geometry.size_m
+                px_m = w_m / int(canvas.get_attribute("width"))  # meters per canvas px
+                ring = [
+                    canvas_pixel(
+                        page,
+                        system,
+                        yp[0] + 8 * px_m * math.cos(a),
+                        yp[1] + 8 * px_m * math.sin(a),
+                    )
+                    for a in (k * math.pi / 4 for k in range(8))
+                ]
+                return sum(near(p, colour, 40) for p in ring) >= 5
+
+            wait_until(ring_drawn, 5, "the yield point's ring in ugv2's colour")
+            page.screenshot(path=shots / "yielding.png")
+            assert tab.unexpected_errors() == []
+    finally:
+        if tab is not None:
+            tab.context.close()
+        system.stop()

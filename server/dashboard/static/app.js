@@ -6,10 +6,16 @@ import { RollingChart } from "./chart.js";
 import { WorkspaceView } from "./view.js";
 
 const $ = (sel) => document.querySelector(sel);
-const ACTIVE = new Set(["planning", "navigating", "ugv_lost", "link_too_slow", "blocked"]);
+const ACTIVE = new Set([
+  "planning", "navigating", "ugv_lost", "link_too_slow", "blocked", "yielding",
+]);
 // The live-obstacle overlay changes with every frame: fetched at most this often, and only
 // while the status says there is something live to show.
 const LIVE_REFRESH_MS = 250;
+// The ideal paths of the UGVs that are not selected: fetched when their plan changes, at
+// most this often each (a live world replans many times a second), arrows thinned out.
+const OTHER_PLAN_REFRESH_MS = 1000;
+const OTHER_PLAN_STEP = 64;
 
 const view = new WorkspaceView($("#workspace"));
 const charts = {
@@ -36,10 +42,26 @@ const state = {
   runId: undefined,
   planVersion: null,
   framesShown: 0,
-  lastState: null,
   live: { loading: false, at: 0, shown: false }, // the live.png overlay's fetches
-  ugvs: [], // the newest status of every UGV
+  ugvs: [], // the newest status of every UGV, in priority order
+  states: new Map(), // UGV id -> its state in the previous status
+  others: new Map(), // UGV id -> {version, at, loading}: fetches of its ideal path
 };
+
+/** Natural order of ids, as the server ranks priority: digit runs compare as numbers
+ * (ugv2 < ugv10), and before letters. */
+function byPriority(a, b) {
+  const pa = a.match(/\d+|\D+/g) || [];
+  const pb = b.match(/\d+|\D+/g) || [];
+  for (let i = 0; i < Math.min(pa.length, pb.length); i++) {
+    const na = /^\d/.test(pa[i]);
+    const nb = /^\d/.test(pb[i]);
+    if (na && nb && Number(pa[i]) !== Number(pb[i])) return Number(pa[i]) - Number(pb[i]);
+    if (na !== nb) return na ? -1 : 1;
+    if (!na && pa[i] !== pb[i]) return pa[i] < pb[i] ? -1 : 1;
+  }
+  return pa.length - pb.length;
+}
 
 // -- messages ---------------------------------------------------------------------
 function say(text, kind = "ok") {
@@ -111,10 +133,18 @@ function onStatus(msg) {
     : msg.workspace && !msg.workspace.uploaded
       ? "Obstacles from the camera's first frame (upload an empty-workspace image to replace them)"
       : "";
-  state.ugvs = msg.ugvs;
-  updateUgvList(msg.ugvs);
-  const ugv = msg.ugvs.find((u) => u.id === state.selected) || null;
+  const ugvs = [...msg.ugvs].sort((a, b) => byPriority(a.id, b.id));
+  state.ugvs = ugvs;
+  updateUgvList(ugvs);
+  const ugv = ugvs.find((u) => u.id === state.selected) || null;
   view.ugv = ugv;
+  view.setFleet(ugvs, state.selected);
+  updateFleetList(ugvs);
+  updateOtherPaths(ugvs);
+  // A run of any UGV that has just ended: list it.
+  const ended = ugvs.some((u) => ACTIVE.has(state.states.get(u.id)) && !ACTIVE.has(u.state));
+  state.states = new Map(ugvs.map((u) => [u.id, u.state]));
+  if (ended) loadRuns();
   if (!ugv) {
     $("#state").textContent = "no UGV";
     $("#state").className = "badge";
@@ -124,8 +154,6 @@ function onStatus(msg) {
   }
   if (ugv.run_id !== state.runId) onRunChanged(ugv.run_id);
   if (ugv.plan_version !== state.planVersion) loadPlan(ugv.plan_version);
-  if (state.lastState && ACTIVE.has(state.lastState) && !ACTIVE.has(ugv.state)) loadRuns();
-  state.lastState = ugv.state;
   if (ugv.state === "navigating") view.addPose(ugv);
   showStatus(ugv, msg.t);
   updateLive(ugv);
@@ -144,8 +172,126 @@ function updateUgvList(ugvs) {
   if (ids.join() !== have.join()) {
     select.replaceChildren(...ids.map((id) => new Option(id, id)));
   }
-  if (!ids.includes(state.selected)) state.selected = ids[0] || null;
+  if (!ids.includes(state.selected)) selectUgv(ids[0] || null);
   if (state.selected) select.value = state.selected;
+}
+
+/** The fleet list: an entry per UGV (colour, id, state, distance to its goal), updated
+ * in place (an entry replaced under the pointer would lose the click). */
+function updateFleetList(ugvs) {
+  const list = $("#fleet");
+  const ids = ugvs.map((u) => u.id);
+  const have = [...list.children].map((li) => li.dataset.ugv);
+  if (ids.join() !== have.join()) list.replaceChildren(...ids.map(fleetEntry));
+  list.dataset.count = String(ids.length);
+  ugvs.forEach((u, i) => {
+    const li = list.children[i];
+    const colour = view.colourOf(u.id);
+    const text = (sel, value) => {
+      const el = li.querySelector(sel);
+      if (el.textContent !== value) el.textContent = value;
+    };
+    li.dataset.state = u.state;
+    li.dataset.colour = colour;
+    li.querySelector(".swatch").style.background = colour;
+    text(".ugv-state", u.state);
+    li.querySelector(".ugv-state").className = `ugv-state badge ${u.state}`;
+    text(".ugv-distance", u.distance_to_goal_m === null || u.distance_to_goal_m === undefined
+      ? "–" : `${u.distance_to_goal_m.toFixed(2)} m`);
+    const selected = u.id === state.selected;
+    li.classList.toggle("selected", selected);
+    li.querySelector("button").setAttribute("aria-pressed", String(selected));
+    const why = u.live && u.live.yielding_to && u.live.yielding_to.length
+      ? `yielding to ${u.live.yielding_to.join(", ")}` : u.error || "";
+    li.title = why;
+    li.classList.toggle("offline", !u.connected);
+  });
+}
+
+function fleetEntry(id) {
+  const li = document.createElement("li");
+  li.dataset.ugv = id;
+  const button = document.createElement("button");
+  button.type = "button";
+  button.title = `select ${id}: a click on the workspace sends it there`;
+  const part = (cls, text = "") => {
+    const span = document.createElement("span");
+    span.className = cls;
+    span.textContent = text;
+    return span;
+  };
+  button.append(part("swatch ugv"), part("ugv-id", id), part("ugv-state badge"),
+    part("ugv-distance"));
+  button.addEventListener("click", () => selectUgv(id));
+  li.append(button);
+  return li;
+}
+
+/** Fetch the ideal path of every UGV but the selected one when its plan changes (the
+ * selected one's comes with its field arrows, in loadPlan). */
+function updateOtherPaths(ugvs) {
+  for (const id of [...state.others.keys()]) {
+    if (!ugvs.some((u) => u.id === id)) state.others.delete(id);
+  }
+  if (!state.api) return;
+  const now = performance.now();
+  for (const u of ugvs) {
+    if (u.id === state.selected) continue;
+    let entry = state.others.get(u.id);
+    if (!entry) {
+      entry = { version: undefined, at: 0, loading: false };
+      state.others.set(u.id, entry);
+    }
+    const version = u.plan_version ?? null;
+    if (version === entry.version || entry.loading) continue;
+    if (version === null) {
+      entry.version = null;
+      view.setPath(u.id, null);
+      continue;
+    }
+    if (now - entry.at < OTHER_PLAN_REFRESH_MS) continue;
+    entry.loading = true;
+    entry.at = now;
+    const id = u.id;
+    state.api.get(`/api/ugvs/${encodeURIComponent(id)}/plan?step=${OTHER_PLAN_STEP}`)
+      .then((plan) => {
+        entry.version = version;
+        if (state.others.get(id) === entry) view.setPath(id, plan.path);
+      })
+      .catch(() => {
+        // Gone meanwhile (404): the next status says whether there is a plan to fetch.
+      })
+      .finally(() => {
+        entry.loading = false;
+      });
+  }
+}
+
+/** Select a UGV: the one the status panel, charts and overlays show, and the one a
+ * click on the workspace sends. */
+function selectUgv(id) {
+  if (id === state.selected) return;
+  const previous = state.selected;
+  state.selected = id;
+  if (id) $("#ugv").value = id;
+  $("#status-ugv").textContent = id ? `of ${id}` : "";
+  view.setLive(null);
+  state.live.shown = false;
+  state.live.at = 0;
+  state.runId = undefined;
+  state.planVersion = null;
+  view.plan = null;
+  view.resetTrajectories();
+  if (id) view.setPath(id, null); // drawn from its plan now
+  // The one no longer selected is drawn from its own plan fetch, like the others.
+  if (previous) state.others.delete(previous);
+  for (const chart of Object.values(charts)) chart.clear();
+  if (state.ugvs.length) {
+    view.ugv = state.ugvs.find((u) => u.id === id) || null;
+    view.setFleet(state.ugvs, id);
+    updateFleetList(state.ugvs);
+  }
+  view.invalidate();
 }
 
 /** Fetch the selected UGV's live overlay while its status counts live obstacles (at
@@ -182,15 +328,7 @@ function updateLive(ugv) {
     });
 }
 
-$("#ugv").addEventListener("change", (e) => {
-  state.selected = e.target.value;
-  view.setLive(null);
-  state.live.shown = false;
-  state.live.at = 0;
-  state.runId = undefined;
-  state.planVersion = null;
-  for (const chart of Object.values(charts)) chart.clear();
-});
+$("#ugv").addEventListener("change", (e) => selectUgv(e.target.value));
 
 const fmt = (v, digits, unit) => (v === null || v === undefined ? "–" : `${v.toFixed(digits)} ${unit}`);
 
@@ -254,16 +392,22 @@ function drawSamples(samples) {
 
 function drawSoFar(runId) {
   view.resetTrajectories();
-  state.api.get(`/api/runs/${runId}`).then((run) => drawSamples(run.samples)).catch(() => {});
+  state.api.get(`/api/runs/${runId}`)
+    .then((run) => {
+      if (state.runId === runId) drawSamples(run.samples); // still the one shown
+    })
+    .catch(() => {});
 }
 
 async function drawLatestRun() {
   try {
+    const id = state.selected;
     const runs = await state.api.get("/api/runs");
-    const latest = runs.find((r) => r.ugv_id === state.selected);
-    if (!latest || state.runId) return; // none yet, or a new run began meanwhile
+    const latest = runs.find((r) => r.ugv_id === id);
+    // None yet, or a new run began (or another UGV was selected) meanwhile.
+    if (!latest || state.runId || state.selected !== id) return;
     const run = await state.api.get(`/api/runs/${latest.run_id}`);
-    if (!state.runId) drawSamples(run.samples);
+    if (!state.runId && state.selected === id) drawSamples(run.samples);
   } catch {
     // Only a convenience: the live view goes on without it.
   }
@@ -276,11 +420,15 @@ async function loadPlan(version) {
     view.invalidate();
     return;
   }
+  const id = state.selected;
   try {
-    view.plan = await state.api.get(`/api/ugvs/${encodeURIComponent(state.selected)}/plan`);
+    const plan = await state.api.get(`/api/ugvs/${encodeURIComponent(id)}/plan`);
+    if (state.selected === id) view.plan = plan; // not if another was selected meanwhile
   } catch {
-    view.plan = null;
-    state.planVersion = null; // retry on the next status
+    if (state.selected === id) {
+      view.plan = null;
+      state.planVersion = null; // retry on the next status
+    }
   }
   view.invalidate();
 }

@@ -3,6 +3,11 @@
 // World frame (DESIGN.md): meters, origin bottom-left, x right, y up. A workspace of
 // W x H pixels of side `res` is drawn at `scale` canvas pixels per image pixel, so
 // canvas (cx, cy) = (x / res, H - y / res) * scale.
+//
+// A fleet: every UGV is drawn in its own colour (UGV_PALETTE, by its place in the ids
+// in priority order): pose and heading, goal, ideal path (dashed), recent trail, yield
+// point and a "id · state" label. The selected UGV is drawn thicker, with the overlays
+// of one UGV (field arrows, white ideal path, red/green trajectories, look-ahead).
 
 const COLOURS = {
   path: "#ffffff",
@@ -15,6 +20,15 @@ const COLOURS = {
   mover: "#ff8c1a",
 };
 const SCALE = 2;
+// One colour per UGV, none of them one of COLOURS (nor the obstacle reds and oranges).
+export const UGV_PALETTE = ["#00e5ff", "#ff4fd8", "#8f7dff", "#b6ff2e", "#2e8bff", "#e8c39e"];
+const TRAIL_POINTS = 1500; // per UGV, a point every 5 mm: the last ~7 m driven
+const LABEL_PX = 12; // labels' size on the screen, about (the canvas is shown scaled)
+
+/** The colour of the UGV at `index` in the ids in priority order. */
+export function ugvColour(index) {
+  return UGV_PALETTE[((index % UGV_PALETTE.length) + UGV_PALETTE.length) % UGV_PALETTE.length];
+}
 
 export class WorkspaceView {
   constructor(canvas) {
@@ -30,6 +44,11 @@ export class WorkspaceView {
     this.overlayRetryAt = 0;
     this.plan = null; // {path, arrows, goal}
     this.ugv = null; // status of the selected UGV
+    this.fleet = []; // [{status, colour}] of every UGV, in priority order
+    this.selectedId = null;
+    this.trails = new Map(); // UGV id -> [[x, y]] of its recent poses (from telemetry)
+    this.trailRuns = new Map(); // UGV id -> the run its trail belongs to
+    this.paths = new Map(); // UGV id -> [[x, y]] ideal path of a UGV that is not selected
     this.estimate = [];
     this.truth = [];
     this.replay = null; // {samples, index}
@@ -138,9 +157,63 @@ export class WorkspaceView {
     return { x: (cx / SCALE) * res, y: (this.workspace.height_px - cy / SCALE) * res };
   }
 
+  /** A font of about `px` screen pixels, whatever the canvas is scaled to. */
+  font(px, weight = "") {
+    const shown = this.canvas.clientWidth || this.canvas.width;
+    const size = Math.round(Math.min(2 * px, Math.max(px, (px * this.canvas.width) / shown)));
+    return `${weight} ${size}px system-ui, sans-serif`.trim();
+  }
+
   toCanvas(x, y) {
     const res = this.workspace.resolution_m;
     return [(x / res) * SCALE, (this.workspace.height_px - y / res) * SCALE];
+  }
+
+  /** The newest status of every UGV (`ugvs` in priority order) and which is selected:
+   * keeps each one's trail, a trail starting again with each new run. */
+  setFleet(ugvs, selectedId) {
+    this.selectedId = selectedId;
+    this.fleet = ugvs.map((status, i) => ({ status, colour: ugvColour(i) }));
+    const ids = new Set(ugvs.map((u) => u.id));
+    for (const map of [this.trails, this.trailRuns, this.paths]) {
+      for (const id of [...map.keys()]) if (!ids.has(id)) map.delete(id);
+    }
+    for (const u of ugvs) {
+      let trail = this.trails.get(u.id);
+      const run = u.run_id ?? null;
+      if (!trail || (run !== null && run !== this.trailRuns.get(u.id))) {
+        trail = [];
+        this.trails.set(u.id, trail);
+        this.trailRuns.set(u.id, run);
+      }
+      if (!u.pose) continue;
+      const prev = trail[trail.length - 1];
+      if (!prev || Math.hypot(prev[0] - u.pose.x, prev[1] - u.pose.y) > 0.005) {
+        trail.push([u.pose.x, u.pose.y]);
+        if (trail.length > TRAIL_POINTS) trail.splice(0, trail.length - TRAIL_POINTS);
+      }
+    }
+    // For people with devtools and for the browser tests: which UGVs are drawn, where.
+    const shown = ugvs.filter((u) => u.pose);
+    this.canvas.dataset.ugvs = String(shown.length);
+    this.canvas.dataset.selected = selectedId || "";
+    this.canvas.dataset.yieldPoints = String(
+      ugvs.filter((u) => u.live && u.live.yield_point).length,
+    );
+    this.dirty = true;
+  }
+
+  /** The ideal path of a UGV that is not the selected one (null: it has none). */
+  setPath(id, path) {
+    if (path && path.length) this.paths.set(id, path);
+    else this.paths.delete(id);
+    this.canvas.dataset.paths = String(this.paths.size);
+    this.dirty = true;
+  }
+
+  colourOf(id) {
+    const entry = this.fleet.find((f) => f.status.id === id);
+    return entry ? entry.colour : null;
   }
 
   resetTrajectories() {
@@ -193,20 +266,37 @@ export class WorkspaceView {
     if (this.layers.has("truth")) this.drawTrack(this.truth, COLOURS.truth, 2);
     if (this.layers.has("estimate")) this.drawTrack(this.estimate, COLOURS.estimate, 2);
     if (this.replay) this.drawReplay();
-    const goal = (this.ugv && this.ugv.goal) || (this.plan && this.plan.goal);
-    if (goal) this.drawGoal(goal);
-    if (this.ugv && this.ugv.pose) {
-      if (this.layers.has("reference") && this.ugv.reference) this.drawReference();
-      this.drawUgv(this.ugv.pose);
+    const selected = this.fleet.find((f) => f.status.id === this.selectedId);
+    const others = this.fleet.filter((f) => f !== selected);
+    // The others' paths and trails under every UGV's marks; the selected one's on top.
+    for (const { status, colour } of others) {
+      if (this.layers.has("path")) this.drawTrack(this.paths.get(status.id), colour, 1.5, [6, 4]);
+      if (this.layers.has("estimate")) this.drawTrack(this.trails.get(status.id), colour, 1.5);
     }
+    const selectedColour = selected ? selected.colour : COLOURS.goal;
+    const goal = (this.ugv && this.ugv.goal) || (this.plan && this.plan.goal);
+    if (goal) this.drawGoal(goal, selectedColour, true);
+    for (const { status, colour } of others) {
+      if (status.goal) this.drawGoal(status.goal, colour, false);
+    }
+    if (this.ugv && this.ugv.pose && this.layers.has("reference") && this.ugv.reference) {
+      this.drawReference();
+    }
+    for (const { status, colour } of others) {
+      if (status.pose) this.drawUgv(status.pose, colour, false, status);
+    }
+    if (this.ugv && this.ugv.pose) this.drawUgv(this.ugv.pose, selectedColour, true, this.ugv);
+    // Over the bodies: a UGV waits at its yield point, and that must still show.
+    for (const f of this.fleet) this.drawYieldPoint(f.status, f.colour, f === selected);
   }
 
-  drawTrack(points, colour, width) {
+  drawTrack(points, colour, width, dash = []) {
     if (!points || points.length < 2) return;
     const { ctx } = this;
     ctx.strokeStyle = colour;
     ctx.lineWidth = width;
     ctx.lineJoin = "round";
+    ctx.setLineDash(dash);
     ctx.beginPath();
     points.forEach(([x, y], i) => {
       const [cx, cy] = this.toCanvas(x, y);
@@ -214,6 +304,7 @@ export class WorkspaceView {
       else ctx.moveTo(cx, cy);
     });
     ctx.stroke();
+    ctx.setLineDash([]);
   }
 
   drawArrows() {
@@ -251,16 +342,49 @@ export class WorkspaceView {
     }
   }
 
-  drawGoal(goal) {
+  /** A cross at the goal, in the UGV's colour (the selected one's larger, ringed). */
+  drawGoal(goal, colour = COLOURS.goal, emphasised = true) {
     const { ctx } = this;
     const [cx, cy] = this.toCanvas(goal.x, goal.y);
-    ctx.strokeStyle = COLOURS.goal;
-    ctx.lineWidth = 2;
+    const h = emphasised ? 8 : 6;
+    ctx.strokeStyle = colour;
+    ctx.lineWidth = emphasised ? 3 : 2;
     ctx.beginPath();
-    ctx.moveTo(cx - 7, cy - 7);
-    ctx.lineTo(cx + 7, cy + 7);
-    ctx.moveTo(cx + 7, cy - 7);
-    ctx.lineTo(cx - 7, cy + 7);
+    ctx.moveTo(cx - h, cy - h);
+    ctx.lineTo(cx + h, cy + h);
+    ctx.moveTo(cx + h, cy - h);
+    ctx.lineTo(cx - h, cy + h);
+    if (emphasised) {
+      ctx.moveTo(cx + h + 3, cy);
+      ctx.arc(cx, cy, h + 3, 0, 2 * Math.PI);
+    }
+    ctx.stroke();
+  }
+
+  /** Where a yielding UGV gets out of the way: a hollow circle in its colour, and a
+   * dashed line to it while it is still on its way there. */
+  drawYieldPoint(status, colour, emphasised) {
+    const yp = status.live && status.live.yield_point;
+    if (!yp) return;
+    const { ctx } = this;
+    const [cx, cy] = this.toCanvas(yp[0], yp[1]);
+    if (status.pose) {
+      const [px, py] = this.toCanvas(status.pose.x, status.pose.y);
+      if (Math.hypot(px - cx, py - cy) > 8) {
+        ctx.strokeStyle = colour;
+        ctx.lineWidth = 1.2;
+        ctx.setLineDash([3, 3]);
+        ctx.beginPath();
+        ctx.moveTo(px, py);
+        ctx.lineTo(cx, cy);
+        ctx.stroke();
+        ctx.setLineDash([]);
+      }
+    }
+    ctx.strokeStyle = colour;
+    ctx.lineWidth = emphasised ? 3 : 2;
+    ctx.beginPath();
+    ctx.arc(cx, cy, emphasised ? 8 : 6, 0, 2 * Math.PI);
     ctx.stroke();
   }
 
@@ -281,21 +405,59 @@ export class WorkspaceView {
     ctx.beginPath();
     ctx.arc(rx, ry, 4, 0, 2 * Math.PI);
     ctx.fill();
-    ctx.font = "12px system-ui, sans-serif";
+    ctx.font = this.font(LABEL_PX);
     ctx.fillText(`δL=${ref.steps} (${ref.lookahead_m.toFixed(2)} m)`, rx + 7, ry - 7);
   }
 
-  drawUgv(pose) {
+  /** The UGV: a ring of its size, a heading arrow and a dot at its centre in `colour`
+   * (the selected one thicker, over a dark halo), and, given its status, a label. */
+  drawUgv(pose, colour = "#ffffff", emphasised = true, status = null) {
     const { ctx } = this;
     const [cx, cy] = this.toCanvas(pose.x, pose.y);
     const r = (0.1 / this.workspace.resolution_m) * SCALE;
-    ctx.strokeStyle = "#ffffff";
-    ctx.lineWidth = 2;
+    const hx = cx + r * 1.4 * Math.cos(pose.theta);
+    const hy = cy - r * 1.4 * Math.sin(pose.theta);
+    const body = () => {
+      ctx.beginPath();
+      ctx.arc(cx, cy, r, 0, 2 * Math.PI);
+      ctx.moveTo(cx, cy);
+      arrow(ctx, cx, cy, hx, hy, emphasised ? 9 : 7);
+      ctx.stroke();
+    };
+    ctx.lineJoin = "round";
+    ctx.lineCap = "round";
+    if (emphasised) {
+      ctx.strokeStyle = "rgba(0, 0, 0, 0.7)";
+      ctx.lineWidth = 6;
+      body();
+    }
+    ctx.strokeStyle = colour;
+    ctx.lineWidth = emphasised ? 3.5 : 2;
+    body();
+    ctx.lineCap = "butt";
+    ctx.fillStyle = colour;
     ctx.beginPath();
-    ctx.arc(cx, cy, r, 0, 2 * Math.PI);
-    ctx.moveTo(cx, cy);
-    ctx.lineTo(cx + r * 1.4 * Math.cos(pose.theta), cy - r * 1.4 * Math.sin(pose.theta));
-    ctx.stroke();
+    ctx.arc(cx, cy, emphasised ? 5 : 4, 0, 2 * Math.PI);
+    ctx.fill();
+    if (status) this.drawLabel(`${status.id} · ${status.state}`, cx, cy, r, colour, emphasised);
+  }
+
+  /** `text` beside a UGV of radius `r` at canvas (cx, cy), kept inside the canvas. */
+  drawLabel(text, cx, cy, r, colour, emphasised) {
+    const { ctx, canvas } = this;
+    ctx.font = this.font(LABEL_PX, emphasised ? "bold" : "");
+    const w = ctx.measureText(text).width;
+    const h = parseInt(ctx.font.match(/(\d+)px/)[1], 10);
+    let x = cx + r * 0.8;
+    let y = cy - r * 0.8 - 4;
+    if (x + w > canvas.width - 2) x = cx - r * 0.8 - w;
+    if (y < h + 2) y = cy + r * 0.8 + h;
+    ctx.lineJoin = "round";
+    ctx.strokeStyle = "rgba(0, 0, 0, 0.75)";
+    ctx.lineWidth = 3;
+    ctx.strokeText(text, x, y);
+    ctx.fillStyle = colour;
+    ctx.fillText(text, x, y);
   }
 
   drawReplay() {
