@@ -25,6 +25,7 @@ import numpy as np
 import numpy.typing as npt
 
 from camera_sim.camera import Camera, CameraParams
+from camera_sim.perspective import Perspective
 from camera_sim.scenes import Pose, Scene, clearance_map, distance_to
 from server.control.gsm import DriveModel, GainSchedule, GainScheduler, GsmOptions
 from server.control.quadratic import Controller, QuadraticCurveController, QuadraticParams
@@ -68,6 +69,10 @@ class RunConfig:
     # the empty workspace alone (the paper's frozen world, the moving experiment's baseline).
     live: bool = True
     blocked_wait_s: float = NavigatorParams.model_fields["blocked_wait_s"].default
+    # A camera that sees the workspace in perspective (a tilted mount) instead of from
+    # straight above: each frame is seen through it and rectified with its calibration,
+    # as ``ispace camera --source ... --calibration`` does with a real camera.
+    mount: Perspective | None = None
 
 
 @dataclass
@@ -258,10 +263,14 @@ class Simulation:
         self.contacts = Contacts(scene, config.ugv.radius_m)
         self.replan_ms: list[float] = []
         self.blocked_s = 0.0
+        self._calibration = None
+        if config.mount is not None:
+            geo = scene.geometry
+            self._calibration = config.mount.calibration(geo.size_m, (geo.width, geo.height))
         if scene.movers:
             # As a user does, the empty workspace is uploaded before the run: a mover in
             # view at the start must not become part of the map.
-            empty = decode_image(self.camera.jpeg_of(self.camera.empty_frame()))
+            empty = decode_image(self.camera.jpeg_of(self.seen(self.camera.empty_frame())))
             loaded = image_map(empty, scene.geometry.size_m)
             assert loaded.obstacles is not None
             self.navigator.set_obstacle_map(loaded.obstacles, background=empty)
@@ -280,6 +289,7 @@ class Simulation:
         self.unreachable_since: float | None = None
         self.frame_period = 1.0 / config.camera.fps
         self._outcome: RunResult | None = None
+
         # Idle frames before the goal: a round trip (with its jitter) and two frames.
         loop_s = config.delay_s + 3 * config.jitter_s
         warmup = math.ceil(loop_s / self.frame_period) + 2
@@ -367,9 +377,19 @@ class Simulation:
             self.session.start_run(self.RUN_ID)  # as the server does once a plan is ready
 
     def on_camera(self, t: float, seq: int) -> None:
-        jpeg = self.camera.jpeg(self.body.state.pose, t)
+        if self.config.mount is None:
+            jpeg = self.camera.jpeg(self.body.state.pose, t)
+        else:
+            jpeg = self.camera.jpeg_of(self.seen(self.camera.frame(self.body.state.pose, t)))
         self.push(self.camera_link.arrival(t), Kind.FRAME, (seq, t, jpeg))
         self.push(t + self.frame_period, Kind.CAMERA, seq + 1)
+
+    def seen(self, image: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
+        """The rendered top-down view as the server gets it: through the tilted mount
+        and rectified with its calibration, when there is one."""
+        if self.config.mount is None or self._calibration is None:
+            return image
+        return self._calibration.rectify(self.config.mount.view(image))
 
     def on_frame(self, t: float, payload: tuple[int, float, bytes]) -> None:
         seq, t_capture, jpeg = payload

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from camera_sim.perspective import Perspective
 from camera_sim.scenes import (
     DEFAULT_SCENE,
     FLEET_SCENES,
@@ -101,6 +102,12 @@ def register(sub: Any) -> None:
         action="store_true",
         help="plan on the empty workspace's map alone, never on what frames show "
         "(the paper's frozen world)",
+    )
+    p.add_argument(
+        "--perspective",
+        action="store_true",
+        help="see the workspace through a tilted camera (a trapezoid), each frame rectified "
+        "with the mount's calibration, as with a real camera and --calibration",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(
@@ -243,6 +250,7 @@ def run_command(args: argparse.Namespace) -> int:
             seed=args.seed,
             max_time_s=args.max_time,
             live=not args.static_map,
+            mount=Perspective.tilted() if args.perspective else None,
         )
     )
     if result.final_state == "idle" and result.error:
