@@ -183,9 +183,13 @@ class PlanJob:
         """Plan; a GoalUnreachable (or other typed error) comes back as the result."""
         planner = self.planner or self.make_planner(self.free, self.geometry)
         try:
-            return PlanResult(self, planner, planner.plan(self.start_xy, self.goal_xy), None)
+            plan = planner.plan(self.start_xy, self.goal_xy)
         except IspaceError as err:
             return PlanResult(self, planner, None, err)
+        prepare = getattr(plan, "prepare", None)
+        if prepare is not None:
+            prepare()  # off the frame path (the server runs this job on a thread)
+        return PlanResult(self, planner, plan, None)
 
 
 @dataclass(frozen=True)
@@ -294,11 +298,15 @@ class WorldJob:
         assert self.start_xy is not None
         try:
             if isinstance(self.planner, LivePlanner):
-                return self.planner.replan(free, self.start_xy, goal_xy), None
-            planner = self.make_planner(free, self.geometry)
-            return planner.plan(self.start_xy, goal_xy), None
+                plan = self.planner.replan(free, self.start_xy, goal_xy)
+            else:
+                plan = self.make_planner(free, self.geometry).plan(self.start_xy, goal_xy)
         except (GoalUnreachable, GoalOccupied) as err:
             return None, err
+        prepare = getattr(plan, "prepare", None)
+        if prepare is not None:
+            prepare()  # here, on the world's thread, not in the next frame's command
+        return plan, None
 
 
 def _clear(free: BoolGrid, geometry: GridGeometry, xy: tuple[float, float]) -> bool:

@@ -275,6 +275,11 @@ class HarmonicPlan:
         )
         return self.geometry.pixel_to_world(r, c)
 
+    def prepare(self) -> None:
+        """Compute the guidance vectors now (they are otherwise made at the first
+        command's look-ahead): a plan made off the frame path then costs it nothing."""
+        _ = self.field.directions
+
     def reference_path(self) -> npt.NDArray[np.float64]:
         line = self.field.streamline(*self.geometry.world_to_pixel(*self.start_xy))
         return self.geometry.pixels_to_world(line.path)
