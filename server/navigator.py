@@ -56,6 +56,7 @@ PlannerFactory = Callable[[npt.NDArray[np.bool_], GridGeometry], Planner]
 BoolGrid = npt.NDArray[np.bool_]
 REPLAN_LOG = 512  # re-solve times kept for the status's percentiles
 RATE_WINDOW_S = 5.0  # replans per second are counted over this
+PEER_REPLAN_S = 0.2  # a plan is kept this long while only other UGVs move (see WorldJob)
 STATIC_MAP = -1  # the live-map version of a plan made on the static map
 NO_PLAN = -2  # ... of a plan that no longer holds (the last replan found no way)
 
@@ -231,13 +232,16 @@ class WorldJob:
     yielding: bool = False
     peer_cells: BoolGrid | None = None
     yield_xy: tuple[float, float] | None = None  # where it waits now, kept while clear
+    plan_age_s: float = math.inf  # since the plan being followed was made
 
     def run(self) -> WorldResult:
         view = self.live.update(self.image, self.t_capture, list(self.ugvs), self.horizon_s)
         cells = None
         if self.peers:
+            # Swept further by the time a plan may be kept while only the peers move.
+            horizon = self.horizon_s + PEER_REPLAN_S
             cells = peer_block(
-                self.peers, self.geometry, self.horizon_s, self.grow_m, self.start_xy, self.goal_xy
+                self.peers, self.geometry, horizon, self.grow_m, self.start_xy, self.goal_xy
             )
         before = self.peer_cells
         moved = (cells is None) != (before is None) or (
@@ -254,6 +258,11 @@ class WorldJob:
                 or bool(view.blocked.any())
                 or (cells is not None and bool(cells.any()))
             )
+            if retry and not view.changed and self.plan_age_s < PEER_REPLAN_S:
+                # Only the other UGVs moved, and they are swept ahead by this much more:
+                # the plan holds that long (a fleet's re-solves would otherwise fill the
+                # world's thread many times over).
+                retry = self.plan_version == NO_PLAN
         if not (self.follow and retry):
             return WorldResult(self, view, version, peer_cells=cells)
         assert self.start_xy is not None and self.goal_xy is not None
@@ -408,6 +417,7 @@ class Navigator:
         self.yield_xy: tuple[float, float] | None = None
         self.yielding_to: tuple[str, ...] = ()
         self._yield_plan: Plan | None = None  # the plan that leads to yield_xy
+        self._planned_at = -math.inf  # when the live world last made the plan
         self._peer_cells: BoolGrid | None = None
 
     # -- the one place where state changes -----------------------------------------
@@ -660,6 +670,7 @@ class Navigator:
             yielding=self.state == NavState.YIELDING,
             peer_cells=self._peer_cells,
             yield_xy=self.yield_xy if self.state == NavState.YIELDING else None,
+            plan_age_s=now - self._planned_at,
         )
 
     def world_abandoned(self) -> None:
@@ -698,6 +709,7 @@ class Navigator:
             elif result.plan is not None:
                 self._plan_version = result.live_version
                 self.plan = result.plan
+                self._planned_at = now
                 self.yield_xy = None
                 self.yielding_to = ()
                 if self.state in (NavState.BLOCKED, NavState.YIELDING):
