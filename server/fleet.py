@@ -249,14 +249,20 @@ Seen = PoseEstimate | UGVNotFound | None
 
 
 def locate(
-    markers: dict[str, int | None], image: npt.NDArray[np.uint8], geometry: GridGeometry
+    markers: dict[str, int | None],
+    image: npt.NDArray[np.uint8],
+    geometry: GridGeometry,
+    hints: dict[int, tuple[float, float]] | None = None,
 ) -> dict[str, Seen]:
     """Every UGV in ``image`` in one pass: by the marker each carries (``markers``: id to
-    marker). A UGV with no marker gets None: its Navigator looks for the disc marking."""
+    marker), looked for first where ``hints`` (marker to its last (row, col)) say. A UGV
+    with no marker gets None: its Navigator looks for the disc marking."""
     from server.vision.markers import localize_markers
 
     wanted = {m for m in markers.values() if m is not None}
-    found = localize_markers(image, geometry) if wanted else {}
+    if hints is not None and not wanted <= set(hints):
+        hints = None  # one is not known yet: the whole frame anyway
+    found = localize_markers(image, geometry, hints=hints) if wanted else {}
     out: dict[str, Seen] = {}
     for ugv_id, marker in markers.items():
         if marker is None:
@@ -302,8 +308,14 @@ def peers_of(sessions: Sequence[Session]) -> dict[str, tuple[Peer, ...]]:
 def locate_fleet(
     sessions: Sequence[Session], image: npt.NDArray[np.uint8], geometry: GridGeometry
 ) -> dict[str, Seen]:
-    """:func:`locate` for these sessions' UGVs, by the markers they carry."""
-    return locate({s.ugv_id: s.marker for s in sessions}, image, geometry)
+    """:func:`locate` for these sessions' UGVs, by the markers they carry, each looked
+    for first where it was last seen."""
+    hints = {
+        s.marker: (s.navigator.pose.row, s.navigator.pose.col)
+        for s in sessions
+        if s.marker is not None and s.navigator.pose is not None
+    }
+    return locate({s.ugv_id: s.marker for s in sessions}, image, geometry, hints)
 
 
 def tell_peers(sessions: Sequence[Session]) -> None:

@@ -15,10 +15,11 @@ the baseline, each UGV alone on the same start and goal, in the same scene.
 from __future__ import annotations
 
 import copy
+import json
 from pathlib import Path
 from typing import Any
 
-from camera_sim.scenes import builtin_scenario
+from camera_sim.scenes import FLEET_DIR, builtin_scenario
 from experiments.catalog.common import Experiment, Row, count_true, fmt, mean_sd, seeds_of
 from experiments.plots import errorbar_plot
 from experiments.runner import RunSpec
@@ -28,7 +29,10 @@ SCENES = ("fleet-swap", "fleet-corridor")
 
 
 def scenario(name: str) -> dict[str, Any]:
-    return builtin_scenario(name).model_dump(mode="json")
+    """The built-in fleet scenario's file as parsed JSON (checked by the model first)."""
+    builtin_scenario(name)
+    loaded: dict[str, Any] = json.loads((FLEET_DIR / f"{name}.json").read_text())
+    return loaded
 
 
 def alone(spec: dict[str, Any], ugv_id: str) -> dict[str, Any]:

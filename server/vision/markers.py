@@ -25,6 +25,7 @@ expected one is kept.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from functools import lru_cache
 
 import cv2
@@ -116,16 +117,30 @@ def _quad_area(q: npt.NDArray[np.float64]) -> float:
     return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
 
 
+HINT_REACH_M = 0.15
+"""How far from its last sighting a marker is looked for first: 0.3 s at the UGV's top
+speed, on top of its own half-diagonal."""
+
+
+def _window_px(geometry: GridGeometry, params: MarkerParams) -> int:
+    half = params.marker_side_m / math.sqrt(2) + HINT_REACH_M
+    return int(math.ceil(half / geometry.resolution_m))
+
+
 def localize_markers(
     image: npt.NDArray[np.uint8],
     geometry: GridGeometry,
     params: MarkerParams | None = None,
+    hints: Mapping[int, tuple[float, float]] | None = None,
 ) -> dict[int, PoseEstimate]:
     """Every UGV marker in ``image`` (BGR, or already grey), by marker id: its pose in
     the world frame, where its centre lies in the image and its square's area in px.
 
-    An empty dict when no UGV's marker is in view; BadImage if ``image`` is not the
-    workspace's size.
+    ``hints`` (marker to its last (row, col)) make it look in a small window around
+    each first, and over the whole frame only when one of them is not there (a UGV
+    that moved far, or was hidden): a fleet's frame then costs a few windows, not the
+    frame. Without hints, the whole frame. An empty dict when no UGV's marker is in
+    view; BadImage if ``image`` is not the workspace's size.
     """
     params = params or MarkerParams()
     if image.ndim not in (2, 3) or image.shape[:2] != (geometry.height, geometry.width):
@@ -134,17 +149,50 @@ def localize_markers(
             f"{geometry.width}x{geometry.height} workspace"
         )
     gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    half = _window_px(geometry, params)
+    size = 2 * half + 1
+    h, w = gray.shape
+    if hints and size < min(h, w):
+        window = GridGeometry(size, size, geometry.resolution_m)
+        detector = detector_for(window, params)
+        quads: list[npt.NDArray[np.float64]] = []
+        marks: list[int] = []
+        for row, col in hints.values():
+            r0 = min(max(int(row) - half, 0), h - size)
+            c0 = min(max(int(col) - half, 0), w - size)
+            corners, ids, _ = detector.detectMarkers(gray[r0 : r0 + size, c0 : c0 + size])
+            if ids is None:
+                continue
+            for quad, raw in zip(corners, ids.reshape(-1), strict=True):
+                quads.append(np.asarray(quad, np.float64).reshape(4, 2) + np.array([c0, r0]))
+                marks.append(int(raw))
+        found = _poses(quads, marks, geometry, params)
+        if set(hints) <= set(found):
+            return found
     corners, ids, _ = detector_for(geometry, params).detectMarkers(gray)
     if ids is None or len(corners) == 0:
         return {}
+    return _poses(
+        [np.asarray(q, np.float64).reshape(4, 2) for q in corners],
+        [int(i) for i in ids.reshape(-1)],
+        geometry,
+        params,
+    )
+
+
+def _poses(
+    quads: Sequence[npt.NDArray[np.float64]],
+    marks: Sequence[int],
+    geometry: GridGeometry,
+    params: MarkerParams,
+) -> dict[int, PoseEstimate]:
+    """The poses of detected squares (corners as (x, y) = (col, row) in the frame)."""
     expected = params.marker_side_m / geometry.resolution_m
     lo, hi = (1.0 - params.side_tolerance) * expected, (1.0 + params.side_tolerance) * expected
     found: dict[int, tuple[float, PoseEstimate]] = {}
-    for quad, raw_id in zip(corners, ids.reshape(-1), strict=True):
-        marker = int(raw_id)
+    for q, marker in zip(quads, marks, strict=True):
         if not 0 <= marker <= MAX_UGV_MARKER:
             continue
-        q = np.asarray(quad, dtype=np.float64).reshape(4, 2)  # (x, y) = (col, row)
         sides = np.linalg.norm(np.roll(q, -1, axis=0) - q, axis=1)
         if not (bool(np.all(sides >= lo)) and bool(np.all(sides <= hi))):
             continue

@@ -143,3 +143,29 @@ def test_grey_input_wrong_size_and_params(scene: Scene, camera: Camera):
         localize_markers(frame[:240, :320], geo)
     with pytest.raises(ValidationError):
         MarkerParams(side_tolerance=0.3, colour="red")  # type: ignore[call-arg]
+
+
+def test_hints_find_the_same_poses_in_windows_and_fall_back_to_the_frame(
+    scene: Scene, camera: Camera
+):
+    geo = scene.geometry
+    rng = np.random.default_rng(8)
+    for _ in range(5):
+        poses = spread_poses(rng, 4)
+        frame = decode_image(camera.jpeg_ugvs([(p, k) for k, p in enumerate(poses)]))
+        whole = localize_markers(frame, geo)
+        # Hinted where each was a frame ago (a few cm off): the same estimates.
+        hints = {}
+        for k, (x, y, _) in enumerate(poses):
+            row, col = geo.world_to_pixel(x - 0.03, y + 0.02)
+            hints[k] = (row, col)
+        windowed = localize_markers(frame, geo, hints=hints)
+        assert sorted(windowed) == sorted(whole)
+        for k in whole:
+            assert (windowed[k].row, windowed[k].col) == pytest.approx(
+                (whole[k].row, whole[k].col), abs=0.05
+            )
+            assert windowed[k].theta == pytest.approx(whole[k].theta, abs=0.01)
+        # A hint far from where the UGV now is: found over the whole frame instead.
+        far = {**hints, 0: geo.world_to_pixel((poses[0][0] + 2.0) % 4.0, 1.5)}
+        assert sorted(localize_markers(frame, geo, hints=far)) == sorted(whole)
