@@ -31,13 +31,14 @@ from experiments.harness import (
     RunConfig,
     RunResult,
     Sample,
+    error_stats,
     navigator_for,
+    step_sample,
 )
 from server.fleet import locate_fleet, tell_peers
 from server.maps import image_map
 from server.navigator import Navigator, NavState
 from server.planning.hpf import HarmonicPlanner
-from server.planning.path_error import distance_to_path
 from server.session import SampleRecord, Session
 from shared.delay import DelayModel, DelaySpec, OrderedLink
 from shared.images import decode_image
@@ -360,24 +361,7 @@ class FleetSimulation:
 
     # -- what is kept -------------------------------------------------------------------
     def _sample(self, a: Agent, t: float, command: CommandMsg) -> None:
-        nav, body = a.navigator, a.body
-        error = None
-        if a.reference is not None and nav.state == NavState.NAVIGATING:
-            error = distance_to_path((body.state.x, body.state.y), a.reference)
-        est, out = nav.pose, nav.last_output
-        a.samples.append(
-            Sample(
-                t,
-                body.state.pose,
-                (est.x, est.y, est.theta) if est is not None else None,
-                command.linear_x,
-                command.angular_z,
-                out.steps if out is not None else 0,
-                error,
-                nav.state.value,
-                command.gain,
-            )
-        )
+        a.samples.append(step_sample(t, a.navigator, a.body, command, a.reference))
 
     def _store_ready(self, now: float, force: bool = False) -> None:
         for a in self.agents:
@@ -388,16 +372,7 @@ class FleetSimulation:
                 a.session.run_closed(run)
 
     def _finish(self, a: Agent) -> None:
-        errors = [s.distance_error_m for s in a.samples if s.distance_error_m is not None]
-        stats = (
-            {
-                "mean": 100 * float(np.mean(errors)),
-                "median": 100 * float(np.median(errors)),
-                "max": 100 * float(np.max(errors)),
-            }
-            if errors
-            else {"mean": 0.0, "median": 0.0, "max": 0.0}
-        )
+        stats = error_stats(a.samples)
         nav = a.navigator
         state = nav.state
         error_text = str(nav.last_error) if nav.last_error is not None else None

@@ -193,6 +193,44 @@ class Contacts:
         return least
 
 
+def step_sample(
+    t: float,
+    navigator: Navigator,
+    body: DiffDrive,
+    command: CommandMsg,
+    reference: npt.NDArray[np.float64] | None,
+) -> Sample:
+    """The simulation's own record of a control step: the truth at the frame (which
+    only a simulation knows), beside what the server estimated and sent."""
+    error = None
+    if reference is not None and navigator.state == NavState.NAVIGATING:
+        error = distance_to_path((body.state.x, body.state.y), reference)
+    est, out = navigator.pose, navigator.last_output
+    return Sample(
+        t,
+        body.state.pose,
+        (est.x, est.y, est.theta) if est is not None else None,
+        command.linear_x,
+        command.angular_z,
+        out.steps if out is not None else 0,
+        error,
+        navigator.state.value,
+        command.gain,
+    )
+
+
+def error_stats(samples: list[Sample]) -> dict[str, float]:
+    """The paper's distance error over a run's samples: mean, median and max, in cm."""
+    errors = [s.distance_error_m for s in samples if s.distance_error_m is not None]
+    if not errors:
+        return {"mean": 0.0, "median": 0.0, "max": 0.0}
+    return {
+        "mean": 100 * float(np.mean(errors)),
+        "median": 100 * float(np.median(errors)),
+        "max": 100 * float(np.max(errors)),
+    }
+
+
 def drive_model(ugv: UGVParams) -> DriveModel:
     """The predictor's model of this UGV's drive: its nominal parameters, as a server
     would be configured with them; never its state or its noise."""
@@ -434,27 +472,7 @@ class Simulation:
 
     # -- what is kept ---------------------------------------------------------------
     def _sample(self, t: float, command: CommandMsg) -> None:
-        """The simulation's own record of the step: the truth at the frame (which only
-        a simulation knows), beside what the server estimated and sent."""
-        navigator, body = self.navigator, self.body
-        error = None
-        if self.reference is not None and navigator.state == NavState.NAVIGATING:
-            error = distance_to_path((body.state.x, body.state.y), self.reference)
-        est = navigator.pose
-        out = navigator.last_output
-        self.samples.append(
-            Sample(
-                t,
-                body.state.pose,
-                (est.x, est.y, est.theta) if est is not None else None,
-                command.linear_x,
-                command.angular_z,
-                out.steps if out is not None else 0,
-                error,
-                navigator.state.value,
-                command.gain,
-            )
-        )
+        self.samples.append(step_sample(t, self.navigator, self.body, command, self.reference))
 
     def _store_ready(self, now: float, force: bool = False) -> None:
         session = self.session
@@ -468,16 +486,7 @@ class Simulation:
         """The outcome, as of now: what happens after (the last acknowledgements) only
         completes the session's records."""
         config = self.config
-        errors = [s.distance_error_m for s in self.samples if s.distance_error_m is not None]
-        stats = (
-            {
-                "mean": 100 * float(np.mean(errors)),
-                "median": 100 * float(np.median(errors)),
-                "max": 100 * float(np.max(errors)),
-            }
-            if errors
-            else {"mean": 0.0, "median": 0.0, "max": 0.0}
-        )
+        stats = error_stats(self.samples)
         state = self.navigator.state
         last_error = self.navigator.last_error
         error_text = str(last_error) if last_error is not None else None
