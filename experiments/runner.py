@@ -83,6 +83,24 @@ class RunSpec:
         schedule, predict = GSM_VARIANTS[self.gsm]
         return GsmOptions(schedule=schedule, predict=predict), None
 
+    def config(self, scene: Scene) -> RunConfig:
+        """The harness's configuration of this run, in ``scene``."""
+        gsm, schedule = self.gsm_config()
+        return RunConfig(
+            scene,
+            start=self.start,
+            goal_xy=self.goal,
+            delay_s=self.delay_s,
+            jitter_s=self.jitter_s,
+            gsm=gsm,
+            gsm_schedule=schedule,
+            controller=self.controller(),
+            make_planner=PLANNERS[self.planner],
+            seed=self.seed,
+            max_time_s=self.max_time_s,
+            live=self.live,
+        )
+
     def controller(self) -> QuadraticParams:
         if self.lookahead == "dynamic":
             return QuadraticParams(lookahead="dynamic", d_max_m=self.d_max_m)
@@ -119,22 +137,7 @@ def execute(spec: RunSpec) -> dict[str, Any]:
         return execute_fleet(spec)
     scene = spec.make_scene()
     timed = TimedController(QuadraticCurveController(spec.controller()))
-    gsm, schedule = spec.gsm_config()
-    config = RunConfig(
-        scene,
-        start=spec.start,
-        goal_xy=spec.goal,
-        delay_s=spec.delay_s,
-        jitter_s=spec.jitter_s,
-        gsm=gsm,
-        gsm_schedule=schedule,
-        controller=spec.controller(),
-        make_planner=PLANNERS[spec.planner],
-        seed=spec.seed,
-        max_time_s=spec.max_time_s,
-        live=spec.live,
-    )
-    result = run(config, controller=timed)
+    result = run(spec.config(scene), controller=timed)
     return row(spec, result, timed, scene.start)
 
 
@@ -146,21 +149,7 @@ def execute_fleet(spec: RunSpec) -> dict[str, Any]:
 
     assert spec.scenario is not None
     scenario = parse_scenario(spec.scenario)
-    scene = scene_from_scenario(scenario)
-    gsm, schedule = spec.gsm_config()
-    base = RunConfig(
-        scene,
-        delay_s=spec.delay_s,
-        jitter_s=spec.jitter_s,
-        gsm=gsm,
-        gsm_schedule=schedule,
-        controller=spec.controller(),
-        make_planner=PLANNERS[spec.planner],
-        seed=spec.seed,
-        max_time_s=spec.max_time_s,
-        live=spec.live,
-    )
-    result = run_fleet(scenario, base)
+    result = run_fleet(scenario, spec.config(scene_from_scenario(scenario)))
     s = result.summary()
     runs = list(result.ugvs.values())
     errors = [r.distance_error_cm for r in runs]

@@ -237,22 +237,8 @@ def run_command(args: argparse.Namespace) -> int:
         raise StartOccupied(
             f"the UGV at ({start[0]:.3f}, {start[1]:.3f}) m would overlap an obstacle or a wall"
         )
-    gsm = None if args.gsm == "off" else GsmOptions.from_variant(GSM_VARIANTS[args.gsm])
-    result = run(
-        RunConfig(
-            scene,
-            start=start,
-            goal_xy=goal,
-            delay_s=args.delay,
-            jitter_s=args.jitter,
-            controller=controller,
-            gsm=gsm,
-            seed=args.seed,
-            max_time_s=args.max_time,
-            live=not args.static_map,
-            mount=Perspective.tilted() if args.perspective else None,
-        )
-    )
+    config = run_config(args, scene, controller)
+    result = run(dataclasses.replace(config, start=start, goal_xy=goal))
     if result.final_state == "idle" and result.error:
         # The planner refused the goal (inside an obstacle or its margin): say why.
         print(f"ispace simulate: error: {result.error}", file=sys.stderr)
@@ -273,6 +259,22 @@ def run_command(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_config(args: argparse.Namespace, scene: Scene, controller: QuadraticParams) -> RunConfig:
+    """The harness's configuration from the command's options."""
+    gsm = None if args.gsm == "off" else GsmOptions.from_variant(GSM_VARIANTS[args.gsm])
+    return RunConfig(
+        scene,
+        delay_s=args.delay,
+        jitter_s=args.jitter,
+        controller=controller,
+        gsm=gsm,
+        seed=args.seed,
+        max_time_s=args.max_time,
+        live=not args.static_map,
+        mount=Perspective.tilted() if args.perspective else None,
+    )
+
+
 def fleet_spec(args: argparse.Namespace) -> Scenario | None:
     """The scenario when it has several UGVs (a file's, or a built-in fleet scene's)."""
     spec = None
@@ -287,6 +289,8 @@ def fleet_spec(args: argparse.Namespace) -> Scenario | None:
             "--start, --goal and --plot are for one UGV; a scenario with several gives "
             "each its start and goal"
         )
+    if args.perspective:
+        raise InvalidParameter("--perspective is for one UGV: the fleet's camera looks down")
     return spec
 
 
@@ -294,18 +298,7 @@ def run_fleet_command(args: argparse.Namespace, spec: Scenario, controller: Quad
     """Every UGV of the scenario at once (:mod:`experiments.fleet_harness`)."""
     from experiments.fleet_harness import run_fleet
 
-    gsm = None if args.gsm == "off" else GsmOptions.from_variant(GSM_VARIANTS[args.gsm])
-    base = RunConfig(
-        scene_from_scenario(spec),
-        delay_s=args.delay,
-        jitter_s=args.jitter,
-        controller=controller,
-        gsm=gsm,
-        seed=args.seed,
-        max_time_s=args.max_time,
-        live=not args.static_map,
-    )
-    result = run_fleet(spec, base)
+    result = run_fleet(spec, run_config(args, scene_from_scenario(spec), controller))
     summary = result.summary()
     if args.json:
         print(json.dumps(summary))
