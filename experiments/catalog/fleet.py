@@ -85,7 +85,11 @@ def fleet_report(rows: list[Row], out: Path) -> str:
     contacts = collisions = arrived = 0
     for r in fleet_rows:
         case, delay, seed = r["case"], float(r["delay_s"]), r["seed"]
-        ids = sorted(k[len("time_") :] for k in r if k.startswith("time_") and r[k] != "")
+        ids = sorted(
+            k[len("time_") :]
+            for k in r
+            if k.startswith("time_") and k != "time_s" and r[k] not in ("", None)
+        )
         singles = {
             str(s["ugv"]): float(s["time_s"])
             for s in rows
@@ -116,11 +120,35 @@ def fleet_report(rows: list[Row], out: Path) -> str:
         f"- Baseline: each UGV alone on the same start and goal: "
         f"{count_true(alone_rows, 'arrived')}/{len(alone_rows)} arrived, mean time "
         f"{fmt([float(r['time_s']) for r in alone_rows], 1)} s.",
+        *_ratios(fleet_rows, alone_rows),
         "- A fleet UGV's time counts from the goals being set together; one that yields "
         "waits for the higher-priority UGV to pass, so its time includes that wait.",
     ]
     _plot(rows, out)
     return "\n".join(lines) + "\n\n" + "\n".join(notes) + "\n"
+
+
+def _ratios(fleet_rows: list[Row], alone_rows: list[Row]) -> list[str]:
+    """Per scene and delay: the fleet's time (its last UGV) over the slowest UGV alone."""
+    out = []
+    for case, delay in sorted({(str(r["case"]), float(r["delay_s"])) for r in fleet_rows}):
+        ratios = []
+        for r in fleet_rows:
+            if r["case"] != case or float(r["delay_s"]) != delay:
+                continue
+            alone = [
+                float(a["time_s"])
+                for a in alone_rows
+                if a["case"] == case and float(a["delay_s"]) == delay and a["seed"] == r["seed"]
+            ]
+            if alone:
+                ratios.append(float(r["time_s"]) / max(alone))
+        if ratios:
+            out.append(
+                f"- {case} at {delay} s: the fleet takes {fmt(ratios, 2)} times as long as its "
+                "slowest UGV alone."
+            )
+    return out
 
 
 def _plot(rows: list[Row], out: Path) -> None:
