@@ -122,6 +122,10 @@ HINT_REACH_M = 0.15
 speed, on top of its own half-diagonal."""
 
 
+_GAP_PX = 8
+_GAP_GREY = 128
+
+
 def _window_px(geometry: GridGeometry, params: MarkerParams) -> int:
     half = params.marker_side_m / math.sqrt(2) + HINT_REACH_M
     return int(math.ceil(half / geometry.resolution_m))
@@ -153,19 +157,28 @@ def localize_markers(
     size = 2 * half + 1
     h, w = gray.shape
     if hints and size < min(h, w):
-        window = GridGeometry(size, size, geometry.resolution_m)
-        detector = detector_for(window, params)
-        quads: list[npt.NDArray[np.float64]] = []
-        marks: list[int] = []
-        for row, col in hints.values():
+        # The windows side by side in one strip, a gap of plain grey between them: one
+        # detector call for them all (each call has a fixed cost of its own).
+        step = size + _GAP_PX
+        strip = np.full((size, step * len(hints)), _GAP_GREY, np.uint8)
+        origins = []
+        for k, (row, col) in enumerate(hints.values()):
             r0 = min(max(int(row) - half, 0), h - size)
             c0 = min(max(int(col) - half, 0), w - size)
-            corners, ids, _ = detector.detectMarkers(gray[r0 : r0 + size, c0 : c0 + size])
-            if ids is None:
-                continue
-            for quad, raw in zip(corners, ids.reshape(-1), strict=True):
-                quads.append(np.asarray(quad, np.float64).reshape(4, 2) + np.array([c0, r0]))
-                marks.append(int(raw))
+            strip[:, k * step : k * step + size] = gray[r0 : r0 + size, c0 : c0 + size]
+            origins.append((c0, r0))
+        shape = GridGeometry(strip.shape[0], strip.shape[1], geometry.resolution_m)
+        corners, ids, _ = detector_for(shape, params).detectMarkers(strip)
+        quads: list[npt.NDArray[np.float64]] = []
+        marks: list[int] = []
+        for quad, raw in zip(corners, () if ids is None else ids.reshape(-1), strict=False):
+            q = np.asarray(quad, np.float64).reshape(4, 2)
+            tile = int(q[:, 0].mean() // step)
+            if not 0 <= tile < len(origins) or q[:, 0].max() >= tile * step + size:
+                continue  # across a gap: not a marker inside one window
+            c0, r0 = origins[tile]
+            quads.append(q + np.array([c0 - tile * step, r0]))
+            marks.append(int(raw))
         found = _poses(quads, marks, geometry, params)
         if set(hints) <= set(found):
             return found
