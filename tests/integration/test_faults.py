@@ -114,7 +114,14 @@ def test_a_stalled_peer_costs_the_fleet_nothing(tmp_path: Path) -> None:
     assert durations[True] == pytest.approx(durations[False], rel=0.15, abs=1.0)
 
 
-def speed_after(system: System, kill: str, after_s: float = 0.5) -> tuple[float, float]:
+# When the speed is read after a kill: the bound on the time to stand (stop_s < 0.6).
+# Braking alone from 0.2 m/s takes ~0.45 s (the 0.1 s motor lag with the 1 m/s^2 cap),
+# so at 0.5 s the speed was once 5.01 mm/s against the 5 mm/s bound: a margin of
+# milliseconds. Read at the bound itself, the two assertions say the same thing.
+STOP_BOUND_S = 0.6
+
+
+def speed_after(system: System, kill: str, after_s: float = STOP_BOUND_S) -> tuple[float, float]:
     """Kill ``kill`` mid-run; (how long the UGV took to stand still, its speed
     ``after_s`` after the kill), both from the UGV's own pose stream."""
     with connect(f"ws://127.0.0.1:{system.truth_port}", open_timeout=2, proxy=None) as truth:
@@ -143,7 +150,7 @@ def test_server_killed_mid_run_stops_the_ugv_at_once_and_the_run_ends_interrupte
     # Before: still at 0.17-0.20 m/s 0.5 s after the kill, still ~0.95 s to stand
     # (the watchdog's 0.5 s, then braking). Now the closed link stops it at once: braking
     # alone, the 0.1 s motor lag with the 1 m/s^2 cap, ~0.45 s from 0.2 m/s to 5 mm/s.
-    assert speed < STOPPED_MPS and stop_s < 0.6
+    assert speed < STOPPED_MPS and stop_s < STOP_BOUND_S
     system.start_server()
     run = system.http.get(f"/api/runs/{run_id}", headers=system.auth).json()
     assert run["end_state"] == "interrupted" and run["ended_at"] is not None
@@ -157,5 +164,5 @@ def test_camera_killed_mid_run_stops_the_ugv_at_once(system):
     wait_until(lambda: abs(system.truth()["linear_x"]) > 0.1, 30, "the UGV to move")
     stop_s, speed = speed_after(system, "camera")
     # Before: ~1 s to a standstill (the frame timeout, then the watchdog).
-    assert speed < STOPPED_MPS and stop_s < 0.6
+    assert speed < STOPPED_MPS and stop_s < STOP_BOUND_S
     assert system.status()["state"] == "ugv_lost"
