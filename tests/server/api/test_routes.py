@@ -710,3 +710,29 @@ def test_the_telemetry_websocket_streams_the_status(server: Server) -> None:
         server.show()
         status = json.loads(ws.receive_text())
     assert status["type"] == "status" and status["ugvs"][0]["id"] == "ugv1"
+
+
+def test_the_ugvs_are_listed_by_priority_with_their_markers(server: Server) -> None:
+    with (
+        server.client.websocket_connect("/ws/ugv/ugv10?marker=2", headers=AUTH),
+        server.client.websocket_connect("/ws/ugv/ugv2?marker=1", headers=AUTH),
+    ):
+        r = server.client.get("/api/ugvs", headers=AUTH)
+        assert r.status_code == 200
+        listed = r.json()["ugvs"]
+        # Natural order of ids: ugv2 before ugv10 (ugv2 has the priority).
+        assert [(u["id"], u["marker"], u["connected"]) for u in listed] == [
+            ("ugv2", 1, True),
+            ("ugv10", 2, True),
+        ]
+        # A marker another connected UGV carries could not be told apart: refused.
+        close = closed(server, "/ws/ugv/ugv3?marker=1", AUTH)
+        assert close.code == 1008 and "marker 1" in close.reason and "ugv2" in close.reason
+    assert server.client.get("/api/ugvs", headers=AUTH).json() == {"ugvs": []}
+
+
+@pytest.mark.parametrize("bad", ["16", "49", "-1", "x", "1.5", "9999"])
+def test_a_marker_that_names_no_ugv_is_refused(server: Server, bad: str) -> None:
+    close = closed(server, f"/ws/ugv/ugv1?marker={bad}", AUTH)
+    assert close.code == 1008 and "marker" in close.reason
+    assert server.runtime.ugvs == {}
