@@ -270,8 +270,23 @@ def locate(
         elif marker in found:
             out[ugv_id] = found[marker]
         else:
-            out[ugv_id] = UGVNotFound(f"marker {marker} of UGV {ugv_id!r} is not in view")
+            out[ugv_id] = UGVNotFound(
+                f"marker {marker} of UGV {ugv_id!r} is not in view" + _too_coarse(geometry)
+            )
     return out
+
+
+MARKER_RESOLUTION_M = 0.008  # markers are found at 0.625 cm a pixel, mostly not at 1.25
+
+
+def _too_coarse(geometry: GridGeometry) -> str:
+    if geometry.resolution_m <= MARKER_RESOLUTION_M:
+        return ""
+    return (
+        f"; at {100 * geometry.resolution_m:.2f} cm a pixel ({geometry.width} x "
+        f"{geometry.height} px) the camera is too coarse for markers: use 640 x 480 or "
+        "more for a 4 x 3 m workspace"
+    )
 
 
 def peers_of(sessions: Sequence[Session]) -> dict[str, tuple[Peer, ...]]:

@@ -134,3 +134,14 @@ def test_peers_are_the_others_and_unmarked_ugvs_cannot_be_told_apart():
     # One unmarked UGV among marked ones is told apart by its marking.
     mixed = [session("ugv1", None, (1.0, 1.0)), session("ugv2", 1, (2.0, 1.0))]
     assert [p.ugv_id for p in peers_of(mixed)["ugv2"]] == ["ugv1"]
+
+
+def test_a_missing_marker_says_when_the_camera_is_too_coarse_for_markers():
+    from server.fleet import locate
+
+    coarse = locate({"ugv1": 0}, np.zeros((240, 320, 3), np.uint8), GEO)
+    assert "too coarse for markers" in str(coarse["ugv1"])
+    fine = GridGeometry(480, 640, 0.00625)
+    seen = locate({"ugv1": 0, "old": None}, np.zeros((480, 640, 3), np.uint8), fine)
+    assert "not in view" in str(seen["ugv1"]) and "coarse" not in str(seen["ugv1"])
+    assert seen["old"] is None  # no marker: the Navigator looks for the disc itself
