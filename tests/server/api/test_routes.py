@@ -51,6 +51,7 @@ SHOWN: dict[tuple[str, str], set[int]] = {
     ("GET", "/healthz"): {200},
     ("GET", "/metrics"): {200},
     ("GET", "/api/workspace"): {200, 401, 404},
+    ("GET", "/api/ugvs"): {200, 401},
     # 400 undecodable, too many pixels, not the camera's size; 409 busy; 413 declared
     # and streamed; 415 wrong or no type; 422 not the workspace's aspect; 500 solver
     ("PUT", "/api/workspace"): {200, 400, 401, 409, 413, 415, 422, 500},
@@ -729,6 +730,7 @@ def test_the_ugvs_are_listed_by_priority_with_their_markers(server: Server) -> N
         close = closed(server, "/ws/ugv/ugv3?marker=1", AUTH)
         assert close.code == 1008 and "marker 1" in close.reason and "ugv2" in close.reason
     assert server.client.get("/api/ugvs", headers=AUTH).json() == {"ugvs": []}
+    assert server.client.get("/api/ugvs").status_code == 401
 
 
 @pytest.mark.parametrize("bad", ["16", "49", "-1", "x", "1.5", "9999"])
