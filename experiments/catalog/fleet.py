@@ -45,7 +45,7 @@ def alone(spec: dict[str, Any], ugv_id: str) -> dict[str, Any]:
 
 def fleet_specs(seeds: int, reduced: bool) -> list[RunSpec]:
     scenes = SCENES[1:] if reduced else SCENES
-    delays = (0.6,) if reduced else DELAYS
+    delays = (0.1,) if reduced else DELAYS  # the quick check: the corridor's shortest
     specs = []
     for name in scenes:
         spec = scenario(name)
