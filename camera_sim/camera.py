@@ -190,17 +190,27 @@ def draw_ugv(
         round(radius * 64),
         size,
     )
-    # Clip the patch to the image.
+    _blend(image, r0, c0, size, (a_front, FRONT_BGR), (a_back, BACK_BGR))
+
+
+def _blend(
+    image: npt.NDArray[np.float32],
+    r0: int,
+    c0: int,
+    size: int,
+    *layers: tuple[npt.NDArray[np.float32], tuple[float, float, float]],
+) -> None:
+    """Blend coverage patches (each 0-1, ``size`` square, its top-left pixel at (r0,
+    c0)) of these colours into ``image`` in place, clipped to the image."""
     h, w = image.shape[:2]
     top, left = max(r0, 0), max(c0, 0)
     bottom, right = min(r0 + size, h), min(c0 + size, w)
     if bottom <= top or right <= left:
         return
-    pa = a_front[top - r0 : bottom - r0, left - c0 : right - c0, None]
-    pb = a_back[top - r0 : bottom - r0, left - c0 : right - c0, None]
+    cut = [(a[top - r0 : bottom - r0, left - c0 : right - c0, None], bgr) for a, bgr in layers]
     region = image[top:bottom, left:right]
-    region *= 1.0 - pa - pb
-    region += pa * np.array(FRONT_BGR, np.float32) + pb * np.array(BACK_BGR, np.float32)
+    region *= 1.0 - sum(a for a, _ in cut)
+    region += sum(a * np.array(bgr, np.float32) for a, bgr in cut)
 
 
 def draw_marked_ugv(
@@ -236,16 +246,7 @@ def draw_marked_ugv(
         marker,
         size,
     )
-    h, w = image.shape[:2]
-    top, left = max(r0, 0), max(c0, 0)
-    bottom, right = min(r0 + size, h), min(c0 + size, w)
-    if bottom <= top or right <= left:
-        return
-    pw = a_white[top - r0 : bottom - r0, left - c0 : right - c0, None]
-    pb = a_black[top - r0 : bottom - r0, left - c0 : right - c0, None]
-    region = image[top:bottom, left:right]
-    region *= 1.0 - pw - pb
-    region += pw * np.array(WHITE_BGR, np.float32) + pb * np.array(BLACK_BGR, np.float32)
+    _blend(image, r0, c0, size, (a_white, WHITE_BGR), (a_black, BLACK_BGR))
 
 
 def _to_uint8(image: npt.NDArray[np.float32]) -> npt.NDArray[np.uint8]:
