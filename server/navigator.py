@@ -233,6 +233,7 @@ class WorldJob:
     peer_cells: BoolGrid | None = None
     yield_xy: tuple[float, float] | None = None  # where it waits now, kept while clear
     plan_age_s: float = math.inf  # since the plan being followed was made
+    peer_states: tuple[tuple[str, bool], ...] = ()  # (id, under way) of the peers last time
 
     def run(self) -> WorldResult:
         view = self.live.update(self.image, self.t_capture, list(self.ugvs), self.horizon_s)
@@ -244,8 +245,13 @@ class WorldJob:
                 self.peers, self.geometry, horizon, self.grow_m, self.start_xy, self.goal_xy
             )
         before = self.peer_cells
-        moved = (cells is None) != (before is None) or (
-            cells is not None and before is not None and not np.array_equal(cells, before)
+        states = tuple((p.ugv_id, p.active) for p in self.peers)
+        # A peer that stops being under way (it arrived) changes what yields to what,
+        # even where its cells stay the same: a UGV waiting for it must look again.
+        moved = (
+            (cells is None) != (before is None)
+            or (cells is not None and before is not None and not np.array_equal(cells, before))
+            or states != self.peer_states
         )
         version = self.live_version + 1 if view.changed or moved else self.live_version
         free = view.free if cells is None else view.free & ~cells
@@ -264,7 +270,7 @@ class WorldJob:
                 # world's thread many times over).
                 retry = self.plan_version == NO_PLAN
         if not (self.follow and retry):
-            return WorldResult(self, view, version, peer_cells=cells)
+            return WorldResult(self, view, version, peer_cells=cells, peer_states=states)
         assert self.start_xy is not None and self.goal_xy is not None
         t0 = time.perf_counter()
         higher = tuple(p for p in self.peers if p.active and p.priority < self.priority)
@@ -297,9 +303,10 @@ class WorldJob:
                         cells,
                         target,
                         tuple(p.ugv_id for p in higher),
+                        states,
                     )
         ms = 1000 * (time.perf_counter() - t0)
-        return WorldResult(self, view, version, True, plan, error, ms, cells)
+        return WorldResult(self, view, version, True, plan, error, ms, cells, peer_states=states)
 
     def _plan(
         self, free: BoolGrid, goal_xy: tuple[float, float]
@@ -338,6 +345,7 @@ class WorldResult:
     # there already), and to whom.
     yield_xy: tuple[float, float] | None = None
     yielding_to: tuple[str, ...] = ()
+    peer_states: tuple[tuple[str, bool], ...] = ()
 
 
 class NavigatorParams(BaseModel):
@@ -419,6 +427,7 @@ class Navigator:
         self._yield_plan: Plan | None = None  # the plan that leads to yield_xy
         self._planned_at = -math.inf  # when the live world last made the plan
         self._peer_cells: BoolGrid | None = None
+        self._peer_states: tuple[tuple[str, bool], ...] = ()
 
     # -- the one place where state changes -----------------------------------------
     def _fire(self, event: Event) -> None:
@@ -671,6 +680,7 @@ class Navigator:
             peer_cells=self._peer_cells,
             yield_xy=self.yield_xy if self.state == NavState.YIELDING else None,
             plan_age_s=now - self._planned_at,
+            peer_states=self._peer_states,
         )
 
     def world_abandoned(self) -> None:
@@ -688,6 +698,7 @@ class Navigator:
         self.live_view = result.view
         self._live_version = result.live_version
         self._peer_cells = result.peer_cells
+        self._peer_states = result.peer_states
         if result.replanned:
             self.replans += 1
             self.replan_log.append((now, result.replan_ms))
