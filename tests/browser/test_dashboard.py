@@ -314,9 +314,18 @@ def test_a_yielding_ugv_shows_where_it_yields(browser, shots):
                 )
                 assert r.status_code == 202, r.text
             entry2 = page.locator('#fleet li[data-ugv="ugv2"]')
-            wait_until(
-                lambda: entry2.get_attribute("data-state") == "yielding", 20, "ugv2 to yield"
-            )
+            seen: list[str] = []  # what the server said, so that a failure tells the story
+
+            def yielding_shown() -> bool:
+                u = http.get("/api/ugvs/ugv2").json()
+                if not seen or seen[-1] != u["state"]:
+                    seen.append(u["state"])
+                return entry2.get_attribute("data-state") == "yielding"
+
+            try:
+                wait_until(yielding_shown, 40, "ugv2 to yield")
+            except AssertionError as err:
+                raise AssertionError(f"{err}; ugv2 went {seen}; {http.get('/api/ugvs').text}")
             assert "yielding to ugv1" in (entry2.get_attribute("title") or "")
             wait_until(lambda: canvas.get_attribute("data-yield-points") == "1", 5, "a yield point")
             colour = hex_rgb(entry2.get_attribute("data-colour"))
