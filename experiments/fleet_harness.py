@@ -34,13 +34,14 @@ from experiments.harness import (
     error_stats,
     navigator_for,
     step_sample,
+    warmup_frames,
 )
 from server.fleet import locate_fleet, tell_peers
 from server.maps import image_map
 from server.navigator import Navigator, NavState
 from server.planning.hpf import HarmonicPlanner
 from server.session import SampleRecord, Session
-from shared.delay import DelayModel, DelaySpec, OrderedLink
+from shared.delay import DelayModel, OrderedLink
 from shared.images import decode_image
 from shared.scenario import Scenario
 from shared.wire import AckMsg, CommandMsg
@@ -141,14 +142,9 @@ class FleetSimulation:
         cfg = base or RunConfig(scene=scene)
         self.config = replace(cfg, scene=scene)
         c = self.config
-        half = DelaySpec(
-            delay_s=c.delay_s / 2,
-            jitter_s=c.jitter_s / 2,
-            correlation=c.correlation,
-            distribution=c.distribution,
-        )
+        camera_delay, command_delay = c.link_delays()
         self.camera = Camera(scene, c.camera, seed=c.seed)
-        self.camera_link = OrderedLink(DelayModel(half, c.seed * 7 + 1))
+        self.camera_link = OrderedLink(DelayModel(camera_delay, c.seed * 7 + 1))
         self.clearance = Clearance(scene, c.ugv.radius_m)
         # As a user does, the empty workspace is uploaded before the run: the UGVs at
         # their starts must not become part of the map.
@@ -177,8 +173,8 @@ class FleetSimulation:
                     DiffDrive(start, c.ugv, seed=c.seed + 101 * k),
                     CommandIntake(c.intake),
                     Session(entry.id, nav, marker=marker),
-                    OrderedLink(DelayModel(half, seed + 2)),
-                    OrderedLink(DelayModel(half, seed + 3)),
+                    OrderedLink(DelayModel(command_delay, seed + 2)),
+                    OrderedLink(DelayModel(command_delay, seed + 3)),
                     Contacts(scene, c.ugv.radius_m),
                     trajectory=[(start[0], start[1])],
                     min_clear=self.clearance(start[0], start[1]),
@@ -191,9 +187,7 @@ class FleetSimulation:
         self._counter = 0
         self.goal_set = False
         self.frame_period = 1.0 / c.camera.fps
-        loop_s = c.delay_s + 3 * c.jitter_s
-        warmup = math.ceil(loop_s / self.frame_period) + 2
-        self.t_phys = -warmup * self.frame_period
+        self.t_phys = -warmup_frames(c) * self.frame_period
         self.push(self.t_phys, Kind.CAMERA, 0)
         self.push(0.0, Kind.GOAL, None)
 

@@ -19,7 +19,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -41,12 +41,17 @@ from ugv_client.intake import CommandIntake, IntakeParams
 from ugv_client.kinematics import DiffDrive, UGVParams
 
 PHYSICS_STEP_S = 0.01
+LinkCase = Literal["split", "camera", "command"]
+LINK_CASES: tuple[LinkCase, ...] = ("split", "camera", "command")
 
 
 @dataclass(frozen=True)
 class RunConfig:
     """One simulated run. ``delay_s`` is the total added loop delay, split evenly
-    between the camera link and the command link (DESIGN.md section 1)."""
+    between the camera link and the command link (DESIGN.md section 1) unless ``link``
+    puts all of it on one: ``"camera"`` (frames late, commands instant) or ``"command"``
+    (commands late, and their acknowledgements as late, as netem on that link delays
+    both ways). Jitter goes with the delay."""
 
     scene: Scene
     start: Pose | None = None
@@ -73,6 +78,21 @@ class RunConfig:
     # straight above: each frame is seen through it and rectified with its calibration,
     # as ``ispace camera --source ... --calibration`` does with a real camera.
     mount: Perspective | None = None
+    link: LinkCase = "split"
+
+    def link_delays(self) -> tuple[DelaySpec, DelaySpec]:
+        """The camera link's and the command link's one-way delay (each way)."""
+        camera = {"split": 0.5, "camera": 1.0, "command": 0.0}[self.link]
+        specs = tuple(
+            DelaySpec(
+                delay_s=self.delay_s * share,
+                jitter_s=self.jitter_s * share,
+                correlation=self.correlation,
+                distribution=self.distribution,
+            )
+            for share in (camera, 1.0 - camera)
+        )
+        return specs[0], specs[1]
 
 
 @dataclass
@@ -110,6 +130,9 @@ class RunResult:
     replans: int = 0
     replan_ms: list[float] = field(default_factory=list)
     blocked_s: float = 0.0
+    # The GSM's check of its pose prediction against the poses later seen (cm; None
+    # without prediction): the mean and the worst of the errors it measured.
+    prediction_cm: dict[str, float] | None = None
 
     def summary(self) -> dict[str, Any]:
         ms = sorted(self.replan_ms)
@@ -131,6 +154,7 @@ class RunResult:
             "final_state": self.final_state,
             "wall_s": round(self.wall_s, 3),
             "error": self.error,
+            "prediction_error_cm": self.prediction_cm,
         }
 
 
@@ -237,6 +261,27 @@ def drive_model(ugv: UGVParams) -> DriveModel:
     return DriveModel.of(ugv)
 
 
+def warmup_frames(config: RunConfig) -> int:
+    """Idle frames before the goal, as a deployed UGV is connected well before one is
+    set: long enough for the UGV's clock sync (``ugv_client.intake``) to complete its
+    first exchange, without which it refuses every command as unsynced. That takes a
+    frame up the camera link, its command down, the acknowledgement back and the next
+    command (echoing it) down again: two loop delays, their jitter, and a few frames.
+    (A shorter warm-up once left every run above ~1 s of delay starting on commands
+    the UGV refused while the predictor assumed them executed.)"""
+    loop_s = 2 * config.delay_s + 4 * config.jitter_s
+    return math.ceil(loop_s * config.camera.fps) + 3
+
+
+def prediction_stats(navigator: Navigator) -> dict[str, float] | None:
+    """How far the GSM's pose predictions were from the poses later seen (cm)."""
+    gsm = navigator.gsm
+    if gsm is None or not gsm.options.predict or gsm.check.checked == 0:
+        return None
+    check = gsm.check
+    return {"mean": round(check.total_cm / check.checked, 3), "max": round(check.worst_cm, 3)}
+
+
 def run(config: RunConfig, controller: Controller | None = None) -> RunResult:
     """Simulate one run to arrival, collision, an unreachable verdict or the time limit.
 
@@ -282,15 +327,10 @@ class Simulation:
         self.wall0 = time.perf_counter()
         scene = config.scene
         self.start = config.start or scene.start
-        half = DelaySpec(
-            delay_s=config.delay_s / 2,
-            jitter_s=config.jitter_s / 2,
-            correlation=config.correlation,
-            distribution=config.distribution,
-        )
-        self.camera_link = OrderedLink(DelayModel(half, config.seed * 7 + 1))
-        self.command_link = OrderedLink(DelayModel(half, config.seed * 7 + 2))
-        self.ack_link = OrderedLink(DelayModel(half, config.seed * 7 + 3))  # the same link
+        camera, command = config.link_delays()
+        self.camera_link = OrderedLink(DelayModel(camera, config.seed * 7 + 1))
+        self.command_link = OrderedLink(DelayModel(command, config.seed * 7 + 2))
+        self.ack_link = OrderedLink(DelayModel(command, config.seed * 7 + 3))  # the same link
         self.camera = Camera(scene, config.camera, seed=config.seed)
         self.body = DiffDrive(self.start, config.ugv, seed=config.seed)
         self.intake = CommandIntake(config.intake)
@@ -328,10 +368,7 @@ class Simulation:
         self.frame_period = 1.0 / config.camera.fps
         self._outcome: RunResult | None = None
 
-        # Idle frames before the goal: a round trip (with its jitter) and two frames.
-        loop_s = config.delay_s + 3 * config.jitter_s
-        warmup = math.ceil(loop_s / self.frame_period) + 2
-        self.t_phys = -warmup * self.frame_period
+        self.t_phys = -warmup_frames(config) * self.frame_period
         self.push(self.t_phys, Kind.CAMERA, 0)
         self.push(0.0, Kind.GOAL, config.goal_xy or scene.goal_xy)
 
@@ -512,4 +549,5 @@ class Simulation:
             replans=self.navigator.replans,
             replan_ms=self.replan_ms,
             blocked_s=self.blocked_s,
+            prediction_cm=prediction_stats(self.navigator),
         )

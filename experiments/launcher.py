@@ -249,7 +249,7 @@ class LocalSystem:
 
     def client(self) -> httpx.Client:
         # With the token: every /api route needs it, reads too.
-        return httpx.Client(base_url=self.base, timeout=10, trust_env=False, headers=self.auth)
+        return httpx.Client(base_url=self.base, timeout=30, trust_env=False, headers=self.auth)
 
     def prepare(self, http: httpx.Client) -> dict[str, Any]:
         """Wait for the server, upload the empty workspace, wait until the UGV is seen."""

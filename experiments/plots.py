@@ -224,3 +224,30 @@ def cost_plot(
     ax.grid(alpha=0.3)
     ax.legend()
     _save(fig, path)
+
+
+def delay_curve_plot(
+    path: Path,
+    rtts: Sequence[float],
+    panels: Sequence[tuple[str, Series, Series]],
+) -> None:
+    """The collapse curve: completion (%) over max error (cm) against the round trip,
+    one column per link case (title, completion series, max-error series), a line per
+    arm."""
+    fig = _figure(4.2 * len(panels), 6.4)
+    axes = fig.subplots(2, len(panels), squeeze=False, sharex=True)
+    for k, (title, completion, error) in enumerate(panels):
+        top, bottom = axes[0][k], axes[1][k]
+        for label, (means, _) in completion.items():
+            top.plot(rtts, means, marker="o", label=label)
+        for label, (means, sds) in error.items():
+            bottom.errorbar(rtts, means, yerr=sds, marker="o", capsize=3, label=label)
+        top.set_title(title)
+        top.set_ylim(-5, 105)
+        top.set_ylabel("completion (%)" if k == 0 else "")
+        bottom.set_ylabel("max distance error (cm)" if k == 0 else "")
+        bottom.set_xlabel("round trip (s)")
+        for ax in (top, bottom):
+            ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    _save(fig, path)

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from camera_sim.scenes import Pose, Scene, scene_by_name, scene_from_scenario
-from experiments.harness import RunConfig, RunResult, run
+from experiments.harness import LinkCase, RunConfig, RunResult, run
 from server.control.gsm import GainSchedule, GsmOptions
 from server.control.quadratic import Controller, ControlOutput, QuadraticParams
 from server.navigator import PlannerFactory
@@ -27,6 +27,7 @@ from server.planning.fast_marching import FastMarchingPlanner
 from server.planning.hpf import HarmonicPlanner
 from server.planning.interfaces import Plan
 from shared.scenario import parse_scenario
+from ugv_client.kinematics import UGVParams
 
 # name -> (schedule the gain, predict the pose)
 GSM_VARIANTS: dict[str, tuple[bool, bool]] = {
@@ -44,6 +45,7 @@ COLUMNS = [
     "err_mean_cm", "err_median_cm", "err_max_cm", "min_clearance_cm", "cycles",
     "work_per_cycle", "control_us_per_cycle", "wall_s",
     "live", "struck", "replans", "replan_p95_ms", "blocked_s",
+    "link", "lag_scale", "speed_scale", "slip_noise", "pred_err_mean_cm", "pred_err_max_cm",
 ]  # fmt: skip
 
 
@@ -60,12 +62,17 @@ class RunSpec:
     max_time_s: float = 240.0
     d_max_m: float = 0.4
     jitter_s: float = 0.0
-    gsm: str = "off"  # one of GSM_VARIANTS
-    fixed_gain: float | None = None  # with gsm="fixed": a constant gain instead of the table
+    gsm: str = "off"  # one of GSM_VARIANTS, or "fixed" / "fixed+predict" with fixed_gain
+    fixed_gain: float | None = None  # with gsm="fixed...": a constant gain, not the table
     extra: dict[str, Any] = field(default_factory=dict)
     # A scenario (parsed JSON) to run instead of the built-in scene named ``scene``.
     scenario: dict[str, Any] | None = None
     live: bool = True  # obstacles from every frame; False: the empty workspace's map only
+    link: LinkCase = "split"  # where the delay is: both links, or only one (harness)
+    # How the UGV drives unlike the model the server predicts (ugv_client.kinematics).
+    lag_scale: float = 1.0
+    speed_scale: float = 1.0
+    slip_noise: float = 0.0
 
     def make_scene(self) -> Scene:
         if self.scenario is not None:
@@ -75,11 +82,10 @@ class RunSpec:
     def gsm_config(self) -> tuple[GsmOptions | None, GainSchedule | None]:
         if self.gsm == "off":
             return None, None
-        if self.gsm == "fixed":
+        if self.gsm in ("fixed", "fixed+predict"):
             assert self.fixed_gain is not None
-            return GsmOptions(schedule=True, predict=False), GainSchedule(
-                (0.0,), (self.fixed_gain,)
-            )
+            options = GsmOptions(schedule=True, predict=self.gsm == "fixed+predict")
+            return options, GainSchedule((0.0,), (self.fixed_gain,))
         schedule, predict = GSM_VARIANTS[self.gsm]
         return GsmOptions(schedule=schedule, predict=predict), None
 
@@ -99,6 +105,13 @@ class RunSpec:
             seed=self.seed,
             max_time_s=self.max_time_s,
             live=self.live,
+            link=self.link,
+            ugv=self.ugv(),
+        )
+
+    def ugv(self) -> UGVParams:
+        return UGVParams(
+            lag_scale=self.lag_scale, speed_scale=self.speed_scale, slip_noise=self.slip_noise
         )
 
     def controller(self) -> QuadraticParams:
@@ -192,6 +205,7 @@ def execute_fleet(spec: RunSpec) -> dict[str, Any]:
         ),
         "blocked_s": round(max(r.blocked_s for r in runs), 3),
         "ugv_collisions": s["ugv_collisions"],
+        **mismatch_columns(spec),
     }
     for k, v in s["ugvs"].items():
         out[f"time_{k}"] = v["time_s"]
@@ -238,9 +252,22 @@ def row(
         "replans": s["replans"],
         "replan_p95_ms": "" if s["replan_ms"]["p95"] is None else s["replan_ms"]["p95"],
         "blocked_s": s["blocked_s"],
+        **mismatch_columns(spec),
+        "pred_err_mean_cm": "" if result.prediction_cm is None else result.prediction_cm["mean"],
+        "pred_err_max_cm": "" if result.prediction_cm is None else result.prediction_cm["max"],
     }
     out.update(spec.extra)
     return out
+
+
+def mismatch_columns(spec: RunSpec) -> dict[str, Any]:
+    """Where the delay was and how the UGV differed from its model."""
+    return {
+        "link": spec.link,
+        "lag_scale": spec.lag_scale,
+        "speed_scale": spec.speed_scale,
+        "slip_noise": spec.slip_noise,
+    }
 
 
 def run_specs(

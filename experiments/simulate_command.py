@@ -33,7 +33,7 @@ from camera_sim.scenes import (
     scene_from_scenario,
     user_workspace,
 )
-from experiments.harness import Clearance, RunConfig, run
+from experiments.harness import LINK_CASES, Clearance, RunConfig, run
 from experiments.runner import GSM_VARIANTS
 from server.control.gsm import GsmOptions
 from server.control.quadratic import QuadraticParams
@@ -81,6 +81,13 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--jitter", type=_number(0.0, 120.0), default=0.0, help="delay jitter, s (normal)"
     )
+    p.add_argument(
+        "--link",
+        choices=LINK_CASES,
+        default="split",
+        help="where the delay is: split evenly between the camera and the command link "
+        "(default), or all on one of them (the command link: each way)",
+    )
     p.add_argument("--lookahead", default="dynamic", help="'dynamic' (eq. 8) or 'fixed:N'")
     p.add_argument(
         "--gsm",
@@ -108,6 +115,27 @@ def register(sub: Any) -> None:
         action="store_true",
         help="see the workspace through a tilted camera (a trapezoid), each frame rectified "
         "with the mount's calibration, as with a real camera and --calibration",
+    )
+    drift = p.add_argument_group(
+        "model mismatch", "make the UGV drive unlike the model the server's predictor assumes"
+    )
+    drift.add_argument(
+        "--ugv-lag-scale",
+        type=_number(0.0, 3.0, open_low=True),
+        default=1.0,
+        help="the UGV's true motor lag over the modelled one (default 1)",
+    )
+    drift.add_argument(
+        "--ugv-speed-scale",
+        type=_number(0.0, 2.0, open_low=True),
+        default=1.0,
+        help="the UGV's true wheel speed over the commanded one (default 1)",
+    )
+    drift.add_argument(
+        "--ugv-slip-noise",
+        type=_number(0.0, 0.5),
+        default=0.0,
+        help="std of each wheel's slowly varying relative slip (default 0)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(
@@ -272,6 +300,12 @@ def run_config(args: argparse.Namespace, scene: Scene, controller: QuadraticPara
         max_time_s=args.max_time,
         live=not args.static_map,
         mount=Perspective.tilted() if args.perspective else None,
+        link=args.link,
+        ugv=UGVParams(
+            lag_scale=args.ugv_lag_scale,
+            speed_scale=args.ugv_speed_scale,
+            slip_noise=args.ugv_slip_noise,
+        ),
     )
 
 
@@ -305,7 +339,7 @@ def run_fleet_command(args: argparse.Namespace, spec: Scenario, controller: Quad
         return 0
     lines = [
         f"scenario  {spec.name}: {len(spec.ugvs)} UGVs under one camera",
-        f"network   {args.delay:.2f} s added loop delay (half on each link), "
+        f"network   {args.delay:.2f} s added loop delay ({LINK_TEXT[args.link]}), "
         f"look-ahead {args.lookahead}, GSM {args.gsm}, seed {args.seed}",
         f"outcome   {'all arrived' if summary['arrived'] else 'not all arrived'}; "
         f"{summary['ugv_collisions']} UGV-UGV contacts"
@@ -336,7 +370,7 @@ def _human(
     lines = [
         f"scene     {scene.name}: start ({start[0]:.2f}, {start[1]:.2f}) m at "
         f"{math.degrees(start[2]):.0f} deg, goal ({goal[0]:.2f}, {goal[1]:.2f}) m",
-        f"network   {args.delay:.2f} s added loop delay (half on each link), "
+        f"network   {args.delay:.2f} s added loop delay ({LINK_TEXT[args.link]}), "
         f"look-ahead {args.lookahead}, GSM {args.gsm}, seed {args.seed}",
         f"outcome   {s['final_state']}" + (f": {s['error']}" if s["error"] else ""),
         f"time      {s['time_s']:.2f} s simulated in {s['wall_s']:.2f} s of wall time",
@@ -358,9 +392,33 @@ def _human(
             )
             + f"; blocked {s['blocked_s']:.1f} s"
         )
+    drive = UGVParams(
+        lag_scale=args.ugv_lag_scale,
+        speed_scale=args.ugv_speed_scale,
+        slip_noise=args.ugv_slip_noise,
+    )
+    if not drive.matches_model:
+        lines.insert(
+            2,
+            f"UGV       unlike its model: motor lag x{drive.lag_scale:g}, speed "
+            f"x{drive.speed_scale:g}, slip noise {drive.slip_noise:g}",
+        )
+    if s["prediction_error_cm"] is not None:
+        pe = s["prediction_error_cm"]
+        lines.append(
+            f"predict   pose predicted vs later seen: mean {pe['mean']:.2f} cm, "
+            f"worst {pe['max']:.2f} cm"
+        )
     if args.plot is not None:
         lines.append(f"plot      {args.plot}")
     return "\n".join(lines)
+
+
+LINK_TEXT = {
+    "split": "half on each link",
+    "camera": "all on the camera link",
+    "command": "all on the command link, each way",
+}
 
 
 def _length(path: np.ndarray) -> float:

@@ -577,6 +577,12 @@ class Navigator:
         except UGVNotFound as err:
             found = False
             self.last_error = err
+        if self.gsm is not None:
+            # What the frame shows checks the poses predicted for its time (trust).
+            now_seen = self.pose if found else None
+            self.gsm.on_seen(
+                None if now_seen is None else (now_seen.x, now_seen.y, now_seen.theta), t_capture
+            )
         if self.obstacles is None:
             self.obstacles = obstacle_map_from_frame(image, self.geometry)
             if self.params.live is not None:

@@ -58,6 +58,21 @@ def register(sub: Any) -> None:
         help="the ArUco marker (DICT_4X4_50, 0-15) on its top, for a fleet under one "
         "camera (default: none, the single UGV's disc marking)",
     )
+    drift = u.add_argument_group(
+        "model mismatch", "make this UGV drive unlike the model the server's predictor assumes"
+    )
+    drift.add_argument(
+        "--lag-scale", type=float, default=None, help="true motor lag / nominal (default 1)"
+    )
+    drift.add_argument(
+        "--speed-scale", type=float, default=None, help="true wheel speed / commanded (default 1)"
+    )
+    drift.add_argument(
+        "--slip-noise",
+        type=float,
+        default=None,
+        help="std of each wheel's slowly varying relative slip (default 0)",
+    )
     u.set_defaults(run=run)
 
 
@@ -78,7 +93,15 @@ def run(args: argparse.Namespace) -> int:
     from ugv_client.process import UGVSettings, main
 
     extra = given(
-        args, server="server", id="id", truth_port="truth_port", seed="seed", marker="marker"
+        args,
+        server="server",
+        id="id",
+        truth_port="truth_port",
+        seed="seed",
+        marker="marker",
+        lag_scale="lag_scale",
+        speed_scale="speed_scale",
+        slip_noise="slip_noise",
     )
     if args.start is not None:
         extra.update(start_pose(args.start))

@@ -27,7 +27,7 @@ from shared.ids import UGV_ID_RULE, check_ugv_id
 from shared.startup import close_refused_for_good, handshake_refused_for_good, websocket_base
 from shared.wire import AckMsg, CommandMsg, PoseMsg, decode_json, encode_json
 from ugv_client.intake import MAX_COMMAND_AGE_S, CommandIntake, IntakeParams, Verdict
-from ugv_client.kinematics import DiffDrive
+from ugv_client.kinematics import DiffDrive, UGVParams
 
 log = logging.getLogger("ispace.ugv")
 PHYSICS_HZ = 100.0
@@ -54,6 +54,10 @@ class UGVSettings(BaseSettings):
         description="the ArUco marker (DICT_4X4_50) on its top, for a fleet under one "
         "camera; None: the single UGV's disc marking",
     )
+    # How this UGV differs from the drive the server models (ugv_client.kinematics).
+    lag_scale: float = Field(1.0, gt=0, le=3.0)
+    speed_scale: float = Field(1.0, gt=0, le=2.0)
+    slip_noise: float = Field(0.0, ge=0, le=0.5)
     cmd_timeout_s: float = Field(0.5, gt=0)
     max_age_s: float = Field(
         MAX_COMMAND_AGE_S,
@@ -72,7 +76,12 @@ class SimulatedUGV:
     def __init__(self, settings: UGVSettings) -> None:
         self.settings = settings
         start = (settings.start_x, settings.start_y, math.radians(settings.start_theta_deg))
-        self.body = DiffDrive(start, seed=settings.seed)
+        params = UGVParams(
+            lag_scale=settings.lag_scale,
+            speed_scale=settings.speed_scale,
+            slip_noise=settings.slip_noise,
+        )
+        self.body = DiffDrive(start, params, seed=settings.seed)
         self.intake = CommandIntake(
             IntakeParams(cmd_timeout_s=settings.cmd_timeout_s, max_age_s=settings.max_age_s)
         )

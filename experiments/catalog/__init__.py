@@ -13,6 +13,7 @@ from __future__ import annotations
 from experiments.catalog import (
     cost,
     delay,
+    delay_curve,
     dynamic_lookahead,
     fleet,
     gsm,
@@ -47,6 +48,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         unreachable,
         cost,
         gsm,
+        delay_curve,
         moving,
         fleet,
     )

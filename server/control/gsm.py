@@ -12,11 +12,19 @@ Three small pure parts sit around an unchanged controller:
   paper, predicts the UGV's pose forward to the moment the new command takes effect,
   from the measured delays and the commands already sent (Smith-predictor style).
 
+With prediction the loop needs another schedule: a predicted loop at 1.2 s behaves
+almost like one without delay, so the delay alone says little about how hard it may be
+driven. :class:`TrustSchedule` indexes the gain by the delay *and* by how far the
+prediction can be trusted, which :class:`PredictionCheck` measures: each prediction is
+compared with the pose later seen at the time it was made for. A drive that differs
+from the model, jitter and lost frames all show there, and the gain falls with them.
+
 :class:`GainScheduler` joins them; the Navigator calls it around its controller.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from collections import deque
@@ -59,9 +67,28 @@ class DelayEstimator:
         return None if self.srtt is None else self.srtt + self.k * self.rttvar
 
 
+def _table_text() -> dict[str, Any]:
+    text = resources.files("server.control").joinpath("gsm_table.json").read_text()
+    data: dict[str, Any] = json.loads(text)
+    return data
+
+
+def _increasing(values: tuple[float, ...], what: str) -> None:
+    if any(b <= a for a, b in itertools.pairwise(values)):
+        raise ValueError(f"schedule {what} must increase")
+
+
+def _valid_gains(gains: tuple[float, ...]) -> None:
+    if any(not (g > 0 and math.isfinite(g)) for g in gains):
+        raise ValueError("gains must be positive and finite")
+
+
 @dataclass(frozen=True)
 class GainSchedule:
-    """beta(tau): gains at increasing loop delays, linearly interpolated, clamped."""
+    """beta(tau): gains at increasing loop delays, linearly interpolated, clamped.
+
+    The schedule of GSM without prediction (Tipsuwan and Chow's), and of a fixed gain.
+    """
 
     delays_s: tuple[float, ...]
     gains: tuple[float, ...]
@@ -70,30 +97,145 @@ class GainSchedule:
     def __post_init__(self) -> None:
         if len(self.delays_s) != len(self.gains) or not self.delays_s:
             raise ValueError("a gain schedule needs as many gains as delays, at least one")
-        if any(b <= a for a, b in zip(self.delays_s, self.delays_s[1:], strict=False)):
-            raise ValueError("schedule delays must increase")
-        if any(not (g > 0 and math.isfinite(g)) for g in self.gains):
-            raise ValueError("gains must be positive and finite")
+        _increasing(self.delays_s, "delays")
+        _valid_gains(self.gains)
 
-    def gain(self, delay_s: float) -> float:
+    def gain(self, delay_s: float, error_cm: float | None = None) -> float:
+        """The gain at a loop delay; a prediction's error does not enter this schedule."""
         return float(np.interp(delay_s, self.delays_s, self.gains))
 
     @classmethod
     def packaged(cls) -> GainSchedule:
         """The table shipped with the package (made by ``ispace calibrate-gsm``)."""
-        text = resources.files("server.control").joinpath("gsm_table.json").read_text()
-        return cls.from_json(text)
+        data = _table_text()
+        return cls.from_dict(data.get("gsm", data))
 
     @classmethod
     def from_json(cls, text: str) -> GainSchedule:
-        data = json.loads(text)
+        return cls.from_dict(json.loads(text))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> GainSchedule:
         return cls(tuple(data["delays_s"]), tuple(data["gains"]), data.get("meta", {}))
 
+    def to_dict(self) -> dict[str, Any]:
+        return {"delays_s": list(self.delays_s), "gains": list(self.gains), "meta": self.meta}
+
     def to_json(self) -> str:
-        return json.dumps(
-            {"delays_s": list(self.delays_s), "gains": list(self.gains), "meta": self.meta},
-            indent=2,
+        return json.dumps(self.to_dict(), indent=2)
+
+
+@dataclass(frozen=True)
+class TrustSchedule:
+    """beta(tau, e): the gain of the predicted loop, by loop delay and prediction error.
+
+    ``gains[i][j]`` is the gain at ``delays_s[i]`` when the prediction's measured error
+    (:class:`PredictionCheck`) is ``errors_cm[j]``; bilinear in between, clamped at the
+    edges. Before any prediction has been checked the error is unknown and the largest
+    tabled error is assumed: trust is earned, not given.
+    """
+
+    delays_s: tuple[float, ...]
+    errors_cm: tuple[float, ...]
+    gains: tuple[tuple[float, ...], ...]
+    meta: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    def __post_init__(self) -> None:
+        if not self.delays_s or not self.errors_cm or len(self.gains) != len(self.delays_s):
+            raise ValueError("a trust schedule needs a row of gains per delay, at least one")
+        if any(len(row) != len(self.errors_cm) for row in self.gains):
+            raise ValueError("each row of a trust schedule needs a gain per error")
+        _increasing(self.delays_s, "delays")
+        _increasing(self.errors_cm, "errors")
+        for row in self.gains:
+            _valid_gains(row)
+
+    def gain(self, delay_s: float, error_cm: float | None = None) -> float:
+        e = self.errors_cm[-1] if error_cm is None else error_cm
+        by_error = [float(np.interp(e, self.errors_cm, row)) for row in self.gains]
+        return float(np.interp(delay_s, self.delays_s, by_error))
+
+    @classmethod
+    def packaged(cls) -> TrustSchedule:
+        """The predicted loop's table shipped with the package (``ispace calibrate-gsm``)."""
+        return cls.from_dict(_table_text()["gsm+predict"])
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrustSchedule:
+        return cls(
+            tuple(data["delays_s"]),
+            tuple(data["errors_cm"]),
+            tuple(tuple(row) for row in data["gains"]),
+            data.get("meta", {}),
         )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "delays_s": list(self.delays_s),
+            "errors_cm": list(self.errors_cm),
+            "gains": [list(row) for row in self.gains],
+            "meta": self.meta,
+        }
+
+
+Schedule = GainSchedule | TrustSchedule
+
+
+class PredictionCheck:
+    """How far the pose prediction can be trusted, measured against what is later seen.
+
+    Each prediction is kept with the time it is for. When frames captured on both sides
+    of that time have been seen, the pose seen then (interpolated between the two) is
+    compared with the prediction, and the distance feeds a smoothed error and its
+    variability, as :class:`DelayEstimator` smooths delays. ``error_cm`` is the
+    smoothed error; None until a prediction has been checked.
+    Only the position is compared: the heading's error shows in the position a moment
+    later, while the camera's heading noise would only blur the measure.
+    """
+
+    def __init__(self, alpha: float = 1 / 16, beta: float = 1 / 8, k: float = 2.0) -> None:
+        self._pending: deque[tuple[float, float, float]] = deque(maxlen=256)
+        self._seen: tuple[float, float, float] | None = None  # (t, x, y) of the last frame
+        self.errors = DelayEstimator(alpha, beta, k)
+        self.checked = 0  # for reports: how many were checked, their sum and the worst
+        self.total_cm = 0.0
+        self.worst_cm = 0.0
+
+    def expect(self, t: float, pose: Pose) -> None:
+        """A prediction of the pose at ``t``."""
+        if self._pending and t <= self._pending[-1][0]:
+            return  # a prediction for no later a time adds nothing to check
+        self._pending.append((t, pose[0], pose[1]))
+
+    def seen(self, t_capture: float, pose: Pose) -> None:
+        """A pose seen in a frame captured at ``t_capture`` (frames come in order)."""
+        now = (t_capture, pose[0], pose[1])
+        last, self._seen = self._seen, now
+        if last is None or t_capture <= last[0]:
+            return
+        t0, x0, y0 = last
+        while self._pending and self._pending[0][0] <= t_capture:
+            t, px, py = self._pending.popleft()
+            if t < t0:
+                continue  # made for a time before the last frame: no frame pair around it
+            f = (t - t0) / (t_capture - t0)
+            x, y = x0 + f * (now[1] - x0), y0 + f * (now[2] - y0)
+            error = 100.0 * math.hypot(px - x, py - y)
+            self.errors.update(error)
+            self.checked += 1
+            self.total_cm += error
+            self.worst_cm = max(self.worst_cm, error)
+
+    def forget(self) -> None:
+        """The predictions in flight cannot be checked (the UGV was lost, or stopped)."""
+        self._pending.clear()
+        self._seen = None
+
+    @property
+    def error_cm(self) -> float | None:
+        """The smoothed error (cm): the measure ``ispace calibrate-gsm`` bins its runs
+        by (their mean checked error), so that the table and its index agree."""
+        return self.errors.srtt
 
 
 @dataclass(frozen=True, slots=True)
@@ -315,24 +457,29 @@ class GsmOptions(BaseModel):
 class GainScheduler:
     """The middleware as the Navigator sees it.
 
-    Feed it round-trip times (``on_rtt``) and camera-link latencies (``on_frame_latency``);
-    around each control step call ``prepare`` (may predict the pose) and ``scale`` (applies
-    beta to the command and remembers it for prediction).
+    Feed it round-trip times (``on_rtt``), camera-link latencies (``on_frame_latency``)
+    and the poses seen (``on_seen``); around each control step call ``prepare`` (may
+    predict the pose) and ``scale`` (applies beta to the command and remembers it for
+    prediction). Without a schedule given it loads the packaged one of its variant: the
+    delay's schedule alone, or, with prediction, the schedule by delay and trust.
     """
 
     def __init__(
         self,
-        schedule: GainSchedule | None = None,
+        schedule: Schedule | None = None,
         options: GsmOptions | None = None,
         limits: QuadraticParams | None = None,
         drive: DriveModel | None = None,
     ) -> None:
-        self.table = schedule or GainSchedule.packaged()
         self.options = options or GsmOptions()
+        self.table: Schedule = schedule or (
+            TrustSchedule.packaged() if self.options.predict else GainSchedule.packaged()
+        )
         self.limits = limits or QuadraticParams()
         self.rtt = DelayEstimator()
         self.camera_latency = DelayEstimator()
         self.preprocessor = FeedbackPreprocessor(drive=drive or DriveModel())
+        self.check = PredictionCheck()
         self.gain = 1.0
 
     def on_rtt(self, rtt_s: float) -> None:
@@ -350,10 +497,25 @@ class GainScheduler:
         """The same, from each estimator's conservative bound: what the gain is scheduled on."""
         return _loop(self.camera_latency.bound, self.rtt.bound)
 
+    def on_seen(self, pose: Pose | None, t_capture: float) -> None:
+        """Where a frame showed the UGV (None: it was not found, so nothing to check)."""
+        if pose is None:
+            self.check.forget()
+        elif self.options.predict:
+            self.check.seen(t_capture, pose)
+
     def prepare(self, pose: Pose, t_capture: float, now: float) -> Pose:
         if not self.options.predict:
             return pose
-        return self.preprocessor.predict(pose, t_capture, now, self.command_delay_s)
+        delay = self.command_delay_s
+        predicted = self.preprocessor.predict(pose, t_capture, now, delay)
+        self.check.expect(now + delay, predicted)
+        return predicted
+
+    @property
+    def prediction_error_cm(self) -> float | None:
+        """The conservative error of the prediction checked so far (None: none yet)."""
+        return self.check.error_cm
 
     @property
     def command_delay_s(self) -> float:
@@ -370,7 +532,10 @@ class GainScheduler:
 
     def scale(self, twist: Twist, now: float) -> Twist:
         bound = self._loop_bound()
-        self.gain = self.table.gain(bound) if self.options.schedule and bound is not None else 1.0
+        if self.options.schedule and bound is not None:
+            self.gain = self.table.gain(bound, self.check.error_cm)
+        else:
+            self.gain = 1.0
         # Scaling may push past the wheel limits: saturate again, keeping the curvature.
         out = Twist(*saturate(twist.linear_x * self.gain, twist.angular_z * self.gain, self.limits))
         self.preprocessor.record(now, out)

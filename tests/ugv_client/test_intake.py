@@ -93,6 +93,9 @@ def test_a_sustained_delay_on_the_command_link_never_slides_back_to_accepted(dow
 def test_the_default_limit_admits_the_largest_designed_delay():
     link = Link(CommandIntake(IntakeParams(max_age_s=MAX_COMMAND_AGE_S)), down_s=2.5)
     assert {link.step()[0] for _ in range(100)} - {Verdict.UNSYNCED} == {Verdict.ACCEPTED}
+    # All 2.5 s of the loop on the command link, each way (as a netem proxy delays it).
+    both = Link(CommandIntake(IntakeParams(max_age_s=MAX_COMMAND_AGE_S)), down_s=2.5, up_s=2.5)
+    assert {both.step()[0] for _ in range(100)} - {Verdict.UNSYNCED} == {Verdict.ACCEPTED}
 
 
 def test_stale_commands_are_refused_once_synced():

@@ -58,3 +58,25 @@ def test_noise_is_seeded():
 def test_helpers():
     assert wheel_speeds(0.2, 1.0, 0.2) == pytest.approx((0.1, 0.3))
     assert wrap_angle(3 * math.pi) == pytest.approx(-math.pi)
+
+
+def test_a_ugv_unlike_its_model_drives_as_its_mismatch_says():
+    def after(params: UGVParams, seconds: float = 2.0) -> DiffDrive:
+        ugv = DiffDrive((0.0, 0.0, 0.0), params, seed=3)
+        for _ in range(int(seconds / 0.01)):
+            ugv.advance(0.01, 0.3, 0.0)
+        return ugv
+
+    exact = dict(wheel_noise=0.0)
+    nominal = after(UGVParams(**exact))
+    slow = after(UGVParams(speed_scale=0.9, **exact))
+    assert slow.state.x == pytest.approx(0.9 * nominal.state.x, rel=1e-6)
+    # A slower motor lags further behind a step: less way made in the first 0.3 s.
+    lazy, brisk = after(UGVParams(lag_scale=1.3, **exact), 0.3), after(UGVParams(**exact), 0.3)
+    assert lazy.state.x < brisk.state.x
+    # Slip bends a straight run (unlike white noise of the same size, it does not
+    # average out), deterministically for the seed, and leaves runs without it alone.
+    slipping = after(UGVParams(slip_noise=0.05, **exact))
+    assert abs(slipping.state.y) > 1e-3 and abs(nominal.state.y) < 1e-9
+    assert after(UGVParams(slip_noise=0.05, **exact)).state.y == slipping.state.y
+    assert UGVParams().matches_model and not UGVParams(lag_scale=0.7).matches_model

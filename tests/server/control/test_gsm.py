@@ -1,3 +1,4 @@
+import itertools
 import math
 
 import pytest
@@ -9,6 +10,8 @@ from server.control.gsm import (
     GainSchedule,
     GainScheduler,
     GsmOptions,
+    PredictionCheck,
+    TrustSchedule,
 )
 from server.control.quadratic import QuadraticParams, Twist
 from ugv_client.kinematics import DiffDrive, UGVParams
@@ -203,3 +206,74 @@ def test_gsm_options_are_frozen_and_validated():
     with pytest.raises(pydantic.ValidationError):
         GsmOptions(schedul=True)  # type: ignore[call-arg]
     assert GsmOptions.from_variant((False, True)) == GsmOptions(schedule=False, predict=True)
+
+
+def test_trust_schedule_is_bilinear_clamped_and_assumes_the_worst_before_a_check():
+    t = TrustSchedule((0.0, 2.0), (1.0, 5.0), ((3.0, 1.0), (2.0, 0.5)))
+    assert t.gain(0.0, 1.0) == 3.0 and t.gain(2.0, 5.0) == 0.5
+    assert t.gain(1.0, 3.0) == pytest.approx((2.0 + 1.25) / 2)  # midway on both axes
+    assert t.gain(-1.0, 0.0) == 3.0 and t.gain(9.0, 99.0) == 0.5  # clamped
+    assert t.gain(0.0, None) == t.gain(0.0, 5.0)  # untested trust: the largest error
+    assert TrustSchedule.from_dict(t.to_dict()) == t
+    with pytest.raises(ValueError, match="a gain per error"):
+        TrustSchedule((0.0,), (1.0, 2.0), ((1.0,),))
+    with pytest.raises(ValueError, match="errors must increase"):
+        TrustSchedule((0.0,), (2.0, 1.0), ((1.0, 1.0),))
+
+
+def test_packaged_tables_load_per_variant_and_fall_where_they_should():
+    """GSM alone: the gain never rises with the delay. With prediction: never with the
+    delay at a given trust, nor with the prediction's error at a given delay."""
+    alone = GainSchedule.packaged()
+    assert all(b <= a for a, b in zip(alone.gains, alone.gains[1:], strict=False))
+    trust = TrustSchedule.packaged()
+    assert "command" in trust.meta and len(trust.delays_s) >= 2 and len(trust.errors_cm) >= 2
+    for row in trust.gains:
+        assert all(b <= a for a, b in itertools.pairwise(row)), row
+    for j in range(len(trust.errors_cm)):
+        column = [row[j] for row in trust.gains]
+        assert all(b <= a for a, b in itertools.pairwise(column)), column
+    # Each variant's scheduler loads its own table.
+    assert isinstance(GainScheduler(options=GsmOptions(predict=True)).table, TrustSchedule)
+    assert isinstance(GainScheduler(options=GsmOptions(predict=False)).table, GainSchedule)
+
+
+def test_prediction_check_compares_each_prediction_with_the_pose_seen_then():
+    check = PredictionCheck()
+    assert check.error_cm is None
+    check.seen(0.0, (0.0, 0.0, 0.0))
+    # Predicted: at t = 0.5 the UGV is at x = 0.52 m; frames at 0.4 and 0.6 see it at
+    # 0.40 and 0.60, so at 0.5 it was at 0.50: 2 cm off.
+    check.expect(0.5, (0.52, 0.0, 0.0))
+    check.seen(0.4, (0.40, 0.0, 0.0))
+    assert check.checked == 0  # no frame after 0.5 yet
+    check.seen(0.6, (0.60, 0.0, 0.0))
+    assert check.checked == 1 and check.error_cm == pytest.approx(2.0)
+    assert check.worst_cm == pytest.approx(2.0)
+    check.expect(0.55, (0.0, 0.0, 0.0))  # for a time already checked past: ignored
+    check.expect(0.7, (0.70, 0.0, 0.0))
+    check.forget()  # the UGV was lost: nothing in flight can be checked
+    check.seen(0.8, (0.80, 0.0, 0.0))
+    check.seen(0.9, (0.90, 0.0, 0.0))
+    assert check.checked == 1
+
+
+def test_a_prediction_that_keeps_missing_lowers_the_gain():
+    """With prediction the gain follows trust: the same delay, a worse prediction, a
+    lower gain (the GSM's original job, now for the predicted loop)."""
+    table = TrustSchedule((0.0, 2.0), (0.5, 8.0), ((3.0, 1.0), (3.0, 1.0)))
+    gsm = GainScheduler(table, GsmOptions(), QuadraticParams())
+    gsm.on_rtt(1.0)
+    gsm.on_frame_latency(0.5)
+    for k in range(40):  # the UGV is seen exactly where it was predicted to be
+        t = 0.1 * k
+        gsm.check.expect(t, (0.1 * t, 0.0, 0.0))
+        gsm.on_seen((0.1 * t, 0.0, 0.0), t)
+    gsm.scale(Twist(0.1, 0.0), now=4.0)
+    trusted = gsm.gain
+    for k in range(40, 200):  # now every prediction is 10 cm ahead
+        t = 0.1 * k
+        gsm.check.expect(t, (0.1 * t + 0.1, 0.0, 0.0))
+        gsm.on_seen((0.1 * t, 0.0, 0.0), t)
+    gsm.scale(Twist(0.1, 0.0), now=20.0)
+    assert trusted == pytest.approx(3.0, abs=0.05) and gsm.gain < 1.1
