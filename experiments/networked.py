@@ -98,20 +98,25 @@ def agree(real: dict[str, Any], virtual: dict[str, Any]) -> bool:
 
 def run_networked(out: Path, delays: tuple[float, ...] = DELAYS) -> str:
     lines = [
-        "| delay (s) | runtime | arrived | time (s) | mean error (cm) | max error (cm) | "
-        "measured RTT (s) | agree |",
-        "|---:|---|---|---:|---:|---:|---:|---|",
+        "| delay (s) | runtime | arrived | time (s) | time / time at the first delay | "
+        "mean error (cm) | max error (cm) | measured RTT (s) | agree |",
+        "|---:|---|---|---:|---:|---:|---:|---:|---|",
     ]
+    first: dict[str, float] = {}
     for d in delays:
         real, virtual = networked_run(d), virtual_run(d)
         ok = agree(real, virtual)
+        first.setdefault("real", real["time_s"])
+        first.setdefault("virtual", virtual["time_s"])
         lines.append(
             f"| {d} | processes + netem | {real['arrived']} | {real['time_s']:.1f} | "
+            f"{real['time_s'] / first['real']:.2f} | "
             f"{real['err_mean_cm']:.2f} | {real['err_max_cm']:.2f} | "
             f"{real['rtt_s']:.3f} | {'yes' if ok else 'NO'} |"
         )
         lines.append(
             f"| {d} | virtual time | {virtual['arrived']} | {virtual['time_s']:.1f} | "
+            f"{virtual['time_s'] / first['virtual']:.2f} | "
             f"{virtual['err_mean_cm']:.2f} | {virtual['err_max_cm']:.2f} | - | |"
         )
         print(lines[-2] + "\n" + lines[-1], flush=True)
@@ -119,7 +124,8 @@ def run_networked(out: Path, delays: tuple[float, ...] = DELAYS) -> str:
         "## delay --networked: real processes and proxies against virtual time\n\n"
         "Made by `ispace experiment delay --networked`; GSM with prediction, jitter 5 % "
         "of the delay. Agreement: both arrive, mean error within max(1 cm, 50 %), time "
-        "within 25 %.\n\n" + "\n".join(lines) + "\n"
+        "within 25 %. The ratio is each runtime's time over its own at the first delay: "
+        "what a slow link costs in time.\n\n" + "\n".join(lines) + "\n"
     )
     folder = out / "delay-networked"
     folder.mkdir(parents=True, exist_ok=True)

@@ -3,6 +3,8 @@ import pytest
 
 from camera_sim.scenes import STILL_SCENES, scene_by_name
 from experiments.harness import RunConfig, Simulation, run
+from server.control.gsm import GsmOptions
+from ugv_client.kinematics import UGVParams
 
 
 def test_deterministic_for_a_seed():
@@ -48,3 +50,56 @@ def test_delay_shows_in_the_loop():
     # The estimate the command was made from is a loop delay older than the command:
     # half of it on the camera link.
     assert first.t_sent - first.t_capture == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize(
+    ("link", "camera_s", "rtt_s"),
+    [("split", 0.4, 0.8), ("camera", 0.8, 0.0), ("command", 0.0, 1.6)],
+)
+def test_the_link_case_puts_the_delay_where_it_says(link, camera_s, rtt_s):
+    """A 0.8 s loop delay: on both links, on the camera's alone, or on the command
+    link's alone (each way, so its round trip is twice the delay). The GSM measures the
+    same loop delay whichever link carries it."""
+    cfg = RunConfig(
+        scene_by_name("several-boxes"), delay_s=0.8, link=link, max_time_s=4.0, gsm=GsmOptions()
+    )
+    sim = Simulation(cfg)
+    sim.run()
+    gsm = sim.navigator.gsm
+    assert gsm is not None and gsm.camera_latency.srtt is not None and gsm.rtt.srtt is not None
+    assert gsm.camera_latency.srtt == pytest.approx(camera_s, abs=0.02)
+    assert gsm.rtt.srtt == pytest.approx(rtt_s, abs=0.02)
+    assert gsm.loop_delay_s == pytest.approx(0.8, abs=0.03)
+
+
+def test_the_ugv_is_synced_before_the_goal_at_any_designed_delay():
+    """The run starts as a deployed one does, with the UGV's clock already synced: not
+    one command after the goal is refused as unsynced, even at a 2.5 s loop delay."""
+    sim = Simulation(RunConfig(scene_by_name("several-boxes"), delay_s=2.5, max_time_s=6.0))
+    refused: list[str] = []
+    take = sim.intake.take
+
+    def watch(cmd, now, pose=None):
+        ack = take(cmd, now, pose)
+        if now >= 0 and not ack.accepted:
+            refused.append(ack.verdict)
+        return ack
+
+    sim.intake.take = watch  # type: ignore[method-assign]
+    result = sim.run()
+    assert refused == [] and result.path_length_m > 0.05
+
+
+def test_the_prediction_is_checked_against_what_is_seen():
+    """With prediction the run reports how far the predicted poses were from the poses
+    later seen; a UGV unlike the model is predicted worse."""
+    scene = scene_by_name("several-boxes")
+    gsm = GsmOptions()
+    exact = run(RunConfig(scene, delay_s=1.2, max_time_s=10.0, gsm=gsm))
+    slow = UGVParams(speed_scale=0.85)
+    slipping = run(RunConfig(scene, delay_s=1.2, max_time_s=10.0, gsm=gsm, ugv=slow))
+    assert exact.prediction_cm is not None and slipping.prediction_cm is not None
+    assert 0 < exact.prediction_cm["mean"] < 1.5
+    assert slipping.prediction_cm["mean"] > 1.5 * exact.prediction_cm["mean"]
+    off = run(RunConfig(scene, delay_s=1.2, max_time_s=4.0, gsm=None))
+    assert off.prediction_cm is None
