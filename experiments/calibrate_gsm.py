@@ -17,10 +17,11 @@ so a collision or a failure outweighs any accuracy or speed.
   delay and by that error. The cost above would trade accuracy for time at rates set
   for the unpredicted loop, so this table is chosen by the predicted loop's own goal, a
   slow link that costs neither time nor accuracy: at each delay, the cell of error ``e``
-  pools the drives whose prediction erred by at most ``e`` and takes the highest gain at
-  which every pooled run arrived, without a collision, within ``ACCURATE_CM`` of the
-  ideal path (if none did, the pool's gain of lowest cost). A worse prediction pools
-  more drives, so it never earns a higher gain; nor may a gain rise with the delay.
+  pools the drives whose prediction erred by at most ``e`` (and those the error cannot
+  tell from the best-predicted one, within ``TIE``) and takes the highest gain at which
+  every pooled run arrived, without a collision, within ``ACCURATE_CM`` of the ideal
+  path; if none did, the gain whose worst pooled run strayed least. A worse prediction
+  pools more drives, and no gain may rise with the error nor with the delay.
 
 The tables are written, with the command that made them, to ``./gsm_table.json`` unless
 ``--out`` says otherwise (a variant not recalibrated keeps the table the file had): the
@@ -33,6 +34,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import statistics
 import sys
 from collections.abc import Iterable
@@ -54,13 +56,17 @@ SCENES = ("several-boxes", "cluttered-room")
 # useful one up; the drives it is calibrated on (name -> RunSpec fields).
 PREDICT_DELAYS = (0.0, 0.6, 1.2, 1.5, 2.0, 2.5)
 PREDICT_GAINS = (1.0, 1.5, 2.0, 3.0)
+NOMINAL = "nominal"
 DRIVES: dict[str, dict[str, float]] = {
-    "nominal": {},
+    NOMINAL: {},
     "lag 0.7x": {"lag_scale": 0.7},
     "lag 1.3x": {"lag_scale": 1.3},
     "slipping, 10 % slow": {"speed_scale": 0.9, "slip_noise": 0.05},
 }
-ERRORS_CM = (0.5, 1.0, 2.0, 3.0, 5.0, 8.0)  # the trust axis of the predicted loop's table
+ERRORS_CM = (0.5, 1.0, 1.5, 2.0, 3.0, 5.0, 8.0)  # the predicted loop's trust axis
+# Drives whose prediction errors lie within this factor of the best-predicted one's are
+# ones the trust measure cannot tell apart: they share its cells.
+TIE = 1.25
 # How far from the ideal path a predicted run may stray at the gain it is given: the
 # delay-free loop's own worst (~4.6 cm at the start, where the look-ahead cuts a dip)
 # with a centimetre and a half of room.
@@ -190,28 +196,39 @@ def good(row: dict[str, Any]) -> bool:
 
 
 def pooled_gain(runs: list[dict[str, Any]]) -> float:
-    """The highest gain at which every run of the pool was good; else the lowest cost."""
+    """The highest gain at which every run of the pool was good; else (already outside
+    the accuracy bound) the gain whose worst run strayed least, then the lower cost."""
     by_gain = {g: [r for r in runs if r["fixed_gain"] == g] for g in PREDICT_GAINS}
     fine = [g for g, mine in by_gain.items() if mine and all(good(r) for r in mine)]
     if fine:
         return max(fine)
-    return min(PREDICT_GAINS, key=lambda g: mean_cost(by_gain[g]))
+
+    def worst(g: float) -> tuple[float, float]:
+        mine = by_gain[g]
+        failed = any(not is_true(r["arrived"]) or is_true(r["collided"]) for r in mine)
+        stray = max(float(r["err_max_cm"]) for r in mine)
+        return (math.inf if failed else stray, mean_cost(mine))
+
+    return min((g for g in PREDICT_GAINS if by_gain[g]), key=worst)
 
 
 def trust_row(runs: dict[str, list[dict[str, Any]]], error: dict[str, float]) -> list[float]:
     """One delay's gains along ``ERRORS_CM``, from each drive's runs and its mean
     prediction error: at error ``e`` the pool is the drives that erred by at most ``e``
-    (at least the best-predicted one)."""
+    or are tied with the best-predicted one; no gain rises with the error."""
     by_error = sorted(runs, key=lambda name: error[name])
-    out = []
+    tied = TIE * error[by_error[0]]
+    out: list[float] = []
     for e in ERRORS_CM:
-        pool = [name for name in by_error if error[name] <= e] or by_error[:1]
-        out.append(pooled_gain([r for name in pool for r in runs[name]]))
+        pool = [name for name in by_error if error[name] <= max(e, tied)]
+        gain = pooled_gain([r for name in pool for r in runs[name]])
+        out.append(min(gain, out[-1]) if out else gain)
     return out
 
 
 def predict_table(rows: list[dict[str, Any]], seeds: int) -> TrustSchedule:
     gains: list[list[float]] = []
+    priors: list[float] = []
     detail: dict[str, dict[str, Any]] = {}
     for d in PREDICT_DELAYS:
         runs: dict[str, list[dict[str, Any]]] = {}
@@ -233,13 +250,15 @@ def predict_table(rows: list[dict[str, Any]], seeds: int) -> TrustSchedule:
             }  # fmt: skip
         detail[str(d)] = cells
         gains.append(trust_row(runs, error))
+        priors.append(round(error[NOMINAL], 3))
     for i in range(1, len(gains)):  # nor may a gain rise with the delay
         gains[i] = [min(a, b) for a, b in zip(gains[i], gains[i - 1], strict=True)]
     return TrustSchedule(
         PREDICT_DELAYS,
         ERRORS_CM,
         tuple(tuple(row) for row in gains),
-        {
+        prior_cm=tuple(priors),
+        meta={
             "command": f"ispace calibrate-gsm --variant gsm+predict --seeds {seeds}",
             "cost": COST,
             "scenes": list(SCENES),
@@ -247,6 +266,7 @@ def predict_table(rows: list[dict[str, Any]], seeds: int) -> TrustSchedule:
             "drives": {name: fields for name, fields in DRIVES.items()},
             "jitter": "10 % of the delay",
             "index": "loop delay bound (s) x smoothed prediction error (cm)",
+            "prior": "before a check, the nominal UGV's prediction error at the delay",
             "rule": f"highest gain with every pooled run arrived, no collision, max error "
             f"<= {ACCURATE_CM:g} cm; else the lowest cost",
             "cells": detail,

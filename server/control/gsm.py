@@ -131,14 +131,17 @@ class TrustSchedule:
 
     ``gains[i][j]`` is the gain at ``delays_s[i]`` when the prediction's measured error
     (:class:`PredictionCheck`) is ``errors_cm[j]``; bilinear in between, clamped at the
-    edges. Before any prediction has been checked the error is unknown and the largest
-    tabled error is assumed: trust is earned, not given.
+    edges. Before any prediction has been checked (a loop delay after the UGV first
+    moves) the error is unknown: ``prior_cm[i]`` is assumed, the error calibration
+    measured for a UGV that drives as the model says (the Smith predictor's premise,
+    until the checks say otherwise); without priors, the largest tabled error.
     """
 
     delays_s: tuple[float, ...]
     errors_cm: tuple[float, ...]
     gains: tuple[tuple[float, ...], ...]
     meta: dict[str, Any] = field(default_factory=dict, compare=False)
+    prior_cm: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.delays_s or not self.errors_cm or len(self.gains) != len(self.delays_s):
@@ -149,10 +152,16 @@ class TrustSchedule:
         _increasing(self.errors_cm, "errors")
         for row in self.gains:
             _valid_gains(row)
+        if self.prior_cm and len(self.prior_cm) != len(self.delays_s):
+            raise ValueError("a trust schedule's priors need one error per delay")
+        if any(not (e >= 0 and math.isfinite(e)) for e in self.prior_cm):
+            raise ValueError("prior errors must be finite and not negative")
 
     def gain(self, delay_s: float, error_cm: float | None = None) -> float:
-        e = self.errors_cm[-1] if error_cm is None else error_cm
-        by_error = [float(np.interp(e, self.errors_cm, row)) for row in self.gains]
+        if error_cm is None:
+            priors = self.prior_cm or (self.errors_cm[-1],) * len(self.delays_s)
+            error_cm = float(np.interp(delay_s, self.delays_s, priors))
+        by_error = [float(np.interp(error_cm, self.errors_cm, row)) for row in self.gains]
         return float(np.interp(delay_s, self.delays_s, by_error))
 
     @classmethod
@@ -167,6 +176,7 @@ class TrustSchedule:
             tuple(data["errors_cm"]),
             tuple(tuple(row) for row in data["gains"]),
             data.get("meta", {}),
+            tuple(data.get("prior_cm", ())),
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -174,6 +184,7 @@ class TrustSchedule:
             "delays_s": list(self.delays_s),
             "errors_cm": list(self.errors_cm),
             "gains": [list(row) for row in self.gains],
+            "prior_cm": list(self.prior_cm),
             "meta": self.meta,
         }
 
@@ -193,7 +204,9 @@ class PredictionCheck:
     later, while the camera's heading noise would only blur the measure.
     """
 
-    def __init__(self, alpha: float = 1 / 16, beta: float = 1 / 8, k: float = 2.0) -> None:
+    def __init__(self, alpha: float = 1 / 32, beta: float = 1 / 16, k: float = 2.0) -> None:
+        # Slow smoothing (about 2 s at 15 Hz): one bad frame must not cost the gain, a
+        # drive that keeps missing must.
         self._pending: deque[tuple[float, float, float]] = deque(maxlen=256)
         self._seen: tuple[float, float, float] | None = None  # (t, x, y) of the last frame
         self.errors = DelayEstimator(alpha, beta, k)

@@ -325,7 +325,8 @@ def test_a_yielding_ugv_shows_where_it_yields(browser, shots):
             try:
                 wait_until(yielding_shown, 40, "ugv2 to yield")
             except AssertionError as err:
-                raise AssertionError(f"{err}; ugv2 went {seen}; {http.get('/api/ugvs').text}")
+                fleet = http.get("/api/ugvs").text
+                raise AssertionError(f"{err}; ugv2 went {seen}; {fleet}") from err
             assert "yielding to ugv1" in (entry2.get_attribute("title") or "")
             wait_until(lambda: canvas.get_attribute("data-yield-points") == "1", 5, "a yield point")
             colour = hex_rgb(entry2.get_attribute("data-colour"))
