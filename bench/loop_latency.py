@@ -2,6 +2,7 @@
 
     python -m bench.loop_latency [--seconds 20] [--scenario FILE]
     python -m bench.loop_latency --ugvs 4 [--seconds 20]
+    python -m bench.loop_latency --foxglove [--repeat 3] [--seconds 20] [--scenario FILE]
 
 Starts the server, the UGV and the camera as processes, drives to the scene's goal, and
 reads every control step from the run store. It does so twice in one run: in the still
@@ -20,12 +21,20 @@ built-in ``fleet-swap`` scene (640 x 480, a marker each), swapping corners, agai
 UGV with a marker in the same scene, in the same run. A frame's processing is then from
 the frame received to the last of its N commands sent (the largest of its UGVs'); the
 target is p99 <= 2x that of one UGV.
+
+With ``--foxglove`` it measures what a Foxglove viewer costs the loop: the live scene
+twice in one run, first with the server's Foxglove port off, then with it on and a
+protocol client subscribed to every channel (camera, map, fields, poses, ...), reading
+all it is sent (``--repeat N``: N such pairs, alternated); the target is a processing
+p99 ratio near 1.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -33,23 +42,119 @@ from typing import Any
 import numpy as np
 
 from camera_sim.scenes import SCENARIO_DIR
-from tests.integration.system import System
+from tests.integration.system import System, free_port
 
 
-def measure(seconds: float, scenario: Path | None) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    """The samples of one run of ``seconds``, and the UGV's status at its end."""
+class Subscriber(threading.Thread):
+    """A Foxglove protocol client that subscribes to every channel advertised and
+    reads everything it is sent, as a viewer with every panel open would."""
+
+    def __init__(self, url: str) -> None:
+        super().__init__(daemon=True)
+        self.url = url
+        self.messages = 0
+        self.bytes = 0
+        self.stop = threading.Event()
+        self.ready = threading.Event()
+
+    def run(self) -> None:
+        from websockets.sync.client import connect
+        from websockets.typing import Subprotocol
+
+        offered = [Subprotocol("foxglove.websocket.v1"), Subprotocol("foxglove.sdk.v1")]
+        with connect(self.url, subprotocols=offered, proxy=None, max_size=None) as ws:
+            next_id = 1
+            while not self.stop.is_set():
+                try:
+                    message = ws.recv(timeout=0.2)
+                except TimeoutError:
+                    continue
+                if isinstance(message, str):
+                    op = json.loads(message)
+                    if op["op"] == "advertise":
+                        subs = []
+                        for channel in op["channels"]:
+                            subs.append({"id": next_id, "channelId": channel["id"]})
+                            next_id += 1
+                        ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                        self.ready.set()
+                elif message[0] == 1:  # messageData
+                    self.messages += 1
+                    self.bytes += len(message)
+
+
+def measure(
+    seconds: float, scenario: Path | None, foxglove: bool = False
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """The samples of one run of ``seconds``, and the UGV's status at its end; with
+    ``foxglove``, a Foxglove subscriber on every channel meanwhile (what it read, in
+    the status under ``foxglove``)."""
     with tempfile.TemporaryDirectory() as tmp:
         system = System(Path(tmp), scenario=scenario)
+        subscriber = None
+        if foxglove:
+            port = free_port()
+            system.env["ISPACE_SERVER_FOXGLOVE_PORT"] = str(port)
+            subscriber = Subscriber(f"ws://127.0.0.1:{port}")
         try:
             system.start_all()
             system.upload()
+            if subscriber is not None:
+                subscriber.start()
+                if not subscriber.ready.wait(30):
+                    raise RuntimeError("the Foxglove subscriber got no channels")
             run_id = system.set_goal()["run_id"]
             time.sleep(seconds)
             status = system.status()
             run = system.http.get(f"/api/runs/{run_id}", headers=system.auth).json()
         finally:
+            if subscriber is not None:
+                subscriber.stop.set()
+                subscriber.join(timeout=5)
             system.close()
+    if subscriber is not None:
+        status["foxglove"] = {"messages": subscriber.messages, "bytes": subscriber.bytes}
     return run["samples"], status
+
+
+def _p99(samples: list[dict[str, Any]], key: str) -> float:
+    return float(np.percentile([1e3 * s[key] for s in samples if s[key] is not None], 99))
+
+
+def foxglove_main(seconds: float, scenario: Path, repeat: int) -> None:
+    """Runs without and with a subscriber, alternated ``repeat`` times (so that the
+    machine's moods fall on both alike); the table pools each condition's steps."""
+    without: list[dict[str, Any]] = []
+    with_fox: list[dict[str, Any]] = []
+    ratios, messages, size = [], 0, 0
+    for _ in range(repeat):
+        a, _ = measure(seconds, scenario)
+        b, status = measure(seconds, scenario, foxglove=True)
+        without += a
+        with_fox += b
+        messages += status["foxglove"]["messages"]
+        size += status["foxglove"]["bytes"]
+        ratios.append(_p99(b, "processing_s") / _p99(a, "processing_s"))
+    print(
+        f"live scene {scenario.stem}, {repeat} x {seconds:.0f} s each way, 15 fps, 320 x 240: "
+        f"{len(without)} control steps without a Foxglove subscriber, {len(with_fox)} with one "
+        f"on every channel ({messages} messages, {size / 1e6:.1f} MB); processing p99 "
+        f"ratio of each pair: {', '.join(f'{r:.2f}' for r in ratios)}\n"
+    )
+    print(
+        "| measure | without p50 (ms) | without p99 (ms) | with p50 (ms) | with p99 (ms) "
+        "| p99 with / without |"
+    )
+    print("|---|---:|---:|---:|---:|---:|")
+    for name, key in (
+        ("server processing", "processing_s"),
+        ("end to end (capture to applied)", "loop_delay_s"),
+    ):
+        a = 1e3 * np.array([s[key] for s in without if s[key] is not None])
+        b = 1e3 * np.array([s[key] for s in with_fox if s[key] is not None])
+        a50, a99 = np.percentile(a, [50, 99])
+        b50, b99 = np.percentile(b, [50, 99])
+        print(f"| {name} | {a50:.2f} | {a99:.2f} | {b50:.2f} | {b99:.2f} | {b99 / a99:.2f} |")
 
 
 def measure_fleet(seconds: float, n: int) -> tuple[list[float], list[float], int]:
@@ -120,7 +225,18 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--scenario", type=Path, default=SCENARIO_DIR / "patrol.json")
     p.add_argument("--ugvs", type=int, default=None, help="measure a fleet of N (2-16)")
+    p.add_argument(
+        "--foxglove",
+        action="store_true",
+        help="measure the loop without and with a Foxglove subscriber on every channel",
+    )
+    p.add_argument(
+        "--repeat", type=int, default=1, help="with --foxglove: pairs of runs to alternate"
+    )
     args = p.parse_args()
+    if args.foxglove:
+        foxglove_main(args.seconds, args.scenario, args.repeat)
+        return
     if args.ugvs is not None:
         fleet_main(args.seconds, args.ugvs)
         return

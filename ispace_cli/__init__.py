@@ -51,6 +51,10 @@ COMMANDS: dict[str, Command] = {
         "server.command",
         "run the controller server (FastAPI + WebSockets; vision, planning, control)",
     ),
+    "runs": Command(
+        "server.runs_command",
+        "list the stored runs, or export one as MCAP (Foxglove) or CSV",
+    ),
     "ugv": Command(
         "ugv_client.command",
         "run the simulated UGV (kinematics, command intake, true-pose endpoint)",

@@ -51,6 +51,14 @@ def register(sub: Any) -> None:
         metavar="PATH",
         help=f"the SQLite run store (default ./{db}; ISPACE_SERVER_DB_PATH)",
     )
+    s.add_argument(
+        "--foxglove-port",
+        type=int,
+        default=None,
+        metavar="PORT",
+        help="also serve the Foxglove WebSocket protocol on PORT, for Foxglove's panels "
+        "(default off; ISPACE_SERVER_FOXGLOVE_PORT; see docs/foxglove.md)",
+    )
     s.set_defaults(run=run)
 
 
@@ -74,7 +82,8 @@ def run(args: argparse.Namespace) -> int:
     from shared.wire import MAX_FRAME_BYTES
 
     try:
-        settings = load_settings(**given(args, host="host", port="port", db_path="db"))
+        options = given(args, host="host", port="port", db_path="db", foxglove_port="foxglove_port")
+        settings = load_settings(**options)
     except ValidationError as err:
         raise invalid_settings(err) from None
     if not settings.token:

@@ -18,7 +18,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -42,7 +42,7 @@ from server.planning.hpf import HarmonicPlanner
 from server.run_summary import summarize
 from server.session import Session
 from server.settings import ServerSettings
-from server.store import RunStore
+from server.store import MAP, PLAN, RunStore, pack_map, pack_path
 from server.telemetry import TelemetryHub
 from server.vision.edges import detect_edges
 from server.vision.obstacles import ObstacleMap, build_obstacle_map
@@ -51,6 +51,9 @@ from shared.errors import BadImage
 from shared.geometry import GridGeometry
 from shared.images import declared_size, decode_image
 from shared.wire import AckMsg, CommandMsg, SyncMsg, WireError, decode_frame, encode_json
+
+if TYPE_CHECKING:
+    from server.viz.live import FoxglovePublisher
 
 log = logging.getLogger("ispace.server")
 FRAME_TIMEOUT_S = 0.5
@@ -162,12 +165,26 @@ class ServerRuntime:
         self.telemetry = TelemetryHub(settings.telemetry_status_hz, settings.telemetry_frame_hz)
         self.workspace_version = 0  # bumped whenever the obstacle map changes
         self._camera_sources = itertools.count(1)
+        self._frame_recorded_at = -math.inf  # capture time of the last frame recorded
         self._uploading = False
         self._cameras = 0  # camera connections open now
         # The live world's jobs, one at a time, on a thread that yields the CPU to the
         # frame loop: a re-solve is never what a command waits for.
         self._world_pool = ThreadPoolExecutor(1, "ispace-world", initializer=_lower_priority)
         self._world_tasks: set[asyncio.Task[None]] = set()
+        # The Foxglove view (off by default): not even imported unless a port is set.
+        self.foxglove: FoxglovePublisher | None = None
+        if settings.foxglove_port is not None:
+            from server.viz.live import FoxglovePublisher
+
+            try:
+                self.foxglove = FoxglovePublisher(
+                    settings.host, settings.foxglove_port, settings.telemetry_status_hz
+                )
+            except BaseException:
+                self._world_pool.shutdown(wait=False)
+                self.store.close()
+                raise
         self.close_interrupted_runs()
 
     def close_interrupted_runs(self) -> list[int]:
@@ -189,6 +206,8 @@ class ServerRuntime:
 
     def close(self) -> None:
         self._world_pool.shutdown(wait=False, cancel_futures=True)
+        if self.foxglove is not None:
+            self.foxglove.close()
         for link in self.ugvs.values():
             link.end_run("server_stopped", self.clock())
         try:
@@ -383,6 +402,7 @@ class ServerRuntime:
             nav.cancel()  # no record, no run: a run that is not stored is not driven
             raise
         ref = link.reference_path()
+        self._keep_for_recording(link, ref)
         path = ref if ref is not None else np.zeros((0, 2))
         length = float(np.sum(np.hypot(*np.diff(path, axis=0).T))) if len(path) > 1 else 0.0
         return {
@@ -392,6 +412,34 @@ class ServerRuntime:
             "path_length_m": length,
             "path_points": len(path),
         }
+
+    def _keep_for_recording(self, link: UGVLink, ideal: npt.NDArray[np.float64] | None) -> None:
+        """Store what the run's recording (MCAP) needs besides its samples: its ideal
+        path and the map it starts on. A store that cannot take them leaves the run
+        without them, not the UGV without its run."""
+        obstacles, run_id, now = link.navigator.obstacles, link.run_id, self.clock()
+        if run_id is None:
+            return
+        try:
+            if ideal is not None:
+                self.store.add_run_data(run_id, PLAN, now, pack_path(ideal))
+            if obstacles is not None:
+                packed = pack_map(
+                    obstacles.obstacles, obstacles.free, obstacles.geometry.resolution_m
+                )
+                self.store.add_run_data(run_id, MAP, now, packed)
+        except StoreUnavailable as err:
+            log.warning("run %d is recorded without its plan and map: %s", run_id, err)
+
+    def _record_frame(self, t_capture: float, jpeg: bytes) -> None:
+        """Keep the frame for the recordings of the runs going on, if frame recording
+        is on (``record_frames_hz``), at most at that rate."""
+        hz = self.settings.record_frames_hz
+        if hz <= 0 or t_capture - self._frame_recorded_at < 1.0 / hz:
+            return
+        if any(link.run_id is not None for link in self.ugvs.values()):
+            self._frame_recorded_at = t_capture
+            self.store.add_frame(t_capture, jpeg)
 
     def cancel(self, ugv_id: str) -> dict[str, Any]:
         link = self.link(ugv_id)
@@ -453,6 +501,13 @@ class ServerRuntime:
             self.telemetry.publish(time.monotonic(), self.telemetry_status, jpeg)
         except ValueError:  # a non-finite number in the status: skip this tick, never the loop
             log.exception("telemetry status could not be encoded")
+        if self.foxglove is not None:
+            # After what the loop has pending, the sends of this frame's commands among
+            # them: the view never goes before a command. It never raises.
+            try:
+                asyncio.get_running_loop().call_soon(self.foxglove.publish, self, jpeg)
+            except RuntimeError:  # no loop running: a test driving the runtime by hand
+                self.foxglove.publish(self, jpeg)
 
     # -- the camera stream ---------------------------------------------------------
     def new_camera_source(self) -> int:
@@ -526,6 +581,7 @@ class ServerRuntime:
                 self._world_tasks.add(task)
                 task.add_done_callback(self._world_done)
         self.publish_telemetry(jpeg)  # after the command went out: never delays it
+        self._record_frame(t_capture, jpeg)
 
     async def _decode_frame(self, jpeg: bytes) -> npt.NDArray[np.uint8]:
         """A camera frame's pixels. Once the workspace's size is known, a frame that

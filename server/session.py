@@ -74,6 +74,9 @@ class SampleRecord:
     true_x: float | None = None
     true_y: float | None = None
     true_theta: float | None = None
+    # Where the controller steered for this step (None unless it was navigating).
+    ref_x: float | None = None
+    ref_y: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -152,6 +155,7 @@ class Session:
         msg = self._number(command, t_capture, now)
         if self.run_id is not None:
             pose = nav.pose
+            out = nav.last_output if nav.state == NavState.NAVIGATING else None
             # The sample waits (briefly) for this command's acknowledgement, which carries
             # the simulated UGV's true pose at the moment it applied the command: scoring
             # then compares estimate and truth at (nearly) the same instant.
@@ -168,6 +172,8 @@ class Session:
                 gain=msg.gain,
                 state=nav.state.value,
                 camera_latency_s=self.camera_latency_s,
+                ref_x=None if out is None else out.reference_xy[0],
+                ref_y=None if out is None else out.reference_xy[1],
             )
         self._after_frame(before, now)
         return msg
@@ -420,6 +426,7 @@ class Session:
             "camera_latency_s": self.camera_latency_s,
             "ugv_clock_offset_s": self.clock.offset_s,
             "estimated_loop_delay_s": (nav.gsm.loop_delay_s if nav.gsm is not None else None),
+            "prediction_error_cm": (nav.gsm.prediction_error_cm if nav.gsm is not None else None),
             "run_id": self.run_id,
             "error": str(nav.last_error) if nav.last_error is not None else None,
             "speed_mps": self.speed_mps,

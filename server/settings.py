@@ -38,6 +38,12 @@ class ServerSettings(BaseSettings):
     blocked_wait_s: float = Field(30.0, gt=0, le=3600)
     telemetry_status_hz: float = Field(10.0, gt=0, le=60)
     telemetry_frame_hz: float = Field(5.0, gt=0, le=30)
+    # The Foxglove WebSocket protocol (foxglove.websocket.v1) on this port, on the same
+    # host as the server (docs/foxglove.md); None: off, and the SDK is not loaded.
+    foxglove_port: int | None = Field(None, ge=0, le=65535)
+    # Keep the camera's frames, at most this often, while a run goes on, for the run's
+    # recording (GET /api/runs/ID?format=mcap); 0: off (a frame is ~20 kB).
+    record_frames_hz: float = Field(0.0, ge=0, le=30)
     # /metrics is open by default, for scrapers; true makes it need the bearer token, as
     # /api does.
     metrics_token: bool = False
@@ -46,8 +52,9 @@ class ServerSettings(BaseSettings):
     # by the frame loop, so this bounds what a stalled peer holds, not the loop's time.
     peer_send_timeout_s: float = Field(2.0, gt=0, le=60)
     # A UGV acknowledges every command; one that acknowledges none for this long is
-    # dropped. Twice the largest round trip the system is designed for (2.5 s).
-    ugv_ack_timeout_s: float = Field(5.0, gt=0, le=600)
+    # dropped. Twice the largest command-link round trip the system is designed for
+    # (a 2.5 s loop delay all on the command link, each way: 5 s).
+    ugv_ack_timeout_s: float = Field(10.0, gt=0, le=600)
     # The UGVs' drive, as the controller saturates to it and the GSM predicts it: the
     # reference UGV's unless a real one differs (shared.drive).
     ugv_track_m: float = Field(TRACK_M, gt=0)

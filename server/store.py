@@ -1,4 +1,6 @@
-"""The run store: SQLite in WAL mode, one row per run and one per control step.
+"""The run store: SQLite in WAL mode, one row per run and one per control step, with
+what a run's recording needs besides (its map and ideal path; the camera's frames while
+a run goes on, if frame recording is on).
 
 Samples are buffered and committed by a background thread at least every
 ``flush_interval_s`` (0.25 s by default), so after a ``kill -9`` every sample older than
@@ -11,6 +13,7 @@ for the next one, and the error says which file and why.
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import logging
 import sqlite3
@@ -19,6 +22,9 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+import numpy as np
+import numpy.typing as npt
 
 from server.errors import StoreUnavailable
 from server.session import SampleRecord
@@ -53,15 +59,57 @@ CREATE TABLE IF NOT EXISTS samples (
     camera_latency_s REAL
 );
 CREATE INDEX IF NOT EXISTS samples_run ON samples(run_id, t);
+CREATE TABLE IF NOT EXISTS run_data (
+    run_id INTEGER NOT NULL REFERENCES runs(run_id),
+    kind TEXT NOT NULL,
+    t REAL NOT NULL,
+    data BLOB NOT NULL
+);
+CREATE INDEX IF NOT EXISTS run_data_run ON run_data(run_id, kind);
+CREATE TABLE IF NOT EXISTS frames (
+    t REAL NOT NULL,
+    jpeg BLOB NOT NULL
+);
+CREATE INDEX IF NOT EXISTS frames_t ON frames(t);
 """
+# What run_data holds: the ideal path the run is scored on ((N, 2) float64 meters,
+# little-endian) and the obstacle map it started on (see pack_map).
+PLAN, MAP = "plan", "map"
 
 SAMPLE_COLUMNS = (
     "run_id", "t", "seq", "est_x", "est_y", "est_theta", "linear_x", "angular_z",
     "loop_delay_s", "rtt_s", "gain", "true_x", "true_y", "true_theta", "state",
-    "processing_s", "camera_latency_s",
+    "processing_s", "camera_latency_s", "ref_x", "ref_y",
 )  # fmt: skip
 # Columns added after the first release: a store written by an older server gains them.
-ADDED_COLUMNS = {"processing_s": "REAL", "camera_latency_s": "REAL"}
+ADDED_COLUMNS = {
+    "processing_s": "REAL", "camera_latency_s": "REAL", "ref_x": "REAL", "ref_y": "REAL"
+}  # fmt: skip
+
+
+def pack_map(
+    obstacles: npt.NDArray[np.bool_], free: npt.NDArray[np.bool_], resolution_m: float
+) -> bytes:
+    """An obstacle map as run_data keeps it (compressed: a few kB at 320 x 240)."""
+    out = io.BytesIO()
+    np.savez_compressed(out, obstacles=obstacles, free=free, resolution_m=resolution_m)
+    return out.getvalue()
+
+
+def unpack_map(
+    data: bytes,
+) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_], float]:
+    """(obstacles, free, resolution_m) of :func:`pack_map`'s bytes."""
+    with np.load(io.BytesIO(data)) as found:
+        return found["obstacles"], found["free"], float(found["resolution_m"])
+
+
+def pack_path(path: npt.NDArray[np.float64]) -> bytes:
+    return np.ascontiguousarray(path, dtype="<f8").reshape(-1, 2).tobytes()
+
+
+def unpack_path(data: bytes) -> npt.NDArray[np.float64]:
+    return np.frombuffer(data, dtype="<f8").reshape(-1, 2).astype(np.float64)
 
 
 class RunStore:
@@ -86,6 +134,7 @@ class RunStore:
         self._lock = threading.Lock()  # the connection
         self._pending_lock = threading.Lock()  # the buffer
         self._pending: list[tuple[Any, ...]] = []
+        self._pending_frames: list[tuple[float, bytes]] = []
         self._stop = threading.Event()
         self._interval = flush_interval_s
         self._thread = threading.Thread(target=self._flusher, name="run-store", daemon=True)
@@ -132,6 +181,21 @@ class RunStore:
         with self._pending_lock:
             self._pending.append(row)
 
+    def add_run_data(self, run_id: int, kind: str, t: float, data: bytes) -> None:
+        """Keep what a run's recording needs besides its samples (PLAN, MAP), once,
+        when the run starts."""
+        with self._lock, self._failing("store a run's plan and map"):
+            self._db.execute(
+                "INSERT INTO run_data (run_id, kind, t, data) VALUES (?, ?, ?, ?)",
+                (run_id, kind, t, data),
+            )
+
+    def add_frame(self, t: float, jpeg: bytes) -> None:
+        """A camera frame (captured at ``t``) for the recordings of the runs going on:
+        buffered, as samples are, so that the frame loop never waits for the file."""
+        with self._pending_lock:
+            self._pending_frames.append((t, jpeg))
+
     @contextlib.contextmanager
     def _failing(self, what: str) -> Iterator[None]:
         try:
@@ -171,13 +235,32 @@ class RunStore:
             )
             return [dict(zip(SAMPLE_COLUMNS, r, strict=True)) for r in cur.fetchall()]
 
+    def run_data(self, run_id: int) -> dict[str, tuple[float, bytes]]:
+        """A run's PLAN and MAP (whichever it has), each with its time."""
+        with self._lock, self._failing("read a run's plan and map"):
+            cur = self._db.execute(
+                "SELECT kind, t, data FROM run_data WHERE run_id = ? ORDER BY t", (run_id,)
+            )
+            return {kind: (t, bytes(data)) for kind, t, data in cur.fetchall()}
+
+    def frames(self, t0: float, t1: float) -> list[tuple[float, bytes]]:
+        """The frames recorded from ``t0`` to ``t1`` (a run's span), in time order."""
+        with contextlib.suppress(StoreUnavailable):
+            self.flush()
+        with self._lock, self._failing("read the recorded frames"):
+            cur = self._db.execute(
+                "SELECT t, jpeg FROM frames WHERE t >= ? AND t <= ? ORDER BY t", (t0, t1)
+            )
+            return [(t, bytes(jpeg)) for t, jpeg in cur.fetchall()]
+
     # -- durability ---------------------------------------------------------------
     def flush(self) -> None:
         """Commit the buffered samples; on failure they stay buffered (StoreUnavailable)."""
         with self._lock:
             with self._pending_lock:
                 rows, self._pending = self._pending, []
-            if not rows:
+                frames, self._pending_frames = self._pending_frames, []
+            if not rows and not frames:
                 return
             placeholders = ", ".join("?" * len(SAMPLE_COLUMNS))
             try:
@@ -186,12 +269,14 @@ class RunStore:
                     f"INSERT INTO samples ({', '.join(SAMPLE_COLUMNS)}) VALUES ({placeholders})",
                     rows,
                 )
+                self._db.executemany("INSERT INTO frames (t, jpeg) VALUES (?, ?)", frames)
                 self._db.execute("COMMIT")
             except sqlite3.Error as err:
                 with contextlib.suppress(sqlite3.Error):
                     self._db.execute("ROLLBACK")
                 with self._pending_lock:
                     self._pending[:0] = rows  # kept, in order, for the next flush
+                    self._pending_frames[:0] = frames
                 raise StoreUnavailable(
                     f"cannot write {len(rows)} samples to the run store {self.path}: {err}"
                 ) from None

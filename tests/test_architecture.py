@@ -56,6 +56,9 @@ SHELLS: dict[str, set[str]] = {
         "ws_protocol.py",
         "store.py",  # SQLite
         "maps.py",  # reads map files
+        "viz/channels.py",  # Foxglove SDK channels: logging hands bytes to its sinks
+        "viz/live.py",  # the Foxglove WebSocket server
+        "viz/recording.py",  # reads the run store, writes MCAP
     },
     "ugv_client": {"process.py"},
     "camera_sim": {

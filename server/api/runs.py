@@ -13,6 +13,7 @@ from server.store import SAMPLE_COLUMNS
 
 # Under /api: the token dependency is the parent router's (server.app).
 router = APIRouter(prefix="/runs", tags=["runs"])
+MCAP_MEDIA_TYPE = "application/x-mcap"  # MCAP has no registered media type
 # SQLite's INTEGER is 64-bit: a larger id cannot name a run.
 RunId = Annotated[int, Path(ge=1, le=2**63 - 1, description="a run's id", examples=[1])]
 
@@ -64,6 +65,8 @@ class Sample(_Row):
     state: str | None
     processing_s: float | None
     camera_latency_s: float | None
+    ref_x: float | None = Field(None, description="the reference point steered to, m")
+    ref_y: float | None = None
 
 
 class RunDetail(RunRow):
@@ -78,19 +81,33 @@ def runs(runtime: RuntimeDep) -> list[dict[str, Any]]:
 
 @router.get(
     "/{run_id}",
-    # JSON or CSV, so the route answers with the row as it is; the document shows it
-    # as a RunDetail (the contract test checks that it is one).
+    # JSON, CSV or MCAP, so the route answers with the row as it is; the document
+    # shows it as a RunDetail (the contract test checks that it is one).
     response_model=None,
     responses={
         200: {
-            "description": "The run and its samples (JSON), or its samples as CSV",
+            "description": "The run and its samples (JSON), its samples as CSV, or the "
+            "run as an MCAP recording in Foxglove's schemas (docs/foxglove.md)",
             "model": RunDetail,
-            "content": {"text/csv": {"schema": {"type": "string"}}},
+            "content": {
+                "text/csv": {"schema": {"type": "string"}},
+                MCAP_MEDIA_TYPE: {"schema": {"type": "string", "format": "binary"}},
+            },
         },
         **error_responses(404, 503),
     },
 )
-def run(run_id: RunId, runtime: RuntimeDep, format: Literal["json", "csv"] = "json") -> Any:
+def run(run_id: RunId, runtime: RuntimeDep, format: Literal["json", "csv", "mcap"] = "json") -> Any:
+    if format == "mcap":
+        from server.viz.recording import run_mcap  # the Foxglove SDK, when asked for
+
+        data = run_mcap(runtime.store, run_id)
+        if data is None:
+            raise HTTPException(404, f"no run {run_id}")
+        disposition = f'attachment; filename="run-{run_id}.mcap"'
+        return Response(
+            data, media_type=MCAP_MEDIA_TYPE, headers={"Content-Disposition": disposition}
+        )
     found = runtime.store.run(run_id)
     if found is None:
         raise HTTPException(404, f"no run {run_id}")

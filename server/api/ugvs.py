@@ -97,6 +97,11 @@ class UGVStatus(_Open):
     camera_latency_s: float | None
     ugv_clock_offset_s: float | None
     estimated_loop_delay_s: float | None
+    prediction_error_cm: float | None = Field(
+        None,
+        description="how far the GSM's pose predictions were from the poses later seen "
+        "(smoothed, cm): the trust its gain is scheduled on; null without prediction",
+    )
     run_id: int | None
     error: str | None = Field(description="why the UGV is stopped, for a person")
     speed_mps: float | None

@@ -38,6 +38,7 @@ from server.settings import ServerSettings
 from server.store import SAMPLE_COLUMNS
 from shared.errors import SolverFailed
 from shared.wire import encode_frame
+from tests.foxglove_decode import read_mcap
 from tests.server.live_runtime import Outbox
 
 TOKEN = "routes-test-token"
@@ -632,6 +633,41 @@ def test_runs_listed_and_read_as_json_and_csv(server: Server) -> None:
         (f"{row['run_id']}?format=xml", ["format"]),
     ]:
         refused(server.client.get(f"/api/runs/{bad}", headers=AUTH), 422, "invalid_request", *words)
+
+
+def test_a_run_read_as_mcap_holds_its_samples_plan_map_and_frames(
+    make_server: Callable[..., Server],
+) -> None:
+    server = make_server(record_frames_hz=30.0)
+    refused(
+        server.client.get("/api/runs/1?format=mcap", headers=AUTH), 404, "not_found", "no run 1"
+    )
+    accepted = server.navigating()
+    for k in range(4):
+        server.show(server.scene.start[0] + 0.01 * k)
+    server.client.delete("/api/ugvs/ugv1/goal", headers=AUTH)
+    server.call(server.runtime.finish_runs, True)
+    run_id = accepted["run_id"]
+    r = server.client.get(f"/api/runs/{run_id}?format=mcap", headers=AUTH)
+    assert r.status_code == 200, r.text
+    assert r.headers["content-type"] == "application/x-mcap"
+    assert f"run-{run_id}.mcap" in r.headers["content-disposition"]
+    topics = read_mcap(r.content)
+    samples = server.runtime.store.samples(run_id)
+    assert samples and len(topics["/ugv/ugv1/command"]) == len(samples)
+    poses = [m.pose.position for _, _, m in topics["/ugv/ugv1/pose"]]
+    assert [(p.x, p.y) for p in poses] == [
+        (s["est_x"], s["est_y"]) for s in samples if s["est_x"] is not None
+    ]
+    # The reference point each step steered to is stored and recorded.
+    assert all(s["ref_x"] is not None for s in samples if s["state"] == "navigating")
+    ((_, _, path),) = topics["/ugv/ugv1/ideal_path"]
+    end = path.poses[-1].position
+    assert len(path.poses) > 1 and math.dist((end.x, end.y), server.scene.goal_xy) < 0.05
+    ((_, _, grid),) = topics["/map"]
+    workspace = server.client.get("/api/workspace", headers=AUTH).json()
+    assert grid.column_count == workspace["width_px"]
+    assert len(topics["/camera"]) >= 1  # frames were recorded while the run went on
 
 
 def test_runs_when_the_store_fails(server: Server, monkeypatch: pytest.MonkeyPatch) -> None:
