@@ -45,6 +45,7 @@ from tqdm import tqdm
 
 import server.control
 from experiments.catalog import is_true
+from experiments.executors import add_executor_arguments, open_executor
 from experiments.runner import RunSpec, run_specs, write_csv
 from server.control.gsm import GainSchedule, TrustSchedule
 from shared.errors import InvalidParameter, UnreadableInput
@@ -124,6 +125,7 @@ def register(sub: Any) -> None:
         "--seeds", type=int, default=1, help="seeds per delay, gain and scene (default 1)"
     )
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    add_executor_arguments(p)
     p.add_argument(
         "--runs",
         type=Path,
@@ -317,9 +319,8 @@ def run_command(args: argparse.Namespace) -> int:
     else:
         bar = tqdm(total=len(specs), desc="calibration runs", unit="run", file=sys.stderr)
         try:
-            rows = run_specs(
-                specs, workers=args.workers, progress=lambda done, total: bar.update(1)
-            )
+            with open_executor(args.executor, args.workers, args.scheduler) as pool:
+                rows = run_specs(specs, executor=pool, progress=lambda done, total: bar.update(1))
         finally:
             bar.close()
     if args.runs is not None:

@@ -1,8 +1,10 @@
-"""``ispace experiment NAME|all [--out DIR] [--seeds K] [--workers W] [--reduced]``.
+"""``ispace experiment NAME|all [--out DIR] [--seeds K] [--workers W] [--reduced]
+[--executor process|serial|dask] [--scheduler tcp://HOST:PORT]``.
 
 Runs the paper's experiments in the virtual-time harness and writes, per experiment,
 ``DIR/NAME/runs.csv``, PNG plots and ``summary.md``; ``all`` also writes
-``DIR/summary.md`` with every summary.
+``DIR/summary.md`` with every summary. The runs execute where ``--executor`` says
+(:mod:`experiments.executors`); the rows do not depend on it.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from typing import Any
 from tqdm import tqdm
 
 from experiments.catalog import EXPERIMENTS, Experiment
+from experiments.executors import DEFAULT_EXECUTOR, add_executor_arguments, open_executor
 from experiments.runner import RunSpec, run_specs, write_csv
 from shared.errors import InvalidParameter, UnreadableInput
 
@@ -31,6 +34,7 @@ def register(sub: Any) -> None:
     p.add_argument("--seeds", type=int, default=5, help="seeds per point (default 5)")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--reduced", action="store_true", help="a 2-point grid, for quick checks")
+    add_executor_arguments(p)
     p.add_argument(
         "--networked",
         action="store_true",
@@ -47,6 +51,8 @@ def run_command(args: argparse.Namespace) -> int:
     if args.seeds < 1 or args.workers < 1:
         raise InvalidParameter("--seeds and --workers must be at least 1")
     if args.networked:
+        if args.executor != DEFAULT_EXECUTOR or args.scheduler is not None:
+            raise InvalidParameter("--networked runs real processes: it takes no --executor")
         if args.name != "delay":
             raise InvalidParameter("--networked goes with the 'delay' experiment")
         from experiments.networked import run_networked
@@ -55,7 +61,15 @@ def run_command(args: argparse.Namespace) -> int:
         print(f"wrote {args.out / 'delay-networked' / 'summary.md'}")
         return 0
     chosen = list(EXPERIMENTS.values()) if args.name == "all" else [EXPERIMENTS[args.name]]
-    summaries = run_experiments(chosen, args.out, args.seeds, args.workers, args.reduced)
+    summaries = run_experiments(
+        chosen,
+        args.out,
+        args.seeds,
+        args.workers,
+        args.reduced,
+        executor=args.executor,
+        scheduler=args.scheduler,
+    )
     if args.name == "all":
         index = args.out / "summary.md"
         index.write_text("\n\n".join(summaries) + "\n")
@@ -64,24 +78,32 @@ def run_command(args: argparse.Namespace) -> int:
 
 
 def run_experiments(
-    chosen: list[Experiment], out: Path, seeds: int, workers: int, reduced: bool
+    chosen: list[Experiment],
+    out: Path,
+    seeds: int,
+    workers: int,
+    reduced: bool,
+    executor: str = DEFAULT_EXECUTOR,
+    scheduler: str | None = None,
 ) -> list[str]:
-    """Run every spec of the chosen experiments in one pool, then write their reports."""
+    """Run every spec of the chosen experiments in one sweep (on the ``executor`` of
+    :func:`~experiments.executors.open_executor`), then write their reports."""
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UnreadableInput(f"{out}: cannot create the output folder ({exc.strerror})") from exc
     specs: list[RunSpec] = [s for e in chosen for s in e.specs(seeds, reduced)]
     t0 = time.perf_counter()
-    bar = tqdm(total=len(specs), desc="runs", unit="run", file=sys.stderr)
+    with open_executor(executor, workers, scheduler) as pool:  # the bar starts once it is up
+        bar = tqdm(total=len(specs), desc="runs", unit="run", file=sys.stderr)
 
-    def progress(done: int, total: int) -> None:
-        bar.update(1)
+        def progress(done: int, total: int) -> None:
+            bar.update(1)
 
-    try:
-        rows = run_specs(specs, workers=workers, progress=progress)
-    finally:
-        bar.close()
+        try:
+            rows = run_specs(specs, executor=pool, progress=progress)
+        finally:
+            bar.close()
     summaries = []
     for experiment in chosen:
         folder = out / experiment.name

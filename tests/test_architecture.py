@@ -72,6 +72,7 @@ SHELLS: dict[str, set[str]] = {
         "plots.py",
         "networked.py",
         "launcher.py",  # child processes, HTTP
+        "executors.py",  # process pools and Dask clusters
     },
     "bench": {"."},  # benchmark scripts: they time and print
     "ispace_cli": {"."},  # the dispatcher prints the one-line errors
