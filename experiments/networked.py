@@ -37,6 +37,13 @@ def networked_run(delay_s: float, timeout_s: float = 180.0) -> dict[str, Any]:
     try:
         with system.client() as http:
             system.prepare(http)
+            # As the virtual harness starts, with the UGV's clock sync complete (until
+            # then the server holds it still, which would count against the time).
+            deadline = time.monotonic() + 30
+            while not http.get("/api/ugvs/ugv1").json()["synced"]:
+                if time.monotonic() > deadline:
+                    raise TimeoutError("the UGV did not learn the server's clock in 30 s")
+                time.sleep(0.1)
             goal = http.post(
                 "/api/ugvs/ugv1/goal",
                 json={"x": scene.goal_xy[0], "y": scene.goal_xy[1]},

@@ -399,6 +399,11 @@ class Navigator:
         self._planner: Planner | None = None
         self._job_issued = False
         self.link_up = True  # whether commands reach the UGV (see on_link_down)
+        # Whether the UGV acts on our commands yet: until its clock sync has completed a
+        # first exchange it refuses each one as unsynced (ugv_client.intake), so moving
+        # commands are held back and the predictor is never told of motion that cannot
+        # happen. Set by the session from the acknowledgements.
+        self.ugv_synced = True
         self.link_too_slow: LinkTooSlow | None = None  # see on_link_too_slow
         # The live world: what each frame shows beyond the empty workspace.
         self.live: LiveObstacles | None = None
@@ -515,6 +520,7 @@ class Navigator:
 
     def on_link_up(self) -> None:
         self.link_up = True
+        self.ugv_synced = False  # a new connection: the UGV learns our clock again
         if isinstance(self.last_error, UGVLinkDown):
             self.last_error = None
 
@@ -812,6 +818,8 @@ class Navigator:
 
     def _steer(self, t_capture: float, now: float) -> Twist:
         assert self.pose is not None and self.plan is not None
+        if not self.ugv_synced:
+            return STOP  # it would refuse the command; a stop keeps the prediction true
         pose = (self.pose.x, self.pose.y, self.pose.theta)
         if self.gsm is not None:
             pose = self.gsm.prepare(pose, t_capture, now)

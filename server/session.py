@@ -245,6 +245,8 @@ class Session:
             self.navigator.command_delay_s = self.rtt_s / 2
             if self.navigator.gsm is not None:
                 self.navigator.gsm.on_rtt(self.rtt_s)
+        if ack.accepted:
+            self.navigator.ugv_synced = True
         if not ack.accepted and ack.verdict != "unsynced":
             # Refused as stale or out of order; a command refused before the UGV knew
             # our clock (the first of a connection) says nothing about the link.
@@ -411,6 +413,7 @@ class Session:
             "id": self.ugv_id,
             "marker": self.marker,
             "connected": nav.link_up,
+            "synced": nav.ugv_synced,
             "state": nav.state.value,
             "pose": None if pose is None else {"x": pose.x, "y": pose.y, "theta": pose.theta},
             "goal": None if goal is None else {"x": goal[0], "y": goal[1]},

@@ -34,11 +34,12 @@ EXCHANGES_KEPT = 64  # commands whose acknowledgement may still be echoed back
 # The absolute limit on a command's age. The system is designed for loop delays up to
 # 2.5 s (the delay-curve experiment's largest), all of which may be on the command
 # link, commands and acknowledgements alike. The intake's age bound is the link's round
-# trip, twice that, so 5 s of round trip plus 0.5 s of jitter and scheduling are
-# admitted, and anything slower leaves the UGV stopped (the server reports
-# link_too_slow). Stale commands are still refused at once: an exchange's round trip
-# bounds their age as tightly as it bounds a fresh one's.
-MAX_COMMAND_AGE_S = 5.5
+# trip, twice that: 5 s, plus 1.5 s for jitter (the curve's 10 % of the delay is 0.35 s
+# on that round trip; 5.5 s, tried first, stopped the UGV there) and scheduling.
+# Anything slower leaves the UGV stopped (the server reports link_too_slow). Stale
+# commands are still refused at once: an exchange's round trip bounds their age as
+# tightly as it bounds a fresh one's.
+MAX_COMMAND_AGE_S = 6.5
 
 
 class IntakeParams(BaseModel):

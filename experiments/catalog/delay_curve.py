@@ -9,8 +9,8 @@ the built-in scenes that have a way to their goal and no movers.
 
 On the command link only, the UGV's age bound on a command is the link's whole round
 trip (no two-way exchange tells a slow link from a clock offset, ``ugv_client.intake``),
-twice the one-way delay: past ``MAX_COMMAND_AGE_S`` the UGV refuses every command and
-stands, and the server reports the link too slow. The curve shows that limit.
+twice the one-way delay: past ``MAX_COMMAND_AGE_S`` the UGV would refuse every command
+and stand. The limit is set to admit the curve's 2.5 s with its jitter.
 """
 
 from __future__ import annotations
@@ -108,8 +108,9 @@ def curve_report(rows: list[Row], out: Path) -> str:
         f"- Collisions over all runs: {count_true(rows, 'collided')}.",
         f"- Command link only: the UGV judges a command's age by the link's round trip, "
         f"twice its one-way delay, and refuses any that may be older than "
-        f"{MAX_COMMAND_AGE_S:g} s (ugv_client.intake.MAX_COMMAND_AGE_S): it stands there "
-        "from a round trip of about 1.5 s on (with the jitter), by design.",
+        f"{MAX_COMMAND_AGE_S:g} s (ugv_client.intake.MAX_COMMAND_AGE_S), which admits "
+        f"up to {(MAX_COMMAND_AGE_S - 1.5) / 2:g} s of round trip with its jitter; "
+        "beyond, the UGV stands, by design.",
     ]
     default = [r for r in rows if r["gsm"] == "gsm+predict" and float(r["delay_s"]) <= 2.0]
     if default:

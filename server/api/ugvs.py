@@ -84,6 +84,11 @@ class UGVStatus(_Open):
         None, description="the ArUco marker (DICT_4X4_50) on its top; null: the disc marking"
     )
     connected: bool = Field(description="whether the UGV's command link is up")
+    synced: bool = Field(
+        True,
+        description="whether the UGV acts on commands yet: until it has learned the "
+        "server's clock it refuses them, and the server holds it still",
+    )
     state: str = Field(description="the navigation state: idle, planning, navigating, ...")
     pose: Pose | None = Field(description="the pose estimated from the camera")
     goal: OpenPoint | None

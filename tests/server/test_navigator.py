@@ -120,3 +120,25 @@ def test_navigator_params_are_frozen_and_validated():
     params = NavigatorParams()
     with pytest.raises(pydantic.ValidationError):
         params.goal_tolerance_m = 1.0  # type: ignore[misc]
+
+
+def test_a_new_link_holds_the_ugv_still_until_it_acts_on_commands():
+    """A UGV refuses every command until it has learned the server's clock: the server
+    sends stops meanwhile (which complete the UGV's first exchange), so the GSM's
+    predictor is never told of motion that cannot happen. An accepted acknowledgement
+    (here, the flag the session sets from it) lets it drive."""
+    from server.control.gsm import GainScheduler
+
+    rig = Rig()
+    rig.nav.gsm = GainScheduler()
+    start = rig.scene.start
+    rig.nav.on_link_up()  # a (re)connection
+    rig.frame(start)
+    rig.nav.set_goal(rig.scene.goal_xy)
+    rig.frame(start)
+    rig.plan()
+    held = rig.frame(start)
+    assert held.state == NavState.NAVIGATING and (held.linear_x, held.angular_z) == (0.0, 0.0)
+    assert {c.linear_x for c in rig.nav.gsm.preprocessor.sent} == {0.0}
+    rig.nav.ugv_synced = True
+    assert rig.frame(start).linear_x > 0

@@ -30,7 +30,7 @@ def drive(
 
 
 def test_the_default_age_limit_is_absolute_and_stated():
-    assert UGVSettings().max_age_s == MAX_COMMAND_AGE_S == 5.5
+    assert UGVSettings().max_age_s == MAX_COMMAND_AGE_S == 6.5
 
 
 def test_commands_are_acted_on_once_the_servers_clock_is_known():
