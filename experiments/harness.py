@@ -266,10 +266,12 @@ def warmup_frames(config: RunConfig) -> int:
     set: long enough for the UGV's clock sync (``ugv_client.intake``) to complete its
     first exchange, without which it refuses every command as unsynced. That takes a
     frame up the camera link, its command down, the acknowledgement back and the next
-    command (echoing it) down again: two loop delays, their jitter, and a few frames.
-    (A shorter warm-up once left every run above ~1 s of delay starting on commands
-    the UGV refused while the predictor assumed them executed.)"""
-    loop_s = 2 * config.delay_s + 4 * config.jitter_s
+    command (echoing it) down again: the camera link once and the command link three
+    times, their jitter, and a few frames. (A shorter warm-up once left every run above
+    ~1 s of delay starting on commands the UGV refused while the predictor assumed them
+    executed.)"""
+    camera, command = config.link_delays()
+    loop_s = camera.delay_s + 3 * command.delay_s + 4 * config.jitter_s
     return math.ceil(loop_s * config.camera.fps) + 3
 
 

@@ -41,7 +41,9 @@ from server.vision.localize import PoseEstimate, UGVNotFound
 from shared.clock import ClockSync
 from shared.wire import AckMsg, CommandMsg
 
-SENT_LOG = 64  # commands whose send time is kept for their acknowledgement
+# Commands whose send time is kept for their acknowledgement: over 8 s at 30 Hz, for a
+# command link whose round trip is the designed 5 s (ugv_client.intake) plus jitter.
+SENT_LOG = 256
 ACK_WAIT_S = 0.5  # a sample waits this long for its ack; then it is stored without truth
 ACK_WAIT_MAX_S = 2.0
 STORE_RETRY_S = 1.0  # a run the store could not complete is tried again this much later

@@ -30,7 +30,9 @@ from pydantic import BaseModel, ConfigDict, Field
 from shared.clock import ClockSync
 from shared.wire import AckMsg, CommandMsg
 
-EXCHANGES_KEPT = 64  # commands whose acknowledgement may still be echoed back
+# Commands whose acknowledgement may still be echoed back: an echo comes a round trip
+# and a frame after the command, over 5 s on the slowest designed command link.
+EXCHANGES_KEPT = 256
 # The absolute limit on a command's age. The system is designed for loop delays up to
 # 2.5 s (the delay-curve experiment's largest), all of which may be on the command
 # link, commands and acknowledgements alike. The intake's age bound is the link's round
