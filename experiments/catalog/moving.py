@@ -38,8 +38,10 @@ SAFE_SPEED_MPS = 0.5  # the target: no at-fault collision with movers up to this
 ONCOMING_SPEED_MPS = 0.4
 # When the UGV, on the static map, reaches the middle of the room (x = 2 m) at each
 # delay (seeds 0 and 1 agree within 0.1 s): a crossing mover is timed to be there then,
-# so that the baseline meets it. Measured with the harness, movers removed.
-MEET_S = {0.1: 5.65, 0.6: 8.45, 1.2: 11.6}
+# so that the baseline meets it. Measured with the harness, movers removed, with the
+# server's default loop. Before the predicted loop had its own gain schedule (issue 15)
+# it was 5.65, 8.45 and 11.6 s; now a slow link barely delays it.
+MEET_S = {0.1: 5.65, 0.6: 5.9, 1.2: 6.13}
 UGV = "ugv1"
 
 

@@ -97,8 +97,10 @@ class System:
         self.procs[name] = proc
         return proc
 
-    def start_server(self) -> None:
-        self.spawn("server", "server", "--port", str(self.port))
+    def start_server(self, **settings: str) -> None:
+        """``settings``: ``ServerSettings`` fields, as ``ISPACE_SERVER_<NAME>``."""
+        env = {**self.env, **{f"ISPACE_SERVER_{k.upper()}": v for k, v in settings.items()}}
+        self.spawn("server", "server", "--port", str(self.port), env=env)
         wait_until(lambda: self.http.get("/healthz").status_code == 200, 60, "the server")
 
     def start_proxy(self, name: str, delay_s: float, jitter_s: float = 0.0) -> tuple[str, str]:

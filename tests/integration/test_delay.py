@@ -108,7 +108,9 @@ def test_commands_older_than_the_ugvs_limit_are_refused_for_as_long_as_the_delay
 
 
 def test_injected_delay_is_measured_and_the_gain_follows_it(system):
-    system.start_server()
+    """GSM alone, whose gain is scheduled on the delay. (With prediction, the default,
+    the gain follows the prediction's trust instead, and stays high at this delay.)"""
+    system.start_server(predict="false")
     camera_ws, camera_ctl = system.start_proxy("netem-camera", 0.2, 0.01)
     ugv_ws, ugv_ctl = system.start_proxy("netem-ugv", 0.2, 0.01)
     system.start_ugv(server=ugv_ws)
