@@ -301,11 +301,16 @@ def run_config(args: argparse.Namespace, scene: Scene, controller: QuadraticPara
         live=not args.static_map,
         mount=Perspective.tilted() if args.perspective else None,
         link=args.link,
-        ugv=UGVParams(
-            lag_scale=args.ugv_lag_scale,
-            speed_scale=args.ugv_speed_scale,
-            slip_noise=args.ugv_slip_noise,
-        ),
+        ugv=ugv_params(args),
+    )
+
+
+def ugv_params(args: argparse.Namespace) -> UGVParams:
+    """The simulated UGV, as the model-mismatch options make it differ from its model."""
+    return UGVParams(
+        lag_scale=args.ugv_lag_scale,
+        speed_scale=args.ugv_speed_scale,
+        slip_noise=args.ugv_slip_noise,
     )
 
 
@@ -392,11 +397,7 @@ def _human(
             )
             + f"; blocked {s['blocked_s']:.1f} s"
         )
-    drive = UGVParams(
-        lag_scale=args.ugv_lag_scale,
-        speed_scale=args.ugv_speed_scale,
-        slip_noise=args.ugv_slip_noise,
-    )
+    drive = ugv_params(args)
     if not drive.matches_model:
         lines.insert(
             2,
