@@ -150,7 +150,8 @@ def test_injected_delay_is_measured_and_the_gain_follows_it(system):
 
 
 def test_delay_spike_stops_the_ugv_safely_and_it_recovers(system):
-    system.start_server()
+    # GSM alone: with prediction the gain rightly stays high through a 2 s spike.
+    system.start_server(predict="false")
     camera_ws, camera_ctl = system.start_proxy("netem-camera", 0.05)
     ugv_ws, ugv_ctl = system.start_proxy("netem-ugv", 0.05)
     system.start_ugv(server=ugv_ws)

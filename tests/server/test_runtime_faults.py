@@ -120,6 +120,7 @@ def test_when_the_last_camera_leaves_every_ugv_is_stopped_at_once(make_live):
     async def main():
         live = make_live()
         link = await navigating(live)
+        live.runtime.on_ack(link, ack(last_command(live)["seq"]))  # the UGV is in step
         x, y, _ = live.scene.start
         await live.frame_at(x + 0.02, y)
         assert last_command(live)["linear_x"] > 0.0

@@ -33,11 +33,11 @@ from server.api.arrows import field_arrows
 from server.app import create_app
 from server.errors import StoreUnavailable
 from server.planning.hpf import HarmonicPlanner
-from server.runtime import ServerRuntime
+from server.runtime import ServerRuntime, UGVLink
 from server.settings import ServerSettings
 from server.store import SAMPLE_COLUMNS
 from shared.errors import SolverFailed
-from shared.wire import encode_frame
+from shared.wire import AckMsg, encode_frame
 from tests.foxglove_decode import read_mcap
 from tests.server.live_runtime import Outbox
 
@@ -82,6 +82,7 @@ class Server:
         self.camera = Camera(scene)
         self.seq = 0
         self.source = self.runtime.new_camera_source()
+        self.links: dict[str, tuple[UGVLink, Outbox]] = {}
 
     @property
     def runtime(self) -> ServerRuntime:
@@ -110,8 +111,17 @@ class Server:
 
     def connect(self, ugv_id: str = "ugv1") -> Outbox:
         outbox = Outbox()
-        self.call(self.runtime.ugv_connected, ugv_id, outbox)
+        link = self.call(self.runtime.ugv_connected, ugv_id, outbox)
+        self.links[ugv_id] = (link, outbox)
         return outbox
+
+    def in_step(self, ugv_id: str = "ugv1") -> None:
+        """The UGV accepts the newest command: its clock is synced, so it is steered."""
+        link, outbox = self.links[ugv_id]
+        seq = json.loads(outbox.sent[-1])["seq"]
+        t = time.time()
+        ack = AckMsg(seq=seq, t_recv=t, t_apply=t, accepted=True, verdict="accepted", age_s=0.05)
+        self.call(self.runtime.on_ack, link, ack)
 
     def seen(self, ugv_id: str = "ugv1") -> Outbox:
         """An uploaded workspace and a connected UGV that the camera has seen."""
@@ -643,6 +653,8 @@ def test_a_run_read_as_mcap_holds_its_samples_plan_map_and_frames(
         server.client.get("/api/runs/1?format=mcap", headers=AUTH), 404, "not_found", "no run 1"
     )
     accepted = server.navigating()
+    server.show()
+    server.in_step()
     for k in range(4):
         server.show(server.scene.start[0] + 0.01 * k)
     server.client.delete("/api/ugvs/ugv1/goal", headers=AUTH)
@@ -659,8 +671,10 @@ def test_a_run_read_as_mcap_holds_its_samples_plan_map_and_frames(
     assert [(p.x, p.y) for p in poses] == [
         (s["est_x"], s["est_y"]) for s in samples if s["est_x"] is not None
     ]
-    # The reference point each step steered to is stored and recorded.
-    assert all(s["ref_x"] is not None for s in samples if s["state"] == "navigating")
+    # The reference point each step steered to is stored and recorded; the first step,
+    # before the UGV had accepted a command, held it still and steered to nothing.
+    steered = [s for s in samples if s["state"] == "navigating" and s["seq"] > samples[0]["seq"]]
+    assert steered and all(s["ref_x"] is not None for s in steered)
     ((_, _, path),) = topics["/ugv/ugv1/ideal_path"]
     end = path.poses[-1].position
     assert len(path.poses) > 1 and math.dist((end.x, end.y), server.scene.goal_xy) < 0.05
