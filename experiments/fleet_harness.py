@@ -38,7 +38,7 @@ from experiments.harness import (
 )
 from server.fleet import locate_fleet, tell_peers
 from server.maps import image_map
-from server.navigator import Navigator, NavState
+from server.navigator import Navigator, NavState, WorldResult
 from server.planning.hpf import HarmonicPlanner
 from server.session import SampleRecord, Session
 from shared.delay import DelayModel, OrderedLink
@@ -202,6 +202,7 @@ class FleetSimulation:
             Kind.FRAME: self.on_frame,
             Kind.COMMAND: self.on_command,
             Kind.ACK: self.on_ack,
+            Kind.WORLD: self.on_world,
         }
         max_t = self.config.max_time_s
         while self.queue:
@@ -307,6 +308,7 @@ class FleetSimulation:
         seq, t_capture, jpeg = payload
         image = decode_image(jpeg)
         seen = locate_fleet(self.sessions, image, self.scene.geometry)
+        tell_peers(self.sessions, seen)  # for each one's guard, as the server does
         sent: list[tuple[Agent, CommandMsg]] = []
         for a in self.agents:
             command = a.session.on_frame(image, seq, t_capture, t, seen=seen[a.ugv_id])
@@ -316,10 +318,13 @@ class FleetSimulation:
         tell_peers(self.sessions)  # once the commands are out, as the server does
         for a, command in sent:
             nav = a.navigator
-            replans = nav.replans
-            a.session.see(image, t_capture, t)
-            if nav.replans > replans:
-                a.replan_ms.append(nav.replan_log[-1][1])
+            job = nav.world_job(image, t_capture, t)
+            if job is not None:
+                result = job.run()
+                if self.config.world_lag_s > 0:
+                    self.push(t + self.config.world_lag_s, Kind.WORLD, (a, result))
+                else:
+                    self.on_world(t, (a, result))
             self._plan(a)
             if a.done or not self.goal_set:
                 continue
@@ -341,6 +346,13 @@ class FleetSimulation:
             elif state == NavState.IDLE and nav.last_error is not None:
                 a.end_time = t
                 self._finish(a)
+
+    def on_world(self, t: float, payload: tuple[Agent, WorldResult]) -> None:
+        a, result = payload
+        replans = a.navigator.replans
+        a.session.world_finished(result, t)
+        if a.navigator.replans > replans:
+            a.replan_ms.append(a.navigator.replan_log[-1][1])
 
     def on_command(self, t: float, payload: tuple[Agent, CommandMsg]) -> None:
         a, command = payload

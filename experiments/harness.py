@@ -30,7 +30,7 @@ from camera_sim.scenes import Pose, Scene, clearance_map, distance_to
 from server.control.gsm import DriveModel, GainSchedule, GainScheduler, GsmOptions
 from server.control.quadratic import Controller, QuadraticCurveController, QuadraticParams
 from server.maps import image_map
-from server.navigator import Navigator, NavigatorParams, NavState, PlannerFactory
+from server.navigator import Navigator, NavigatorParams, NavState, PlannerFactory, WorldResult
 from server.planning.hpf import HarmonicPlanner
 from server.planning.path_error import distance_to_path
 from server.session import SampleRecord, Session
@@ -79,6 +79,12 @@ class RunConfig:
     # as ``ispace camera --source ... --calibration`` does with a real camera.
     mount: Perspective | None = None
     link: LinkCase = "split"
+    # How long each frame's live-world job (its re-solve) takes on the virtual clock: 0,
+    # within its frame; more, its result lands that much later and the next frame's job
+    # waits for it, as the server's worker thread does on a busy machine.
+    world_lag_s: float = 0.0
+    # Whether a command that would drive into another UGV is held (server.fleet.closing_in).
+    peer_guard: bool = NavigatorParams.model_fields["peer_guard"].default
 
     def link_delays(self) -> tuple[DelaySpec, DelaySpec]:
         """The camera link's and the command link's one-way delay (each way)."""
@@ -164,8 +170,9 @@ class Kind(IntEnum):
     GOAL = -1
     COMMAND = 0
     ACK = 1
-    FRAME = 2
-    CAMERA = 3
+    WORLD = 2  # a live-world job's result (see RunConfig.world_lag_s)
+    FRAME = 3
+    CAMERA = 4
 
 
 class Clearance:
@@ -299,7 +306,11 @@ def navigator_for(config: RunConfig, controller: Controller | None = None) -> Na
     gsm = None
     if config.gsm is not None:
         gsm = GainScheduler(config.gsm_schedule, config.gsm, limits, drive_model(config.ugv))
-    params = NavigatorParams(make_planner=config.make_planner, blocked_wait_s=config.blocked_wait_s)
+    params = NavigatorParams(
+        make_planner=config.make_planner,
+        blocked_wait_s=config.blocked_wait_s,
+        peer_guard=config.peer_guard,
+    )
     if not config.live:
         params = params.model_copy(update={"live": None})
     return Navigator(
@@ -387,6 +398,7 @@ class Simulation:
             Kind.FRAME: self.on_frame,
             Kind.COMMAND: self.on_command,
             Kind.ACK: self.on_ack,
+            Kind.WORLD: self.on_world,
         }
         while self.queue:
             t, kind, _, payload = heapq.heappop(self.queue)
@@ -476,10 +488,13 @@ class Simulation:
         if command is None:
             return  # the GSM dropped a stale frame: nothing is sent
         self.push(self.command_link.arrival(t), Kind.COMMAND, command)
-        replans = navigator.replans
-        session.see(image, t_capture, t)  # once the command is sent, as the server does
-        if navigator.replans > replans:
-            self.replan_ms.append(navigator.replan_log[-1][1])
+        job = navigator.world_job(image, t_capture, t)  # once the command is sent, as the
+        if job is not None:  # server does
+            result = job.run()
+            if self.config.world_lag_s > 0:
+                self.push(t + self.config.world_lag_s, Kind.WORLD, result)
+            else:
+                self.on_world(t, result)
         self._plan()
         if self.goal_set and navigator.state == NavState.BLOCKED:
             self.blocked_s += self.frame_period
@@ -499,6 +514,12 @@ class Simulation:
         elif state == NavState.IDLE and navigator.last_error is not None:
             self.end_time = t
             self._finish()
+
+    def on_world(self, t: float, result: WorldResult) -> None:
+        replans = self.navigator.replans
+        self.session.world_finished(result, t)
+        if self.navigator.replans > replans:
+            self.replan_ms.append(self.navigator.replan_log[-1][1])
 
     def on_command(self, t: float, command: CommandMsg) -> None:
         ack = self.intake.take(command, t, self.body.state.pose)

@@ -252,7 +252,9 @@ class LocalSystem:
         return httpx.Client(base_url=self.base, timeout=30, trust_env=False, headers=self.auth)
 
     def prepare(self, http: httpx.Client) -> dict[str, Any]:
-        """Wait for the server, upload the empty workspace, wait until the UGV is seen."""
+        """Wait for the server, upload the empty workspace, wait until each UGV is seen
+        and acts on commands (its clock synced: until then it is held still, and a goal
+        set meanwhile would start its run late, one UGV of a fleet later than another)."""
         wait_for(lambda: http.get("/healthz").status_code == 200, 30, "the server")
         _, png = cv2.imencode(".png", Camera(self.scene).empty_frame())
         up = http.put(
@@ -262,12 +264,18 @@ class LocalSystem:
         )
         up.raise_for_status()
 
-        def seen() -> bool:
+        def ready() -> bool:
             r = http.get("/api/ugvs")
-            poses = {u["id"]: u["pose"] for u in r.json()["ugvs"]} if r.status_code == 200 else {}
-            return all(poses.get(u.ugv_id) is not None for u in self.ugvs)
+            listed = {u["id"]: u for u in r.json()["ugvs"]} if r.status_code == 200 else {}
+            return all(
+                u.ugv_id in listed
+                and listed[u.ugv_id]["pose"] is not None
+                and listed[u.ugv_id]["synced"]
+                for u in self.ugvs
+            )
 
-        wait_for(seen, 60, "the camera to see the UGV" + ("s" if len(self.ugvs) > 1 else ""))
+        which = "UGVs" if len(self.ugvs) > 1 else "UGV"
+        wait_for(ready, 60, f"the camera to see the {which} and the {which} to sync clocks")
         summary: dict[str, Any] = up.json()
         return summary
 

@@ -137,6 +137,22 @@ def register(sub: Any) -> None:
         default=0.0,
         help="std of each wheel's slowly varying relative slip (default 0)",
     )
+    busy = p.add_argument_group(
+        "a busy server", "make the live world's re-solves lag, as on a loaded machine"
+    )
+    busy.add_argument(
+        "--world-lag",
+        type=_number(0.0, 10.0),
+        default=0.0,
+        help="each frame's live-world job (its re-solve) lands this many seconds later "
+        "(default 0: within its frame)",
+    )
+    busy.add_argument(
+        "--no-peer-guard",
+        action="store_true",
+        help="do not hold a command that would drive into another UGV (the guard "
+        "against plans that lag)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(
         "--plot", type=_writable_path, help="draw the ideal and actual paths to this PNG"
@@ -302,6 +318,8 @@ def run_config(args: argparse.Namespace, scene: Scene, controller: QuadraticPara
         mount=Perspective.tilted() if args.perspective else None,
         link=args.link,
         ugv=ugv_params(args),
+        world_lag_s=args.world_lag,
+        peer_guard=not args.no_peer_guard,
     )
 
 
@@ -346,6 +364,7 @@ def run_fleet_command(args: argparse.Namespace, spec: Scenario, controller: Quad
         f"scenario  {spec.name}: {len(spec.ugvs)} UGVs under one camera",
         f"network   {args.delay:.2f} s added loop delay ({LINK_TEXT[args.link]}), "
         f"look-ahead {args.lookahead}, GSM {args.gsm}, seed {args.seed}",
+        *_busy_lines(args),
         f"outcome   {'all arrived' if summary['arrived'] else 'not all arrived'}; "
         f"{summary['ugv_collisions']} UGV-UGV contacts"
         + ("; a collision" if summary["collided"] else ""),
@@ -363,6 +382,16 @@ def run_fleet_command(args: argparse.Namespace, spec: Scenario, controller: Quad
     return 0
 
 
+def _busy_lines(args: argparse.Namespace) -> list[str]:
+    """What the options of a busy server change, when they change anything."""
+    said = []
+    if args.world_lag > 0:
+        said.append(f"re-solves land {args.world_lag:g} s late")
+    if args.no_peer_guard:
+        said.append("no peer guard")
+    return [f"server    {'; '.join(said)}"] if said else []
+
+
 def _human(
     scene: Scene,
     start: tuple[float, float, float],
@@ -377,6 +406,7 @@ def _human(
         f"{math.degrees(start[2]):.0f} deg, goal ({goal[0]:.2f}, {goal[1]:.2f}) m",
         f"network   {args.delay:.2f} s added loop delay ({LINK_TEXT[args.link]}), "
         f"look-ahead {args.lookahead}, GSM {args.gsm}, seed {args.seed}",
+        *_busy_lines(args),
         f"outcome   {s['final_state']}" + (f": {s['error']}" if s["error"] else ""),
         f"time      {s['time_s']:.2f} s simulated in {s['wall_s']:.2f} s of wall time",
         f"path      {s['path_length_m']:.2f} m driven; ideal path {_length(ref):.2f} m",

@@ -20,7 +20,11 @@ that would have one without the other UGVs *yields* if any of those under way ha
 higher priority: it drives to the nearest place (by the way there, not as the crow
 flies) clear of every higher-priority UGV's disc and of the rest of its way, and
 waits there (``yielding``) until a way to its own goal exists that keeps clear of them
-too. A UGV blocked only by lower-priority ones waits (``blocked``): they yield. The
+too. A UGV blocked only by lower-priority ones waits (``blocked``), and its way is then
+reserved: each lower-priority UGV goes on only along a way clear of the rest of the
+waiting one's way, and yields if it has none. (Without the reservation, whichever of
+two UGVs heading into one passage lost its way first would wait, and the lower one,
+finding a way round the higher one standing outside, would go first.) The
 highest-priority UGV never yields, so among any set of UGVs that block each other one
 always moves; a yielding UGV keeps out of the higher one's way, so the higher one is
 never blocked by it for long. What the rule cannot resolve: a UGV parked (arrived, or
@@ -51,11 +55,15 @@ if TYPE_CHECKING:
 
 BoolGrid = npt.NDArray[np.bool_]
 Priority = tuple[tuple[int, int | str], ...]
-PREDICT_STEP_S = 0.1
+PREDICT_STEP_S = 0.1  # the arc a peer's command drives is sampled this often
 # A yielding UGV waits this much farther from the other's way than the other's planner
 # needs: its own goal tolerance, the other's tracking error, and the sweep of its
 # predicted motion, so that where it waits never blocks the way it cleared.
-YIELD_MARGIN_M = 0.10  # the arc a peer's command drives is sampled this often
+YIELD_MARGIN_M = 0.10
+# The guard (:func:`closing_in`) keeps the discs this far apart beyond touching: pose
+# noise of a few px, and no more, since plans keep them apart by the planning margin.
+GUARD_MARGIN_M = 0.02
+GUARD_STEP_S = 0.05  # the guard compares the two courses this often
 _SHIFT = 4  # cv2 drawing at 1/16 px
 
 
@@ -78,10 +86,59 @@ class Peer:
     radius_m: float
     active: bool  # pursuing a goal: it will move, and may yield
     path: npt.NDArray[np.float64] | None = None  # the rest of its way, (N, 2) xy
+    waiting: bool = False  # blocked: it waits for a way to its goal to open
 
     @property
     def priority(self) -> Priority:
         return priority_key(self.ugv_id)
+
+
+def _course(
+    x: float, y: float, theta: float, v: float, w: float, times: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
+    """Where a unicycle at (x, y, theta) driving (v, w) is at each of ``times``: (N, 2)."""
+    if abs(w) < 1e-6:
+        return np.stack([x + v * times * math.cos(theta), y + v * times * math.sin(theta)], 1)
+    th = theta + w * times
+    return np.stack(
+        [x + v / w * (np.sin(th) - math.sin(theta)), y - v / w * (np.cos(th) - math.cos(theta))],
+        1,
+    )
+
+
+def closing_in(
+    me: tuple[float, float, float],
+    command: tuple[float, float],
+    radius_m: float,
+    peers: Sequence[Peer],
+    horizon_s: float,
+) -> tuple[str, ...]:
+    """The peers that driving ``command`` (v, w) from ``me`` for ``horizon_s`` would
+    bring this UGV within reach of, nearer than stopping would: the guard that holds a
+    UGV whatever its plan says.
+
+    Plans keep the UGVs apart, but a plan is only as new as the last re-solve, and on a
+    busy machine re-solves lag by a second or more: two UGVs may then follow plans made
+    before they saw each other, and drive into each other. This check is cheap (no
+    re-solve), so the frame loop makes it for every command. Each peer is taken both
+    keeping its last command and stopping at once, since it may be held too; reach is
+    the two radii and :data:`GUARD_MARGIN_M`. Stopping is never refused.
+    """
+    steps = max(1, math.ceil(horizon_s / GUARD_STEP_S))
+    times = np.linspace(0.0, horizon_s, steps + 1)
+    x, y, theta = me
+    mine = _course(x, y, theta, command[0], command[1], times)
+    held: list[str] = []
+    for peer in peers:
+        reach = radius_m + peer.radius_m + GUARD_MARGIN_M
+        for v, w in ((peer.linear_x, peer.angular_z), (0.0, 0.0)):
+            theirs = _course(peer.x, peer.y, peer.theta, v, w, times)
+            driving = float(np.hypot(*(mine - theirs).T).min())
+            stopping = float(np.hypot(theirs[:, 0] - x, theirs[:, 1] - y).min())
+            if driving < reach and driving < stopping - 1e-6:
+                held.append(peer.ugv_id)
+                break
+    return tuple(held)
 
 
 def predict(peer: Peer, horizon_s: float) -> list[tuple[float, float]]:
@@ -289,9 +346,12 @@ def _too_coarse(geometry: GridGeometry) -> str:
     )
 
 
-def peers_of(sessions: Sequence[Session]) -> dict[str, tuple[Peer, ...]]:
-    """For each session's UGV, the others as :class:`Peer` (those seen at least once)."""
-    from server.navigator import MOVING_STATES
+def peers_of(
+    sessions: Sequence[Session], seen: dict[str, Seen] | None = None
+) -> dict[str, tuple[Peer, ...]]:
+    """For each session's UGV, the others as :class:`Peer` (those seen at least once):
+    where ``seen`` (this frame, :func:`locate`) found them, else where last seen."""
+    from server.navigator import MOVING_STATES, NavState
 
     everyone: list[Peer] = []
     # UGVs without a marker are all found at the one disc marking: they are told apart
@@ -299,22 +359,26 @@ def peers_of(sessions: Sequence[Session]) -> dict[str, tuple[Peer, ...]]:
     unmarked = sum(1 for s in sessions if s.marker is None)
     for s in sessions:
         nav = s.navigator
-        if nav.pose is None or (s.marker is None and unmarked > 1):
+        now_seen = None if seen is None else seen.get(s.ugv_id)
+        pose = now_seen if isinstance(now_seen, PoseEstimate) else nav.pose
+        if pose is None or (s.marker is None and unmarked > 1):
             continue
         cmd = s.last_command
         radius = nav.params.live.robot_radius_m if nav.params.live is not None else 0.10
         active = nav.state in MOVING_STATES
+        waiting = nav.state == NavState.BLOCKED
         everyone.append(
             Peer(
                 s.ugv_id,
-                nav.pose.x,
-                nav.pose.y,
-                nav.pose.theta,
+                pose.x,
+                pose.y,
+                pose.theta,
                 0.0 if cmd is None else cmd.linear_x,
                 0.0 if cmd is None else cmd.angular_z,
                 radius,
                 active,
-                remaining(s.cached_reference(), nav.pose.x, nav.pose.y) if active else None,
+                remaining(s.cached_reference(), pose.x, pose.y) if active else None,
+                waiting,
             )
         )
     return {s.ugv_id: tuple(p for p in everyone if p.ugv_id != s.ugv_id) for s in sessions}
@@ -333,10 +397,14 @@ def locate_fleet(
     return locate({s.ugv_id: s.marker for s in sessions}, image, geometry, hints)
 
 
-def tell_peers(sessions: Sequence[Session]) -> None:
-    """Give each session's Navigator the others (:func:`peers_of`) and its priority:
-    call it once a frame's commands are out, before the live world is looked at."""
-    peers = peers_of(sessions) if len(sessions) > 1 else {}
+def tell_peers(sessions: Sequence[Session], seen: dict[str, Seen] | None = None) -> None:
+    """Give each session's Navigator the others (:func:`peers_of`) and its priority.
+
+    Call it twice a frame: with ``seen`` before the commands, so that each UGV's guard
+    (:func:`closing_in`) sees the others where this frame shows them; and once the
+    commands are out, before the live world is looked at, so that each plan sweeps
+    the others along the commands they were just sent."""
+    peers = peers_of(sessions, seen) if len(sessions) > 1 else {}
     for s in sessions:
         s.navigator.peers = peers.get(s.ugv_id, ())
         s.navigator.priority = priority_key(s.ugv_id)

@@ -43,7 +43,15 @@ from server.control.quadratic import (
 )
 from server.errors import InvalidTransition, UGVLinkDown
 from server.errors import LinkTooSlow as LinkTooSlow  # the session imports it from here
-from server.fleet import Peer, Priority, keep_out, peer_block, reachable, yield_point
+from server.fleet import (
+    Peer,
+    Priority,
+    closing_in,
+    keep_out,
+    peer_block,
+    reachable,
+    yield_point,
+)
 from server.planning.hpf import HarmonicPlanner
 from server.planning.interfaces import Plan, Planner
 from server.vision.live import LiveObstacles, LiveParams, LiveView
@@ -233,7 +241,9 @@ class WorldJob:
     peer_cells: BoolGrid | None = None
     yield_xy: tuple[float, float] | None = None  # where it waits now, kept while clear
     plan_age_s: float = math.inf  # since the plan being followed was made
-    peer_states: tuple[tuple[str, bool], ...] = ()  # (id, under way) of the peers last time
+    # (id, under way, waiting) of the peers last time
+    peer_states: tuple[tuple[str, bool, bool], ...] = ()
+    held: bool = False  # the guard held this frame's command: the plan drives into a peer
 
     def run(self) -> WorldResult:
         view = self.live.update(self.image, self.t_capture, list(self.ugvs), self.horizon_s)
@@ -245,9 +255,9 @@ class WorldJob:
                 self.peers, self.geometry, horizon, self.grow_m, self.start_xy, self.goal_xy
             )
         before = self.peer_cells
-        states = tuple((p.ugv_id, p.active) for p in self.peers)
-        # A peer that stops being under way (it arrived) changes what yields to what,
-        # even where its cells stay the same: a UGV waiting for it must look again.
+        states = tuple((p.ugv_id, p.active, p.waiting) for p in self.peers)
+        # A peer that stops being under way (it arrived) or starts waiting changes what
+        # yields to what, even where its cells stay the same: the others look again.
         moved = (
             (cells is None) != (before is None)
             or (cells is not None and before is not None and not np.array_equal(cells, before))
@@ -255,16 +265,20 @@ class WorldJob:
         )
         version = self.live_version + 1 if view.changed or moved else self.live_version
         free = view.free if cells is None else view.free & ~cells
+        higher = tuple(p for p in self.peers if p.active and p.priority < self.priority)
+        waited_for = tuple(p for p in higher if p.waiting)
         if self.blocked or self.yielding:
             retry = self.tried_version != version  # something moved: perhaps a way opened
         else:
-            # A plan on the static map holds while nothing live is in view.
+            # A plan on the static map holds while nothing live is in view, and no
+            # higher-priority UGV waits for a way that it may cut.
             retry = self.plan_version != version and (
                 self.plan_version != STATIC_MAP
                 or bool(view.blocked.any())
                 or (cells is not None and bool(cells.any()))
+                or bool(waited_for)
             )
-            if retry and not view.changed and self.plan_age_s < PEER_REPLAN_S:
+            if retry and not view.changed and self.plan_age_s < PEER_REPLAN_S and not self.held:
                 # Only the other UGVs moved, and they are swept ahead by this much more:
                 # the plan holds that long (a fleet's re-solves would otherwise fill the
                 # world's thread many times over).
@@ -273,15 +287,21 @@ class WorldJob:
             return WorldResult(self, view, version, peer_cells=cells, peer_states=states)
         assert self.start_xy is not None and self.goal_xy is not None
         t0 = time.perf_counter()
-        higher = tuple(p for p in self.peers if p.active and p.priority < self.priority)
         avoid = keep_out(higher, self.geometry, self.grow_m) if higher else None
         if self.yielding and avoid is not None:
             # Back on the way only along a way that keeps clear of those yielded to.
             plan, error = self._plan(free & ~avoid, self.goal_xy)
+        elif waited_for:
+            # A higher-priority UGV waits for a way: its way is reserved (server.fleet).
+            plan, error = self._plan(
+                free & ~keep_out(waited_for, self.geometry, self.grow_m), self.goal_xy
+            )
         else:
             plan, error = self._plan(free, self.goal_xy)
         stuck_by_peers = plan is None and (
-            self.yielding or reachable(view.free, self.geometry, self.start_xy, self.goal_xy)
+            self.yielding
+            or bool(waited_for)
+            or reachable(view.free, self.geometry, self.start_xy, self.goal_xy)
         )
         if stuck_by_peers and avoid is not None:
             target = self.yield_xy
@@ -345,7 +365,7 @@ class WorldResult:
     # there already), and to whom.
     yield_xy: tuple[float, float] | None = None
     yielding_to: tuple[str, ...] = ()
-    peer_states: tuple[tuple[str, bool], ...] = ()
+    peer_states: tuple[tuple[str, bool, bool], ...] = ()
 
 
 class NavigatorParams(BaseModel):
@@ -366,6 +386,11 @@ class NavigatorParams(BaseModel):
         le=10.0,
         description="what the UGV needs to react to a mover and stop: each mover is "
         "inflated by where it can be this much after its command acts, too",
+    )
+    peer_guard: bool = Field(
+        True,
+        description="hold a command that would drive into another UGV sooner than "
+        "stopping would (server.fleet.closing_in), whatever the plan, which may lag",
     )
     blocked_wait_s: float = Field(
         30.0,
@@ -429,10 +454,13 @@ class Navigator:
         self.priority: Priority = ()
         self.yield_xy: tuple[float, float] | None = None
         self.yielding_to: tuple[str, ...] = ()
+        # The peers this frame's command was held for (fleet.closing_in): its plan
+        # would have driven into them, which a re-solve has not caught up with yet.
+        self.held_by: tuple[str, ...] = ()
         self._yield_plan: Plan | None = None  # the plan that leads to yield_xy
         self._planned_at = -math.inf  # when the live world last made the plan
         self._peer_cells: BoolGrid | None = None
-        self._peer_states: tuple[tuple[str, bool], ...] = ()
+        self._peer_states: tuple[tuple[str, bool, bool], ...] = ()
 
     # -- the one place where state changes -----------------------------------------
     def _fire(self, event: Event) -> None:
@@ -609,6 +637,7 @@ class Navigator:
             self.last_error = self.link_too_slow
             self._fire(Event.LINK_TOO_SLOW)
         self._found = found
+        self.held_by = ()
         if self.state in MOVING_STATES:
             if not found or not self.link_up:
                 self._fire(Event.UGV_LOST)
@@ -655,10 +684,8 @@ class Navigator:
         """
         if self.live is None or self._world_busy:
             return None
-        frame_s = 0.0 if self._last_capture is None else max(0.0, t_capture - self._last_capture)
+        horizon = self._reaction_horizon(t_capture, now)
         self._last_capture = t_capture
-        horizon = (now - t_capture) + self.command_delay_s + min(frame_s, 0.5)
-        horizon += self.params.reaction_s
         disc = self._ugv_disc()  # where it was last seen, if not found now: still not new
         follow = self._found and self.state in _LIVE_STATES
         assert self.params.live is not None
@@ -693,7 +720,15 @@ class Navigator:
             yield_xy=self.yield_xy if self.state == NavState.YIELDING else None,
             plan_age_s=now - self._planned_at,
             peer_states=self._peer_states,
+            held=bool(self.held_by),
         )
+
+    def _reaction_horizon(self, t_capture: float, now: float) -> float:
+        """How far ahead of ``t_capture`` what moves must be foreseen (see
+        :meth:`world_job`): the frame's age, the command's delay, a frame, a reaction."""
+        frame_s = 0.0 if self._last_capture is None else max(0.0, t_capture - self._last_capture)
+        horizon = (now - t_capture) + self.command_delay_s + min(frame_s, 0.5)
+        return horizon + self.params.reaction_s
 
     def world_abandoned(self) -> None:
         """The job :meth:`world_job` handed out will not finish (it raised)."""
@@ -782,6 +817,7 @@ class Navigator:
             "blocked_since": self.blocked_since,
             "yield_point": None if self.yield_xy is None else list(self.yield_xy),
             "yielding_to": list(self.yielding_to),
+            "held_by": list(self.held_by),
             "obstacle_cells": 0 if view is None else int(view.obstacles.sum()),
             "blocked_cells": 0 if view is None else int(view.blocked.sum()),
             "movers": []
@@ -824,6 +860,17 @@ class Navigator:
         if self.gsm is not None:
             pose = self.gsm.prepare(pose, t_capture, now)
         self.last_output = self.controller.compute(pose, self.plan)
-        if self.gsm is None:
-            return self.last_output.twist
-        return self.gsm.scale(self.last_output.twist, now)
+        twist = self.last_output.twist
+        if self.gsm is not None:
+            twist = self.gsm.scaled(twist)
+        if self.peers and self.params.peer_guard:
+            seen = (self.pose.x, self.pose.y, self.pose.theta)
+            radius = self.params.live.robot_radius_m if self.params.live is not None else 0.10
+            horizon = self._reaction_horizon(t_capture, now)
+            command = (twist.linear_x, twist.angular_z)
+            self.held_by = closing_in(seen, command, radius, self.peers, horizon)
+            if self.held_by:
+                return STOP  # on_frame records the stop for the predictor
+        if self.gsm is not None:
+            self.gsm.preprocessor.record(now, twist)
+        return twist

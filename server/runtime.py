@@ -561,6 +561,7 @@ class ServerRuntime:
         self.frame_shape = (int(image.shape[0]), int(image.shape[1]))
         links = list(self.ugvs.values())  # a snapshot: a UGV may leave meanwhile
         seen = locate_fleet(links, image, self.geometry)  # every marker, in one pass
+        tell_peers(links, seen)  # where this frame shows the others, for each one's guard
         sent = [
             link
             for link in links

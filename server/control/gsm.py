@@ -544,12 +544,19 @@ class GainScheduler:
         return self.camera_latency.srtt or 0.0
 
     def scale(self, twist: Twist, now: float) -> Twist:
+        """``twist`` scaled by the scheduled gain, and recorded as sent at ``now``."""
+        out = self.scaled(twist)
+        self.preprocessor.record(now, out)
+        return out
+
+    def scaled(self, twist: Twist) -> Twist:
+        """``twist`` scaled by the scheduled gain, not yet recorded as sent (the caller
+        records what it does send: this, or a stop)."""
         bound = self._loop_bound()
         if self.options.schedule and bound is not None:
             self.gain = self.table.gain(bound, self.check.error_cm)
         else:
             self.gain = 1.0
         # Scaling may push past the wheel limits: saturate again, keeping the curvature.
-        out = Twist(*saturate(twist.linear_x * self.gain, twist.angular_z * self.gain, self.limits))
-        self.preprocessor.record(now, out)
-        return out
+        v, w = twist.linear_x * self.gain, twist.angular_z * self.gain
+        return Twist(*saturate(v, w, self.limits))

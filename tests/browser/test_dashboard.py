@@ -316,6 +316,20 @@ class YieldMissed(Exception):
     """ugv2 did not reach the yielding state in time."""
 
 
+def fleet_brief(http) -> str:
+    """Each UGV's state, pose, sync and live-world timing: short enough to survive the
+    folding of a CI log, which the whole status does not."""
+    out = []
+    for u in http.get("/api/ugvs").json()["ugvs"]:
+        live, pose = u.get("live") or {}, u.get("pose") or {}
+        out.append(
+            f"{u['id']}: {u['state']} at ({pose.get('x', 0):.2f}, {pose.get('y', 0):.2f}) "
+            f"synced={u.get('synced')} replan_ms={live.get('replan_ms')} "
+            f"held_by={live.get('held_by')} yielding_to={live.get('yielding_to')}"
+        )
+    return "; ".join(out)
+
+
 def _stage_a_yield(browser, shots) -> None:
     spec = builtin_scenario("fleet-corridor")
     system = LocalSystem(scene_from_scenario(spec), prefix="ispace-fleet-", ugvs=fleet_of(spec))
@@ -347,8 +361,7 @@ def _stage_a_yield(browser, shots) -> None:
             try:
                 wait_until(yielding_shown, 40, "ugv2 to yield")
             except AssertionError as err:
-                fleet = http.get("/api/ugvs").text
-                raise YieldMissed(f"{err}; ugv2 went {seen}; {fleet}") from err
+                raise YieldMissed(f"{err}; ugv2 went {seen}; {fleet_brief(http)}") from err
             assert "yielding to ugv1" in (entry2.get_attribute("title") or "")
             wait_until(lambda: canvas.get_attribute("data-yield-points") == "1", 5, "a yield point")
             colour = hex_rgb(entry2.get_attribute("data-colour"))

@@ -57,6 +57,22 @@ def test_head_on_in_a_corridor_the_lower_priority_yields_and_both_arrive():
     assert first.min_clearance_cm >= 0 and second.min_clearance_cm >= 0
 
 
+def test_a_higher_priority_ugv_waiting_at_a_corridor_has_its_way_reserved():
+    """ugv2 starts inside the corridor, so ugv1 finds its way cut at once and waits
+    (blocked) outside, where ugv2 could drive round it. Without the reservation ugv2
+    went first, and ugv1 waited until ugv2 had arrived; with it ugv2 backs out."""
+    spec = builtin_scenario("fleet-corridor")
+    inside = spec.ugvs[1].model_copy(update={"start": (2.3, 1.5, 180.0)})
+    spec = spec.model_copy(update={"ugvs": [spec.ugvs[0], inside]})
+    # Cut short: by then ugv1 is under way through the corridor and ugv2 still waits.
+    base = RunConfig(scene=scene_from_scenario(spec), delay_s=0.1, gsm=SERVER_GSM, max_time_s=20)
+    result = run_fleet(spec, base)
+    assert result.ugv_collisions == 0 and not result.collided
+    assert result.yielding_s["ugv1"] == 0.0 and result.yielding_s["ugv2"] > 10.0
+    first, second = result.ugvs["ugv1"], result.ugvs["ugv2"]
+    assert first.final_state == "navigating" and second.final_state == "yielding"
+
+
 @pytest.mark.parametrize("fmt", ["json"])
 def test_simulate_prints_each_ugv_and_the_fleet_keys(tmp_path, fmt):
     path = tmp_path / "cross.json"

@@ -6,15 +6,26 @@ import sqlite3
 import struct
 import time
 import zlib
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 from websockets.exceptions import ConnectionClosed
-from websockets.sync.client import connect
+from websockets.sync.client import ClientConnection, connect
 
 from experiments.launcher import completed_run
 from tests.integration.system import wait_until
 
 pytestmark = pytest.mark.integration
+
+
+def read_until_closed(ws: ClientConnection) -> tuple[list[str | bytes], ConnectionClosed]:
+    """Every message until the peer closes, and how it closed."""
+    received: list[str | bytes] = []
+    while True:
+        try:
+            received.append(ws.recv(timeout=10))
+        except ConnectionClosed as closed:
+            return received, closed
 
 
 def moving(system, threshold=0.05):
@@ -173,15 +184,20 @@ def test_hostile_websocket_messages_leave_others_unaffected(system):
     # Broken frames between good clock-sync replies are still broken frames in a row;
     # and however many there are, they draw a few error replies a second, not one each.
     with connect(system.ws + "/ws/camera", proxy=None, additional_headers=system.auth) as cam:
-        errors = 0
-        with pytest.raises(ConnectionClosed) as info:
-            for _ in range(30):
-                t = time.time()
-                cam.send(json.dumps({"type": "sync", "t1": t, "t2": t, "t3": t}))
-                cam.send(b"ISF1" + b"\0" * 40)
-            while True:
-                errors += json.loads(cam.recv(timeout=5))["type"] == "error"
-        assert info.value.rcvd is not None and info.value.rcvd.code == 1003
+        # Replies are read while the frames go out: the server may close before the last
+        # send, and what it said before closing must still be counted.
+        with ThreadPoolExecutor(1) as pool:
+            replies = pool.submit(read_until_closed, cam)
+            try:
+                for _ in range(30):
+                    t = time.time()
+                    cam.send(json.dumps({"type": "sync", "t1": t, "t2": t, "t3": t}))
+                    cam.send(b"ISF1" + b"\0" * 40)
+            except ConnectionClosed:
+                pass
+            received, closed = replies.result(timeout=30)
+        assert closed.rcvd is not None and closed.rcvd.code == 1003
+        errors = sum(json.loads(m)["type"] == "error" for m in received)
         assert 1 <= errors <= 8
     # The real UGV is connected as ugv1: a second client with its id gets nothing.
     with connect(system.ws + "/ws/ugv/ugv1", proxy=None, additional_headers=system.auth) as ws:

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from server.fleet import (
+    GUARD_MARGIN_M,
     Peer,
+    closing_in,
     keep_out,
     peer_block,
     predict,
@@ -40,6 +42,30 @@ def test_prediction_follows_the_commanded_arc():
     arc = predict(peer(1.0, 1.0, 0.0, v=0.5, w=1.0), math.pi / 2)
     assert arc[-1] == pytest.approx((1.5, 1.5), abs=1e-9)
     assert predict(peer(1.0, 1.0), 1.0) == [(1.0, 1.0)]  # standing: where it stands
+
+
+def test_the_guard_holds_a_ugv_that_would_drive_into_a_peer():
+    # Head-on, 0.5 m apart, each at 0.3 m/s: within 1 s they would touch (0.20 m).
+    oncoming = peer(2.0, 1.5, math.pi, v=0.3)
+    assert closing_in((1.5, 1.5, 0.0), (0.3, 0.0), 0.10, [oncoming], 1.0) == ("ugv2",)
+    # A short horizon sees no contact yet; stopping is never refused.
+    assert closing_in((1.5, 1.5, 0.0), (0.3, 0.0), 0.10, [oncoming], 0.2) == ()
+    assert closing_in((1.5, 1.5, 0.0), (0.0, 0.0), 0.10, [oncoming], 1.0) == ()
+    # The other may be held as well: driving into where it stands is refused too, even
+    # while it drives away (it may stop).
+    leaving = peer(1.75, 1.5, 0.0, v=0.3)
+    assert closing_in((1.5, 1.5, 0.0), (0.3, 0.0), 0.10, [leaving], 1.0) == ("ugv2",)
+
+
+def test_the_guard_lets_a_ugv_pass_beside_or_back_away():
+    clear = 0.20 + GUARD_MARGIN_M + 0.01  # the centres' least distance when passing
+    beside = peer(2.0, 1.5 + clear, math.pi, v=0.3)
+    assert closing_in((1.5, 1.5, 0.0), (0.3, 0.0), 0.10, [beside], 2.0) == ()
+    # Already within reach (the other drove up), backing off or turning is allowed.
+    close = peer(1.7, 1.5, math.pi, v=0.0)
+    assert closing_in((1.5, 1.5, 0.0), (-0.2, 0.0), 0.10, [close], 1.0) == ()
+    assert closing_in((1.5, 1.5, 0.0), (0.0, 1.0), 0.10, [close], 1.0) == ()
+    assert closing_in((1.5, 1.5, 0.0), (0.1, 0.0), 0.10, [close], 1.0) == ("ugv2",)
 
 
 def cell(xy: tuple[float, float]) -> tuple[int, int]:

@@ -142,3 +142,30 @@ def test_a_new_link_holds_the_ugv_still_until_it_acts_on_commands():
     assert {c.linear_x for c in rig.nav.gsm.preprocessor.sent} == {0.0}
     rig.nav.ugv_synced = True
     assert rig.frame(start).linear_x > 0
+
+
+def test_a_ugv_whose_plan_drives_into_a_peer_is_held_until_a_re_solve_catches_up():
+    """Re-solves lag on a busy machine: a plan made before the other UGV came near still
+    leads through it. The guard (fleet.closing_in) holds the command, says for whom,
+    and tells the GSM's predictor the stop it sent, not the motion it refused."""
+    from server.control.gsm import GainScheduler
+    from server.fleet import Peer
+
+    rig = Rig()
+    rig.nav.gsm = GainScheduler()
+    start = rig.scene.start
+    rig.frame(start)
+    rig.nav.set_goal(rig.scene.goal_xy)
+    rig.frame(start)
+    rig.plan()
+    driving = rig.frame(start)
+    assert driving.linear_x > 0
+    x, y, theta = start
+    ahead = (x + 0.3 * math.cos(theta), y + 0.3 * math.sin(theta))
+    rig.nav.peers = (Peer("ugv2", *ahead, theta + math.pi, 0.2, 0.0, 0.10, True),)
+    held = rig.frame(start)
+    assert held.state == NavState.NAVIGATING and (held.linear_x, held.angular_z) == (0.0, 0.0)
+    assert rig.nav.held_by == ("ugv2",) and rig.nav.live_status()["held_by"] == ["ugv2"]
+    assert rig.nav.gsm.preprocessor.sent[-1].linear_x == 0.0
+    rig.nav.peers = ()  # it has gone
+    assert rig.frame(start).linear_x > 0 and rig.nav.held_by == ()
