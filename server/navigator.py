@@ -64,6 +64,11 @@ PlannerFactory = Callable[[npt.NDArray[np.bool_], GridGeometry], Planner]
 BoolGrid = npt.NDArray[np.bool_]
 REPLAN_LOG = 512  # re-solve times kept for the status's percentiles
 RATE_WINDOW_S = 5.0  # replans per second are counted over this
+# While a re-solve is out (a busy machine: a second or more), the newest this many
+# frames wait for the next job, whose live model observes them in order: enough frames
+# in a row to confirm a mover (LiveParams.persistence) and measure its speed, and
+# few enough that a lagging job is not made to lag more.
+UNSEEN_FRAMES = 8
 PEER_REPLAN_S = 0.2  # a plan is kept this long while only other UGVs move (see WorldJob)
 STATIC_MAP = -1  # the live-map version of a plan made on the static map
 NO_PLAN = -2  # ... of a plan that no longer holds (the last replan found no way)
@@ -244,8 +249,13 @@ class WorldJob:
     # (id, under way, waiting) of the peers last time
     peer_states: tuple[tuple[str, bool, bool], ...] = ()
     held: bool = False  # the guard held this frame's command: the plan drives into a peer
+    # The frames that came while the last job was out (image, t_capture, UGV discs), in
+    # order: the live model observes them first (see UNSEEN_FRAMES).
+    unseen: tuple[tuple[npt.NDArray[np.uint8], float, tuple[Disc, ...]], ...] = ()
 
     def run(self) -> WorldResult:
+        for image, t_capture, ugvs in self.unseen:
+            self.live.observe(image, t_capture, ugvs)
         view = self.live.update(self.image, self.t_capture, list(self.ugvs), self.horizon_s)
         cells = None
         if self.peers:
@@ -445,6 +455,11 @@ class Navigator:
         self._last_capture: float | None = None
         self._found = False  # whether the last frame showed the UGV
         self._world_busy = False  # a WorldJob is out (see world_job)
+        self._job_out_at: float | None = None  # when it was handed out
+        self.world_lag_s = 0.0  # how late re-solves land, smoothed (see world_finished)
+        self._unseen: deque[tuple[npt.NDArray[np.uint8], float, tuple[Disc, ...]]] = deque(
+            maxlen=UNSEEN_FRAMES
+        )
         # Bumped whenever a WorldJob's re-solve would no longer apply: a new map, goal
         # or plan, a cancel.
         self._generation = 0
@@ -483,6 +498,7 @@ class Navigator:
         self._generation += 1
         self.live = None
         self.live_view = None
+        self._unseen.clear()  # frames for the model being replaced
         self._plan_version = STATIC_MAP
         if background is not None and self.params.live is not None:
             self.live = LiveObstacles(background, obstacles, self.params.live)
@@ -682,18 +698,26 @@ class Navigator:
         ``now - t_capture`` old, a command acts ``command_delay_s`` after it is sent,
         the next frame comes a frame later, and the UGV needs ``reaction_s`` to react.
         """
-        if self.live is None or self._world_busy:
+        if self.live is None:
             return None
-        horizon = self._reaction_horizon(t_capture, now)
-        self._last_capture = t_capture
         disc = self._ugv_disc()  # where it was last seen, if not found now: still not new
-        follow = self._found and self.state in _LIVE_STATES
         assert self.params.live is not None
         res = self.geometry.resolution_m
         discs = [] if disc is None else [disc]
         for p in self.peers:  # the others are never live obstacles: they are peers
             row, col = self.geometry.world_to_pixel(p.x, p.y)
             discs.append(Disc(row, col, p.radius_m / res + self.params.live.ugv_mask_margin_px))
+        if self._world_busy:
+            # The next job shows these frames to the live model before its own.
+            self._unseen.append((image, t_capture, tuple(discs)))
+            return None
+        unseen, self._unseen = tuple(self._unseen), deque(maxlen=UNSEEN_FRAMES)
+        # Its re-solve steers commands until the next one lands: movers are swept that
+        # much further too (nothing, when re-solves keep up with the frames).
+        horizon = self._reaction_horizon(t_capture, now) + self.world_lag_s
+        self._last_capture = t_capture
+        self._job_out_at = now
+        follow = self._found and self.state in _LIVE_STATES
         self._world_busy = True
         return WorldJob(
             live=self.live,
@@ -721,6 +745,7 @@ class Navigator:
             plan_age_s=now - self._planned_at,
             peer_states=self._peer_states,
             held=bool(self.held_by),
+            unseen=unseen,
         )
 
     def _reaction_horizon(self, t_capture: float, now: float) -> float:
@@ -733,12 +758,18 @@ class Navigator:
     def world_abandoned(self) -> None:
         """The job :meth:`world_job` handed out will not finish (it raised)."""
         self._world_busy = False
+        self._job_out_at = None
 
     def world_finished(self, result: WorldResult, now: float) -> None:
         """Take a :class:`WorldJob`'s result: the live view, and the re-solved field or
         its absence (BLOCKED; a way again: NAVIGATING). A result for a map, goal or plan
         since replaced is dropped; the wait limit is checked either way."""
         self._world_busy = False
+        if self._job_out_at is not None:
+            # How late a job's result lands: at once to a longer lag, slowly to a shorter.
+            lag = max(0.0, now - self._job_out_at)
+            self.world_lag_s = lag if lag > self.world_lag_s else 0.9 * self.world_lag_s + 0.1 * lag
+            self._job_out_at = None
         job = result.job
         if job.live is not self.live:
             return  # a new map replaced the live world meanwhile
@@ -814,6 +845,7 @@ class Navigator:
                 "max": ms[-1],
             },
             "replan_method": method,
+            "world_lag_s": self.world_lag_s,
             "blocked_since": self.blocked_since,
             "yield_point": None if self.yield_xy is None else list(self.yield_xy),
             "yielding_to": list(self.yielding_to),

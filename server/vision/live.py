@@ -224,7 +224,8 @@ class LiveObstacles:
     """Live obstacles from a stream of frames of one workspace.
 
     Call :meth:`update` with every frame, in capture order; each call returns the
-    :class:`LiveView` for that frame, which :attr:`last` also holds.
+    :class:`LiveView` for that frame, which :attr:`last` also holds. A frame whose view
+    is not wanted still goes to :meth:`observe`, in its place in the order.
     """
 
     def __init__(
@@ -300,9 +301,42 @@ class LiveObstacles:
         sweep moving obstacles along their velocity (camera latency, command delay and
         a frame).
         """
-        p = self.params
         if horizon_s < 0:
             raise ValueError(f"horizon_s must be >= 0, got {horizon_s}")
+        blobs = self._observe(image, t_capture, ugvs)
+        p = self.params
+
+        # 4. Sweep and grow.
+        obstacles = np.zeros(self._shape, bool)
+        for _, mask, top, left in blobs:
+            _paint(obstacles, mask, top, left)
+        blocked = np.zeros(self._shape, bool)
+        for tr in self._tracks:
+            if tr.seen_t == t_capture or p.coast_unseen:
+                self._block(blocked, tr, t_capture, horizon_s)
+        free = self.static.free & ~blocked
+        previous = self.static.free if self._last is None else self._last.free
+        view = LiveView(
+            obstacles=obstacles,
+            blocked=blocked,
+            free=free,
+            tracks=tuple(self._public(tr) for tr in self._tracks),
+            changed=not np.array_equal(free, previous),
+        )
+        self._last = view
+        return view
+
+    def observe(self, image: npt.NDArray[np.uint8], t_capture: float, ugvs: Sequence[Disc]) -> None:
+        """Steps 1-3 and 5 of :meth:`update` for a frame whose view nobody needs: one
+        that came while the last view was still being used (a re-solve was out). The
+        model must still see it, since persistence and velocities count frames in a
+        row; a model fed every tenth frame would confirm no mover at all."""
+        self._observe(image, t_capture, ugvs)
+
+    def _observe(
+        self, image: npt.NDArray[np.uint8], t_capture: float, ugvs: Sequence[Disc]
+    ) -> list[tuple[tuple[float, float, float], BoolGrid, int, int]]:
+        p = self.params
         gray = self._gray(image)
         gray_f = gray.astype(np.float32)
         ugv = self._ugv_mask(ugvs) if ugvs else None
@@ -338,26 +372,7 @@ class LiveObstacles:
         blobs = self._blobs(fg, persistent)
         self._associate(blobs, t_capture)
         self._tracks = [tr for tr in self._tracks if t_capture - tr.seen_t <= p.max_track_age_s]
-
-        # 4. Sweep and grow.
-        obstacles = np.zeros(self._shape, bool)
-        for _, mask, top, left in blobs:
-            _paint(obstacles, mask, top, left)
-        blocked = np.zeros(self._shape, bool)
-        for tr in self._tracks:
-            if tr.seen_t == t_capture or p.coast_unseen:
-                self._block(blocked, tr, t_capture, horizon_s)
-        free = self.static.free & ~blocked
-        previous = self.static.free if self._last is None else self._last.free
-        view = LiveView(
-            obstacles=obstacles,
-            blocked=blocked,
-            free=free,
-            tracks=tuple(self._public(tr) for tr in self._tracks),
-            changed=not np.array_equal(free, previous),
-        )
-        self._last = view
-        return view
+        return blobs
 
     def _learn(
         self,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -71,6 +72,21 @@ def test_a_higher_priority_ugv_waiting_at_a_corridor_has_its_way_reserved():
     assert result.yielding_s["ugv1"] == 0.0 and result.yielding_s["ugv2"] > 10.0
     first, second = result.ugvs["ugv1"], result.ugvs["ugv2"]
     assert first.final_state == "navigating" and second.final_state == "yielding"
+
+
+def test_the_guard_keeps_a_fleet_apart_while_its_re_solves_lag():
+    """Four UGVs swap corners, each re-solve landing 1.5 s late (a loaded machine):
+    their plans are then made before they see each other coming. Without the guard
+    they drive into each other; with it no two touch."""
+    spec = builtin_scenario("fleet-swap")
+    base = RunConfig(
+        scene=scene_from_scenario(spec), delay_s=0.1, gsm=SERVER_GSM, max_time_s=25,
+        world_lag_s=1.5,
+    )  # fmt: skip
+    unguarded = run_fleet(spec, replace(base, peer_guard=False))
+    assert unguarded.ugv_collisions > 0
+    guarded = run_fleet(spec, base)
+    assert guarded.ugv_collisions == 0 and not guarded.collided
 
 
 @pytest.mark.parametrize("fmt", ["json"])

@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from camera_sim.scenes import Round, Scene, scene_from_scenario
+from camera_sim.scenes import Round, Scene, scene_by_name, scene_from_scenario
 from experiments.catalog.moving import cases, door
 from experiments.harness import Contacts, RunConfig, run
 from server.control.gsm import GsmOptions
@@ -84,6 +84,16 @@ def test_a_crossing_mover_is_avoided_where_the_static_map_collides():
     assert static.collided
     assert live.arrived and not live.collided, live.summary()
     assert live.replans > 0 and math.isfinite(live.min_clearance_cm)
+
+
+def test_a_crossing_mover_is_avoided_while_re_solves_lag_half_a_second():
+    """On a busy machine each re-solve lands half a second late (15 frames): the live
+    model still sees every frame (it collided when it saw only those of the jobs), and
+    movers are swept further by the lag."""
+    scene = scene_by_name("crossing")
+    lagging = run(RunConfig(scene, gsm=SERVER_LOOP, max_time_s=60, world_lag_s=0.5))
+    assert lagging.arrived and not lagging.collided, lagging.summary()
+    assert 0 < lagging.replans < 30  # one job at a time: far fewer than frames
 
 
 def test_a_world_job_is_one_at_a_time_and_a_stale_one_changes_no_plan():

@@ -191,6 +191,29 @@ def test_velocity_of_a_mover_crossing_at_half_a_meter_per_second() -> None:
     assert views[-1].tracks[0].id == views[15].tracks[0].id  # one track all along
 
 
+def test_frames_only_observed_still_confirm_and_measure_a_mover() -> None:
+    """A busy server wants a view of one frame in ten (its re-solve is out meanwhile).
+    Fed only those, the model never confirms the mover (its pixels are not foreground
+    three frames in a row); shown the rest with observe, it tracks it as before."""
+    rig = Rig(scenario(CROSSING))
+    decimated, observed, every = rig.live(), rig.live(), rig.live()
+    for k in range(round(2.0 * FPS) + 1):
+        t, frame = k / FPS, rig.frame(k / FPS)
+        view = every.update(frame, t, [], 0.5)
+        if k % 10 == 0:
+            sparse = decimated.update(frame, t, [], 0.5)
+            full = observed.update(frame, t, [], 0.5)
+        else:
+            observed.observe(frame, t, [])
+    assert not sparse.tracks and not sparse.blocked.any()
+    (track,) = full.tracks
+    mover = rig.scene.movers_at(2.0)[0]
+    assert math.hypot(track.x - mover.x, track.y - mover.y) < 0.015
+    assert math.hypot(track.vx - 0.5, track.vy) < 0.05
+    # Observing is updating without the view: the same model as one viewed every frame.
+    assert full.tracks == view.tracks and np.array_equal(full.free, view.free)
+
+
 def test_the_sweep_blocks_ahead_of_the_mover_and_not_behind() -> None:
     horizon = 0.6  # 0.3 m ahead at 0.5 m/s
     reach = 0.15 + 0.13  # the disc's radius + robot radius + margin
