@@ -41,6 +41,7 @@ from server.maps import image_map
 from server.navigator import Navigator, NavState, WorldResult
 from server.planning.hpf import HarmonicPlanner
 from server.session import SampleRecord, Session
+from server.vision.live import LiveObstacles
 from shared.delay import DelayModel, OrderedLink
 from shared.images import decode_image
 from shared.scenario import Scenario
@@ -152,11 +153,14 @@ class FleetSimulation:
         loaded = image_map(empty, scene.geometry.size_m)
         assert loaded.obstacles is not None
         planner: HarmonicPlanner | None = None
+        # One live model for the fleet, as the server keeps one: each frame observed once.
+        shared: LiveObstacles | None = None
         self.agents: list[Agent] = []
         for k, (entry, marker) in enumerate(zip(spec.ugvs, markers_of(spec), strict=True)):
             start: Pose = (entry.start[0], entry.start[1], math.radians(entry.start[2]))
             nav = navigator_for(c)
-            nav.set_obstacle_map(loaded.obstacles, background=empty)
+            nav.set_obstacle_map(loaded.obstacles, background=empty, live=shared)
+            shared = nav.live
             if c.make_planner is HarmonicPlanner and c.live:
                 # One factorization of the map for the fleet, as the server keeps one.
                 if planner is None:

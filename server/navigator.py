@@ -25,7 +25,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 from typing import Any, Protocol, runtime_checkable
 
@@ -64,11 +64,6 @@ PlannerFactory = Callable[[npt.NDArray[np.bool_], GridGeometry], Planner]
 BoolGrid = npt.NDArray[np.bool_]
 REPLAN_LOG = 512  # re-solve times kept for the status's percentiles
 RATE_WINDOW_S = 5.0  # replans per second are counted over this
-# While a re-solve is out (a busy machine: a second or more), the newest this many
-# frames wait for the next job, whose live model observes them in order: enough frames
-# in a row to confirm a mover (LiveParams.persistence) and measure its speed, and
-# few enough that a lagging job is not made to lag more.
-UNSEEN_FRAMES = 8
 PEER_REPLAN_S = 0.2  # a plan is kept this long while only other UGVs move (see WorldJob)
 STATIC_MAP = -1  # the live-map version of a plan made on the static map
 NO_PLAN = -2  # ... of a plan that no longer holds (the last replan found no way)
@@ -216,16 +211,15 @@ class PlanResult:
 
 @dataclass(frozen=True)
 class WorldJob:
-    """One frame's live-world work (:meth:`Navigator.world_job`): the frame against
-    the empty workspace, and a re-solved field if the live map calls for one. Pure
-    but for the live model and the planner's warm start it updates, which no one else
-    touches while it is out; so it may run on another thread."""
+    """One frame's live-world work (:meth:`Navigator.world_job`): the newest frame
+    offered to the live model, and a re-solved field if the live map calls for one.
+    Pure but for the live model (which locks itself: a fleet's Navigators share it) and
+    the planner's warm start, which no one else touches while it is out; so it may run
+    on another thread."""
 
     live: LiveObstacles
-    image: npt.NDArray[np.uint8]
     t_capture: float
     horizon_s: float
-    ugvs: tuple[Disc, ...]
     follow: bool  # whether a run is under way that the live map steers
     blocked: bool
     start_xy: tuple[float, float] | None
@@ -249,14 +243,14 @@ class WorldJob:
     # (id, under way, waiting) of the peers last time
     peer_states: tuple[tuple[str, bool, bool], ...] = ()
     held: bool = False  # the guard held this frame's command: the plan drives into a peer
-    # The frames that came while the last job was out (image, t_capture, UGV discs), in
-    # order: the live model observes them first (see UNSEEN_FRAMES).
-    unseen: tuple[tuple[npt.NDArray[np.uint8], float, tuple[Disc, ...]], ...] = ()
+    previous_free: BoolGrid | None = None  # the free space of this UGV's last view
 
     def run(self) -> WorldResult:
-        for image, t_capture, ugvs in self.unseen:
-            self.live.observe(image, t_capture, ugvs)
-        view = self.live.update(self.image, self.t_capture, list(self.ugvs), self.horizon_s)
+        view = self.live.newest_view(self.horizon_s)
+        assert view is not None  # the job's own frame was offered
+        # Changed since this UGV's last view (the model's own flag is since anyone's).
+        last = self.live.static.free if self.previous_free is None else self.previous_free
+        view = replace(view, changed=not np.array_equal(view.free, last))
         cells = None
         if self.peers:
             # Swept further by the time a plan may be kept while only the peers move.
@@ -457,9 +451,6 @@ class Navigator:
         self._world_busy = False  # a WorldJob is out (see world_job)
         self._job_out_at: float | None = None  # when it was handed out
         self.world_lag_s = 0.0  # how late re-solves land, smoothed (see world_finished)
-        self._unseen: deque[tuple[npt.NDArray[np.uint8], float, tuple[Disc, ...]]] = deque(
-            maxlen=UNSEEN_FRAMES
-        )
         # Bumped whenever a WorldJob's re-solve would no longer apply: a new map, goal
         # or plan, a cancel.
         self._generation = 0
@@ -486,11 +477,16 @@ class Navigator:
 
     # -- inputs ---------------------------------------------------------------------
     def set_obstacle_map(
-        self, obstacles: ObstacleMap, background: npt.NDArray[np.uint8] | None = None
+        self,
+        obstacles: ObstacleMap,
+        background: npt.NDArray[np.uint8] | None = None,
+        live: LiveObstacles | None = None,
     ) -> None:
         """Use this map (e.g. from an uploaded empty-workspace image) from now on;
         ``background`` is the image it came from, which live frames are compared with
-        (None: the next frame is taken as the empty workspace)."""
+        (None: the next frame is taken as the empty workspace). ``live``: the live model
+        of the UGVs under the same camera, to share instead of making one (made from
+        this map and background, with these Navigator's live parameters)."""
         if obstacles.free.shape != (self.geometry.height, self.geometry.width):
             raise ValueError("obstacle map does not match the camera geometry")
         self.obstacles = obstacles
@@ -498,9 +494,12 @@ class Navigator:
         self._generation += 1
         self.live = None
         self.live_view = None
-        self._unseen.clear()  # frames for the model being replaced
         self._plan_version = STATIC_MAP
-        if background is not None and self.params.live is not None:
+        if self.params.live is None:
+            return
+        if live is not None:
+            self.live = live
+        elif background is not None:
             self.live = LiveObstacles(background, obstacles, self.params.live)
 
     def set_goal(self, goal_xy: tuple[float, float]) -> None:
@@ -707,11 +706,11 @@ class Navigator:
         for p in self.peers:  # the others are never live obstacles: they are peers
             row, col = self.geometry.world_to_pixel(p.x, p.y)
             discs.append(Disc(row, col, p.radius_m / res + self.params.live.ugv_mask_margin_px))
+        # Every frame goes to the model, so that it sees frames in a row even while a
+        # re-solve is out: the next job's view then observes those that waited.
+        self.live.offer(image, t_capture, discs)
         if self._world_busy:
-            # The next job shows these frames to the live model before its own.
-            self._unseen.append((image, t_capture, tuple(discs)))
             return None
-        unseen, self._unseen = tuple(self._unseen), deque(maxlen=UNSEEN_FRAMES)
         # Its re-solve steers commands until the next one lands: movers are swept that
         # much further too (nothing, when re-solves keep up with the frames).
         horizon = self._reaction_horizon(t_capture, now) + self.world_lag_s
@@ -721,10 +720,8 @@ class Navigator:
         self._world_busy = True
         return WorldJob(
             live=self.live,
-            image=image,
             t_capture=t_capture,
             horizon_s=horizon,
-            ugvs=tuple(discs),
             follow=follow and self.goal_xy is not None and self.pose is not None,
             blocked=self.state == NavState.BLOCKED,
             start_xy=None if self.pose is None else (self.pose.x, self.pose.y),
@@ -745,7 +742,7 @@ class Navigator:
             plan_age_s=now - self._planned_at,
             peer_states=self._peer_states,
             held=bool(self.held_by),
-            unseen=unseen,
+            previous_free=None if self.live_view is None else self.live_view.free,
         )
 
     def _reaction_horizon(self, t_capture: float, now: float) -> float:

@@ -45,6 +45,7 @@ from server.settings import ServerSettings
 from server.store import MAP, PLAN, RunStore, pack_map, pack_path
 from server.telemetry import TelemetryHub
 from server.vision.edges import detect_edges
+from server.vision.live import LiveObstacles
 from server.vision.obstacles import ObstacleMap, build_obstacle_map
 from shared.clock import ClockSync
 from shared.errors import BadImage
@@ -159,6 +160,7 @@ class ServerRuntime:
         self.obstacles: ObstacleMap | None = None
         self.planner: HarmonicPlanner | None = None
         self.background: npt.NDArray[np.uint8] | None = None  # the uploaded empty workspace
+        self.live: LiveObstacles | None = None  # the UGVs' one live model (see upload)
         self.ugvs: dict[str, UGVLink] = {}
         self.last_frame = -math.inf  # time.monotonic() of the last good frame
         self.frame_shape: tuple[int, int] | None = None  # (height, width) of the camera's frames
@@ -258,6 +260,13 @@ class ServerRuntime:
         geometry, obstacles, planner, image = await asyncio.to_thread(work)
         self.geometry, self.obstacles, self.planner = geometry, obstacles, planner
         self.background = image
+        # One live model for every UGV under the camera: each frame is observed once.
+        live_params = NavigatorParams().live
+        self.live = (
+            LiveObstacles(image, obstacles, live_params)
+            if self.settings.live_world and live_params is not None
+            else None
+        )
         self.workspace_version += 1
         for link in self.ugvs.values():
             running = link.run_id is not None
@@ -301,7 +310,7 @@ class ServerRuntime:
             params = params.model_copy(update={"live": None})
         nav = Navigator(self.geometry, QuadraticCurveController(limits), params, gsm=gsm)
         if self.obstacles is not None:
-            nav.set_obstacle_map(self.obstacles, background=self.background)
+            nav.set_obstacle_map(self.obstacles, background=self.background, live=self.live)
             nav._planner = self.planner  # the factorization made at upload
         if keep is not None:
             nav.pose = keep.pose

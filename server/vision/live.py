@@ -45,6 +45,8 @@ uncovered.
 from __future__ import annotations
 
 import math
+import threading
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Self
@@ -57,6 +59,9 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from server.vision.obstacles import Disc, ObstacleMap, grow
 
 BoolGrid = npt.NDArray[np.bool_]
+# Frames offered while views lag: enough in a row to confirm a mover (persistence) and
+# measure its speed, few enough that a lagging re-solve is not made to lag more.
+PENDING_FRAMES = 8
 _MAX_SWEEP_COPIES = 64  # copies are then at most ~4 px apart: under 0.2 px of scallop
 
 
@@ -256,6 +261,15 @@ class LiveObstacles:
         self._tracks: list[_TrackState] = []
         self._next_id = 1
         self._last: LiveView | None = None
+        self._blobs_seen: list[tuple[tuple[float, float, float], BoolGrid, int, int]] = []
+        self._seen_t: float | None = None  # the capture time of the frame observed last
+        # Frames offered and not yet observed (see offer), and the newest offered.
+        self._pending: deque[tuple[npt.NDArray[np.uint8], float, tuple[Disc, ...]]] = deque(
+            maxlen=PENDING_FRAMES
+        )
+        self._offered_t: float | None = None
+        # The model is shared by a fleet's world jobs, on several threads.
+        self._lock = threading.RLock()
         k = self.params.opening_px
         self._open = np.ones((k, k), np.uint8) if k > 1 else None
         self._near = np.ones((7, 7), np.uint8)  # "far from foreground": 3 px
@@ -303,12 +317,54 @@ class LiveObstacles:
         """
         if horizon_s < 0:
             raise ValueError(f"horizon_s must be >= 0, got {horizon_s}")
-        blobs = self._observe(image, t_capture, ugvs)
-        p = self.params
+        with self._lock:
+            self._observe(image, t_capture, ugvs)
+            return self._view(horizon_s)
 
-        # 4. Sweep and grow.
+    def observe(self, image: npt.NDArray[np.uint8], t_capture: float, ugvs: Sequence[Disc]) -> None:
+        """Steps 1-3 and 5 of :meth:`update` for a frame whose view nobody needs: one
+        that came while the last view was still being used (a re-solve was out). The
+        model must still see it, since persistence and velocities count frames in a
+        row; a model fed every tenth frame would confirm no mover at all."""
+        with self._lock:
+            self._observe(image, t_capture, ugvs)
+
+    # -- one model for a fleet's Navigators: one camera, one frame, one observation ---
+    def offer(self, image: npt.NDArray[np.uint8], t_capture: float, ugvs: Sequence[Disc]) -> None:
+        """A frame for :meth:`newest_view`, from the frame loop. Each Navigator of a
+        fleet offers every frame; the first offer of a capture time counts. The newest
+        :data:`PENDING_FRAMES` wait, so that a model whose views lag (its re-solves are
+        slow) still observes frames in a row."""
+        with self._lock:
+            if self._offered_t is not None and t_capture <= self._offered_t:
+                return
+            self._offered_t = t_capture
+            self._pending.append((image, t_capture, tuple(ugvs)))
+
+    def newest_view(self, horizon_s: float) -> LiveView | None:
+        """The view of the newest frame offered, swept ``horizon_s`` ahead, once every
+        frame offered before it is observed, in order (None: none offered yet). Safe
+        from several threads: a fleet's re-solves, each with its own horizon, share the
+        work of observing (each frame once) instead of each repeating it."""
+        if horizon_s < 0:
+            raise ValueError(f"horizon_s must be >= 0, got {horizon_s}")
+        with self._lock:
+            if self._pending:
+                *older, newest = self._pending
+                self._pending.clear()
+                for frame in older:
+                    self._observe(*frame)
+                self._observe(*newest)
+            if self._seen_t is None:
+                return None
+            return self._view(horizon_s)
+
+    def _view(self, horizon_s: float) -> LiveView:
+        """4. Sweep and grow, for the frame observed last."""
+        assert self._seen_t is not None
+        p, t_capture = self.params, self._seen_t
         obstacles = np.zeros(self._shape, bool)
-        for _, mask, top, left in blobs:
+        for _, mask, top, left in self._blobs_seen:
             _paint(obstacles, mask, top, left)
         blocked = np.zeros(self._shape, bool)
         for tr in self._tracks:
@@ -326,16 +382,9 @@ class LiveObstacles:
         self._last = view
         return view
 
-    def observe(self, image: npt.NDArray[np.uint8], t_capture: float, ugvs: Sequence[Disc]) -> None:
-        """Steps 1-3 and 5 of :meth:`update` for a frame whose view nobody needs: one
-        that came while the last view was still being used (a re-solve was out). The
-        model must still see it, since persistence and velocities count frames in a
-        row; a model fed every tenth frame would confirm no mover at all."""
-        self._observe(image, t_capture, ugvs)
-
     def _observe(
         self, image: npt.NDArray[np.uint8], t_capture: float, ugvs: Sequence[Disc]
-    ) -> list[tuple[tuple[float, float, float], BoolGrid, int, int]]:
+    ) -> None:
         p = self.params
         gray = self._gray(image)
         gray_f = gray.astype(np.float32)
@@ -372,7 +421,7 @@ class LiveObstacles:
         blobs = self._blobs(fg, persistent)
         self._associate(blobs, t_capture)
         self._tracks = [tr for tr in self._tracks if t_capture - tr.seen_t <= p.max_track_age_s]
-        return blobs
+        self._blobs_seen, self._seen_t = blobs, t_capture
 
     def _learn(
         self,
