@@ -214,6 +214,35 @@ def test_frames_only_observed_still_confirm_and_measure_a_mover() -> None:
     assert full.tracks == view.tracks and np.array_equal(full.free, view.free)
 
 
+def test_a_shared_model_observes_each_frame_once_and_sweeps_per_horizon(monkeypatch) -> None:
+    """A fleet's Navigators each offer every frame and each want a view now and then,
+    with a horizon of its own: the frame is observed once, in order, and each view is
+    what a model of its own would have shown."""
+    rig = Rig(scenario(CROSSING))
+    shared, own = rig.live(), rig.live()
+    observed: list[float] = []
+    real = shared._observe
+
+    def counting(image, t, ugvs):
+        observed.append(t)
+        real(image, t, ugvs)
+
+    monkeypatch.setattr(shared, "_observe", counting)
+    assert shared.newest_view(0.5) is None  # nothing offered yet
+    for k in range(round(2.0 * FPS) + 1):
+        t, frame = k / FPS, rig.frame(k / FPS)
+        for _ in range(3):  # three Navigators, one frame
+            shared.offer(frame, t, [])
+        mine = own.update(frame, t, [], 0.8)
+        if k % 4 == 0:  # one of them re-solves now and then
+            last_view = k
+            near, far = shared.newest_view(0.2), shared.newest_view(0.8)
+            assert near is not None and far is not None
+            assert np.array_equal(far.free, mine.free) and far.tracks == mine.tracks
+            assert near.free.sum() >= far.free.sum()  # swept less far
+    assert observed == [j / FPS for j in range(last_view + 1)]  # each frame, once, in order
+
+
 def test_the_sweep_blocks_ahead_of_the_mover_and_not_behind() -> None:
     horizon = 0.6  # 0.3 m ahead at 0.5 m/s
     reach = 0.15 + 0.13  # the disc's radius + robot radius + margin
