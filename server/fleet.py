@@ -65,6 +65,7 @@ YIELD_MARGIN_M = 0.10
 GUARD_MARGIN_M = 0.02
 GUARD_STEP_S = 0.05  # the guard compares the two courses this often
 _SHIFT = 4  # cv2 drawing at 1/16 px
+SIMPLIFY_PX = 0.5  # how far a stroked way's polyline may stray from its points
 
 
 def priority_key(ugv_id: str) -> Priority:
@@ -124,13 +125,18 @@ def closing_in(
     keeping its last command and stopping at once, since it may be held too; reach is
     the two radii and :data:`GUARD_MARGIN_M`. Stopping is never refused.
     """
-    steps = max(1, math.ceil(horizon_s / GUARD_STEP_S))
-    times = np.linspace(0.0, horizon_s, steps + 1)
     x, y, theta = me
-    mine = _course(x, y, theta, command[0], command[1], times)
     held: list[str] = []
+    mine: npt.NDArray[np.float64] | None = None
     for peer in peers:
         reach = radius_m + peer.radius_m + GUARD_MARGIN_M
+        closing_speed = abs(command[0]) + abs(peer.linear_x)
+        if math.hypot(peer.x - x, peer.y - y) - closing_speed * horizon_s >= reach:
+            continue  # too far to come within reach whatever either does: the common case
+        if mine is None:
+            steps = max(1, math.ceil(horizon_s / GUARD_STEP_S))
+            times = np.linspace(0.0, horizon_s, steps + 1)
+            mine = _course(x, y, theta, command[0], command[1], times)
         for v, w in ((peer.linear_x, peer.angular_z), (0.0, 0.0)):
             theirs = _course(peer.x, peer.y, peer.theta, v, w, times)
             driving = float(np.hypot(*(mine - theirs).T).min())
@@ -168,9 +174,18 @@ def _stroke(
 ) -> None:
     """Paint every cell within ``radius_m`` of the polyline through ``points``."""
     k = 1 << _SHIFT
-    px = [geometry.world_to_pixel(x, y) for x, y in points]
-    pts = np.array([[c * k, r * k] for r, c in px], np.float64).round().astype(np.int32)
-    radius = radius_m / geometry.resolution_m
+    xy = np.asarray(points, np.float64).reshape(-1, 2)
+    s = geometry.resolution_m
+    cols, rows = xy[:, 0] / s - 0.5, geometry.height - xy[:, 1] / s - 0.5  # world_to_pixel
+    pts = (np.column_stack((cols, rows)) * k).round().astype(np.int32)
+    radius = radius_m / s
+    if len(pts) > 2:
+        # A way has a point per cell: a disc at each costs tens of ms. Its corners do
+        # as well, the polyline through them straying at most SIMPLIFY_PX from it, so
+        # the stroke is that much wider.
+        corners = cv2.approxPolyDP(pts.reshape(-1, 1, 2), SIMPLIFY_PX * k, False)
+        pts = np.asarray(corners, np.int32).reshape(-1, 2)
+        radius += SIMPLIFY_PX
     for p in pts:
         cv2.circle(
             canvas, (int(p[0]), int(p[1])), int(round(radius * k)), 1, -1, cv2.LINE_8, _SHIFT

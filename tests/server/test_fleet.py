@@ -68,6 +68,27 @@ def test_the_guard_lets_a_ugv_pass_beside_or_back_away():
     assert closing_in((1.5, 1.5, 0.0), (0.1, 0.0), 0.10, [close], 1.0) == ("ugv2",)
 
 
+def test_a_way_is_stroked_wide_enough_everywhere_and_not_much_wider():
+    """keep_out strokes a peer's whole way (a point per cell) through its corners only:
+    every cell within the radius of a point of the way is covered, and nothing much
+    beyond it."""
+    from server.fleet import _stroke
+
+    t = np.linspace(0.0, 3.0, 400)
+    way = np.column_stack([0.5 + t, 1.5 + 0.6 * np.sin(2.0 * t)])
+    canvas = np.zeros((GEO.height, GEO.width), np.uint8)
+    _stroke(canvas, [tuple(p) for p in way], GEO, 0.2)
+    rows, cols = np.mgrid[0 : GEO.height, 0 : GEO.width]
+    centres = GEO.pixels_to_world(np.column_stack([rows.ravel(), cols.ravel()]))
+    nearest = np.full(len(centres), np.inf)
+    for x, y in way:
+        nearest = np.minimum(nearest, np.hypot(centres[:, 0] - x, centres[:, 1] - y))
+    nearest = nearest.reshape(GEO.height, GEO.width)
+    painted = canvas.astype(bool)
+    assert painted[nearest <= 0.2].all()
+    assert not painted[nearest > 0.2 + 2.5 * GEO.resolution_m].any()
+
+
 def cell(xy: tuple[float, float]) -> tuple[int, int]:
     r, c = GEO.world_to_pixel(*xy)
     return int(round(r)), int(round(c))
