@@ -229,8 +229,10 @@ class LiveObstacles:
     """Live obstacles from a stream of frames of one workspace.
 
     Call :meth:`update` with every frame, in capture order; each call returns the
-    :class:`LiveView` for that frame, which :attr:`last` also holds. A frame whose view
-    is not wanted still goes to :meth:`observe`, in its place in the order.
+    :class:`LiveView` for that frame, which :attr:`last` also holds. Or :meth:`offer`
+    every frame and ask for :meth:`newest_view` when a view is wanted: a frame whose
+    view is not wanted must still be observed, since persistence and velocities count
+    frames in a row (a model fed every tenth frame would confirm no mover at all).
     """
 
     def __init__(
@@ -320,14 +322,6 @@ class LiveObstacles:
         with self._lock:
             self._observe(image, t_capture, ugvs)
             return self._view(horizon_s)
-
-    def observe(self, image: npt.NDArray[np.uint8], t_capture: float, ugvs: Sequence[Disc]) -> None:
-        """Steps 1-3 and 5 of :meth:`update` for a frame whose view nobody needs: one
-        that came while the last view was still being used (a re-solve was out). The
-        model must still see it, since persistence and velocities count frames in a
-        row; a model fed every tenth frame would confirm no mover at all."""
-        with self._lock:
-            self._observe(image, t_capture, ugvs)
 
     # -- one model for a fleet's Navigators: one camera, one frame, one observation ---
     def offer(self, image: npt.NDArray[np.uint8], t_capture: float, ugvs: Sequence[Disc]) -> None:

@@ -12,7 +12,7 @@ from pydantic import ValidationError
 from camera_sim.camera import Camera, CameraParams
 from camera_sim.scenes import Pose, Scene, scene_from_scenario
 from server.vision.edges import detect_edges
-from server.vision.live import LiveObstacles, LiveParams, LiveView
+from server.vision.live import PENDING_FRAMES, LiveObstacles, LiveParams, LiveView
 from server.vision.obstacles import Disc, ObstacleMap, build_obstacle_map
 from shared.scenario import parse_scenario
 
@@ -192,25 +192,25 @@ def test_velocity_of_a_mover_crossing_at_half_a_meter_per_second() -> None:
 
 
 def test_frames_only_observed_still_confirm_and_measure_a_mover() -> None:
-    """A busy server wants a view of one frame in ten (its re-solve is out meanwhile).
-    Fed only those, the model never confirms the mover (its pixels are not foreground
-    three frames in a row); shown the rest with observe, it tracks it as before."""
+    """A busy server wants a view of one frame in eight (its re-solve is out meanwhile;
+    eight is as many as wait, PENDING_FRAMES). Fed only those, the model never confirms
+    the mover (its pixels are not foreground three frames in a row); offered the rest,
+    it tracks it as before."""
     rig = Rig(scenario(CROSSING))
     decimated, observed, every = rig.live(), rig.live(), rig.live()
-    for k in range(round(2.0 * FPS) + 1):
+    for k in range(4 * PENDING_FRAMES + 1):  # about 2 s
         t, frame = k / FPS, rig.frame(k / FPS)
         view = every.update(frame, t, [], 0.5)
-        if k % 10 == 0:
+        observed.offer(frame, t, [])
+        if k % PENDING_FRAMES == 0:
             sparse = decimated.update(frame, t, [], 0.5)
-            full = observed.update(frame, t, [], 0.5)
-        else:
-            observed.observe(frame, t, [])
+            full = observed.newest_view(0.5)
     assert not sparse.tracks and not sparse.blocked.any()
     (track,) = full.tracks
-    mover = rig.scene.movers_at(2.0)[0]
+    mover = rig.scene.movers_at(t)[0]
     assert math.hypot(track.x - mover.x, track.y - mover.y) < 0.015
     assert math.hypot(track.vx - 0.5, track.vy) < 0.05
-    # Observing is updating without the view: the same model as one viewed every frame.
+    # Offered frames are observed, in order: the same model as one viewed every frame.
     assert full.tracks == view.tracks and np.array_equal(full.free, view.free)
 
 
