@@ -150,20 +150,12 @@ def closing_in(
 def predict(peer: Peer, horizon_s: float) -> list[tuple[float, float]]:
     """Where ``peer`` is over ``horizon_s`` if it drives its last command: the unicycle
     arc from its pose, sampled every :data:`PREDICT_STEP_S` (the first point is now)."""
-    points = [(peer.x, peer.y)]
-    x, y, th = peer.x, peer.y, peer.theta
-    v, w = peer.linear_x, peer.angular_z
-    steps = max(1, math.ceil(horizon_s / PREDICT_STEP_S)) if abs(v) > 1e-4 else 0
-    dt = horizon_s / steps if steps else 0.0
-    for _ in range(steps):
-        if abs(w) < 1e-6:
-            x, y = x + v * dt * math.cos(th), y + v * dt * math.sin(th)
-        else:
-            x += v / w * (math.sin(th + w * dt) - math.sin(th))
-            y -= v / w * (math.cos(th + w * dt) - math.cos(th))
-            th += w * dt
-        points.append((x, y))
-    return points
+    if abs(peer.linear_x) <= 1e-4:
+        return [(peer.x, peer.y)]  # standing (or turning on the spot): where it stands
+    steps = max(1, math.ceil(horizon_s / PREDICT_STEP_S))
+    times = np.linspace(0.0, horizon_s, steps + 1)
+    arc = _course(peer.x, peer.y, peer.theta, peer.linear_x, peer.angular_z, times)
+    return [(float(x), float(y)) for x, y in arc]
 
 
 def _stroke(

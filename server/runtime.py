@@ -633,9 +633,10 @@ class ServerRuntime:
         return True
 
     async def _see(self, link: UGVLink, image: npt.NDArray[np.uint8], t_capture: float) -> None:
-        """The live world in a frame whose command is out (:meth:`Session.see`, its
-        job on a worker thread). A frame whose job would find the previous one still
-        out is not looked at: newest wins."""
+        """The live world in a frame whose command is out: the Navigator's world job,
+        on a worker thread, and :meth:`Session.world_finished`. A frame whose job would
+        find the previous one still out is only offered to the live model, which
+        observes it with the next job."""
         nav = link.navigator
         job = nav.world_job(image, t_capture, self.clock())
         if job is None:

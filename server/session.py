@@ -8,7 +8,8 @@ Calling contract:
 
 * :meth:`Session.on_frame` for each camera frame returns the numbered
   :class:`CommandMsg` to send (None: the GSM dropped the frame, send nothing); once it
-  is sent, :meth:`Session.see` takes the live world the frame shows. Each
+  is sent, the Navigator's ``world_job`` looks at the live world the frame shows
+  (on a worker thread) and :meth:`Session.world_finished` takes its result. Each
   command echoes the newest acknowledgement, so that the UGV can put the server's
   clock on its own (``ugv_client.intake``).
 * :meth:`Session.on_ack` for each acknowledgement returns the run's
@@ -179,14 +180,6 @@ class Session:
             )
         self._after_frame(before, now)
         return msg
-
-    def see(self, image: npt.NDArray[np.uint8], t_capture: float, now: float) -> None:
-        """After the frame's command is sent: the live world the frame shows, which
-        may block the run, free it, or give it up (:meth:`world_job`, run at once,
-        and :meth:`world_finished`; the server runs the job on a worker thread)."""
-        job = self.navigator.world_job(image, t_capture, now)
-        if job is not None:
-            self.world_finished(job.run(), now)
 
     def world_finished(self, result: WorldResult, now: float) -> None:
         """Take a :class:`WorldJob`'s result (:meth:`Navigator.world_finished`), and end
