@@ -133,10 +133,13 @@ def test_the_newest_frame_wins_and_a_file_can_loop(video):
     reader.start()
     try:
         deadline = time.monotonic() + 10
-        while reader.loops < 2 and time.monotonic() < deadline:
+        # The loop count goes up as the file is rewound, before its first frame is
+        # read again: so wait for the frame past two whole passes, not for the count.
+        while reader.read <= 24 and time.monotonic() < deadline:
             time.sleep(0.01)
-        assert reader.loops >= 2 and not reader.ended
-        assert reader.read > 24
+        assert reader.read > 24 and reader.loops >= 2 and not reader.ended
+        newest = reader.newest()
+        assert newest is not None and newest.number >= 24
     finally:
         reader.close()
 
