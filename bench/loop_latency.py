@@ -157,7 +157,9 @@ def foxglove_main(seconds: float, scenario: Path, repeat: int) -> None:
         print(f"| {name} | {a50:.2f} | {a99:.2f} | {b50:.2f} | {b99:.2f} | {b99 / a99:.2f} |")
 
 
-def measure_fleet(seconds: float, n: int) -> tuple[list[float], list[float], int]:
+def measure_fleet(
+    seconds: float, n: int, rig_nice: int = 0
+) -> tuple[list[float], list[float], int]:
     """Per frame of a run of ``n`` UGVs under one camera: processing (frame received to
     its last command sent) and end to end (the largest of its UGVs'), in ms; and the
     replans the UGVs made."""
@@ -167,7 +169,9 @@ def measure_fleet(seconds: float, n: int) -> tuple[list[float], list[float], int
     spec = builtin_scenario("fleet-swap")
     spec = spec.model_copy(update={"ugvs": spec.ugvs[:n]})
     ugvs = [UGVLaunch(u.ugv_id, u.start, k) for k, u in enumerate(fleet_of(spec))]
-    system = LocalSystem(scene_from_scenario(spec), prefix="ispace-bench-", ugvs=ugvs)
+    system = LocalSystem(
+        scene_from_scenario(spec), prefix="ispace-bench-", ugvs=ugvs, rig_nice=rig_nice
+    )
     try:
         with system.client() as http:
             system.prepare(http)
@@ -196,12 +200,13 @@ def measure_fleet(seconds: float, n: int) -> tuple[list[float], list[float], int
     return [1e3 * p for p, _ in frames.values()], [1e3 * e for _, e in frames.values()], replans
 
 
-def fleet_main(seconds: float, n: int) -> None:
-    one_p, one_e, one_r = measure_fleet(seconds, 1)
-    many_p, many_e, many_r = measure_fleet(seconds, n)
+def fleet_main(seconds: float, n: int, rig_nice: int = 0) -> None:
+    one_p, one_e, one_r = measure_fleet(seconds, 1, rig_nice)
+    many_p, many_e, many_r = measure_fleet(seconds, n, rig_nice)
+    rig = f", the simulated camera and UGVs at nice {rig_nice}" if rig_nice else ""
     print(
-        f"fleet-swap at 640 x 480, 15 fps, {seconds:.0f} s each: 1 UGV ({len(one_p)} frames, "
-        f"{one_r} replans) against {n} UGVs ({len(many_p)} frames, {many_r} replans)\n"
+        f"fleet-swap at 640 x 480, 15 fps, {seconds:.0f} s each{rig}: 1 UGV ({len(one_p)} "
+        f"frames, {one_r} replans) against {n} UGVs ({len(many_p)} frames, {many_r} replans)\n"
     )
     print(
         f"| measure, per frame | 1 UGV p50 (ms) | 1 UGV p99 (ms) | {n} UGVs p50 (ms) "
@@ -226,6 +231,13 @@ def main() -> None:
     p.add_argument("--scenario", type=Path, default=SCENARIO_DIR / "patrol.json")
     p.add_argument("--ugvs", type=int, default=None, help="measure a fleet of N (2-16)")
     p.add_argument(
+        "--rig-nice",
+        type=int,
+        default=0,
+        help="with --ugvs: run the simulated camera and UGVs this much below the server in "
+        "priority (real ones have processors of their own)",
+    )
+    p.add_argument(
         "--foxglove",
         action="store_true",
         help="measure the loop without and with a Foxglove subscriber on every channel",
@@ -238,7 +250,7 @@ def main() -> None:
         foxglove_main(args.seconds, args.scenario, args.repeat)
         return
     if args.ugvs is not None:
-        fleet_main(args.seconds, args.ugvs)
+        fleet_main(args.seconds, args.ugvs, args.rig_nice)
         return
     still, _ = measure(args.seconds, None)
     samples, status = measure(args.seconds, args.scenario)

@@ -52,13 +52,18 @@ class Children:
     def __init__(self) -> None:
         self.procs: list[subprocess.Popen[bytes]] = []
 
-    def start(self, args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen[bytes]:
+    def start(
+        self, args: list[str], env: dict[str, str], log: Path, nice: int = 0
+    ) -> subprocess.Popen[bytes]:
+        """``ispace ARGS`` as a child, its output to ``log``, ``nice`` below this
+        process in priority."""
         with log.open("wb") as out:  # the child has its own copy of the descriptor
             proc = subprocess.Popen(
                 [sys.executable, "-m", "ispace_cli", *args],
                 env=env,
                 stdout=out,
                 stderr=subprocess.STDOUT,
+                preexec_fn=(lambda: os.nice(nice)) if nice else None,
             )
         self.procs.append(proc)
         return proc
@@ -161,7 +166,9 @@ class LocalSystem:
     """Server, UGV and camera (and a netem proxy per link when there is delay) started
     as child processes on free loopback ports with a random token; ``stop`` ends them.
     With ``scenario`` (the file ``scene`` was made from) the camera renders its movers;
-    with ``ugvs``, one UGV process each, all under the one camera."""
+    with ``ugvs``, one UGV process each, all under the one camera. ``rig_nice`` runs
+    the simulated camera and UGVs that much below the server in priority: on one
+    machine they take CPU that real ones, with processors of their own, would not."""
 
     def __init__(
         self,
@@ -171,6 +178,7 @@ class LocalSystem:
         prefix: str = "ispace-demo-",
         scenario: Path | None = None,
         ugvs: Sequence[UGVLaunch] | None = None,
+        rig_nice: int = 0,
     ) -> None:
         if delay_s < 0 or jitter_s < 0:
             raise InvalidParameter("--delay and --jitter must be >= 0")
@@ -222,6 +230,7 @@ class LocalSystem:
                     ],
                     env,
                     self.work / ("ugv.log" if len(self.ugvs) == 1 else f"ugv-{ugv.ugv_id}.log"),
+                    rig_nice,
                 )
             truths = [f for p in truth_ports for f in ("--ugv-truth", f"ws://127.0.0.1:{p}")]
             self.children.start(
@@ -238,6 +247,7 @@ class LocalSystem:
                 ],
                 env,
                 self.work / "camera.log",
+                rig_nice,
             )
         except BaseException:
             self.children.stop()

@@ -160,7 +160,7 @@ def predict(peer: Peer, horizon_s: float) -> list[tuple[float, float]]:
 
 def _stroke(
     canvas: npt.NDArray[np.uint8],
-    points: Sequence[tuple[float, float]],
+    points: Sequence[tuple[float, float]] | npt.NDArray[np.float64],
     geometry: GridGeometry,
     radius_m: float,
 ) -> None:
@@ -225,9 +225,9 @@ def keep_out(peers: Sequence[Peer], geometry: GridGeometry, grow_m: float) -> Bo
     grown by the peer's radius and ``grow_m``."""
     canvas = np.zeros((geometry.height, geometry.width), np.uint8)
     for peer in peers:
-        way = [(peer.x, peer.y)]
+        way = np.array([[peer.x, peer.y]])
         if peer.path is not None and len(peer.path):
-            way += [(float(x), float(y)) for x, y in peer.path]
+            way = np.vstack((way, np.asarray(peer.path, np.float64).reshape(-1, 2)))
         _stroke(canvas, way, geometry, peer.radius_m + grow_m + YIELD_MARGIN_M)
     return canvas.astype(bool)
 

@@ -62,7 +62,10 @@ def _axis_slope(plus: float, minus: float) -> float:
     return up_plus if up_plus > 0.0 else -up_minus
 
 
-@numba.njit(cache=True)
+# Whole-grid work, made off the frame path: it lets the frame loop run meanwhile. The
+# kernels a command calls (a step, a reference point) keep the GIL: released, it would
+# have to be won back from the world's thread, which costs a command more than it saves.
+@numba.njit(cache=True, nogil=True)
 def cell_directions(log_u: FloatGrid, goal_r: int, goal_c: int) -> FloatGrid:
     """Unit guidance vector (drow, dcol) of eq. (6) at every cell centre.
 
@@ -284,7 +287,7 @@ def trace(
 _VISIT_CAP = 1 << 16  # how many cell centres one streamline records for reuse
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, nogil=True, parallel=True)
 def trace_outcomes(
     dirs: FloatGrid,
     log_u: FloatGrid,
