@@ -297,7 +297,14 @@ class ServerRuntime:
                 f"most {limit} px (ISPACE_SERVER_MAX_WORKSPACE_PIXELS)"
             )
 
-    def _new_navigator(self, keep: Navigator | None = None) -> Navigator:
+    def _new_navigator(
+        self, keep: Navigator | None = None, replaces: Navigator | None = None
+    ) -> Navigator:
+        """A Navigator on the current workspace. ``keep``: the one it replaces on the
+        same grid, whose pose it keeps; ``replaces``: one on another grid. Either way
+        it takes over the link's state (whether commands reach the UGV and whether the
+        UGV acts on them yet), which a new map does not change: a new Navigator that
+        took the UGV for synced would drive it while it refuses every command."""
         assert self.geometry is not None
         drive = self.settings.drive()
         limits = QuadraticParams().for_drive(drive)
@@ -312,6 +319,9 @@ class ServerRuntime:
         if self.obstacles is not None:
             nav.set_obstacle_map(self.obstacles, background=self.background, live=self.live)
             nav._planner = self.planner  # the factorization made at upload
+        previous = keep or replaces
+        if previous is not None:
+            nav.link_up, nav.ugv_synced = previous.link_up, previous.ugv_synced
         if keep is not None:
             nav.pose = keep.pose
         return nav
@@ -564,7 +574,7 @@ class ServerRuntime:
                 )
             self.geometry = self._geometry_for(image.shape)
             for link in self.ugvs.values():
-                link.navigator = self._new_navigator(keep=None)
+                link.navigator = self._new_navigator(replaces=link.navigator)
         self.metrics.frames.inc()
         self.last_frame = time.monotonic()
         self.frame_shape = (int(image.shape[0]), int(image.shape[1]))

@@ -12,7 +12,7 @@ import pytest
 from server.runtime import GoalCancelled, UGVBusy
 from server.store import StoreUnavailable
 from shared.errors import BadImage, GoalOccupied, GoalOutOfBounds
-from shared.wire import WireError
+from shared.wire import AckMsg, WireError
 from tests.server.live_runtime import Outbox
 
 GOAL = (3.7, 2.0)
@@ -118,6 +118,35 @@ def test_a_new_workspace_mid_run_ends_the_run_and_says_why(make_live):
         assert live.runtime.store.run(run_id)["end_state"] == "workspace_replaced"
         status = link.status()
         assert status["state"] == "idle" and "set the goal again" in status["error"]
+
+    run(main())
+
+
+def test_a_new_workspace_leaves_a_ugv_that_acts_on_no_command_yet_held_still(make_live):
+    """The UGV connected before the upload and has acted on no command yet (its clock
+    sync is not complete). The Navigators made for the new map used to take it for
+    synced: a goal given at once drove it with commands it refused as unsynced, while
+    the predictor took them as driven (6.8 cm off the path at 0.6 s, over the real
+    link)."""
+
+    async def main():
+        live = make_live()
+        link = live.runtime.ugv_connected("ugv1", live.outbox)
+        await live.frame_at(*live.scene.start[:2])  # before the upload: the first frame
+        assert link.status()["synced"] is False
+        await live.runtime.upload_workspace(live.workspace_png())
+        assert link.status()["synced"] is False  # a new map, the same link
+        await live.runtime.set_goal("ugv1", GOAL)
+        for _ in range(3):
+            await live.frame_at(*live.scene.start[:2])
+            command = json.loads(live.outbox.sent[-1])
+            assert command["linear_x"] == 0.0 and command["angular_z"] == 0.0
+        t = time.time()
+        ack = AckMsg(seq=command["seq"], t_recv=t, t_apply=t, accepted=True, verdict="accepted")
+        live.runtime.on_ack(link, ack)
+        assert link.status()["synced"] is True
+        await live.frame_at(*live.scene.start[:2])
+        assert json.loads(live.outbox.sent[-1])["linear_x"] > 0  # now it drives
 
     run(main())
 
