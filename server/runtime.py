@@ -271,7 +271,7 @@ class ServerRuntime:
         for link in self.ugvs.values():
             running = link.run_id is not None
             link.end_run("workspace_replaced", self.clock())
-            link.navigator = self._new_navigator(keep=link.navigator)
+            link.navigator = self._new_navigator(link.navigator)
             if link.sender is None:
                 link.navigator.on_link_down()
             if running:
@@ -298,13 +298,13 @@ class ServerRuntime:
             )
 
     def _new_navigator(
-        self, keep: Navigator | None = None, replaces: Navigator | None = None
+        self, replaces: Navigator | None = None, keep_pose: bool = True
     ) -> Navigator:
-        """A Navigator on the current workspace. ``keep``: the one it replaces on the
-        same grid, whose pose it keeps; ``replaces``: one on another grid. Either way
-        it takes over the link's state (whether commands reach the UGV and whether the
-        UGV acts on them yet), which a new map does not change: a new Navigator that
-        took the UGV for synced would drive it while it refuses every command."""
+        """A Navigator on the current workspace. It takes over the link's state from
+        the one it ``replaces`` (whether commands reach the UGV and whether the UGV acts
+        on them yet), which a new map does not change: a new Navigator that took the UGV
+        for synced would drive it while it refuses every command. With ``keep_pose``
+        (the same grid) it keeps that one's pose too."""
         assert self.geometry is not None
         drive = self.settings.drive()
         limits = QuadraticParams().for_drive(drive)
@@ -319,11 +319,10 @@ class ServerRuntime:
         if self.obstacles is not None:
             nav.set_obstacle_map(self.obstacles, background=self.background, live=self.live)
             nav._planner = self.planner  # the factorization made at upload
-        previous = keep or replaces
-        if previous is not None:
-            nav.link_up, nav.ugv_synced = previous.link_up, previous.ugv_synced
-        if keep is not None:
-            nav.pose = keep.pose
+        if replaces is not None:
+            nav.link_up, nav.ugv_synced = replaces.link_up, replaces.ugv_synced
+            if keep_pose:
+                nav.pose = replaces.pose
         return nav
 
     # -- UGVs and goals -----------------------------------------------------------------
@@ -574,7 +573,7 @@ class ServerRuntime:
                 )
             self.geometry = self._geometry_for(image.shape)
             for link in self.ugvs.values():
-                link.navigator = self._new_navigator(replaces=link.navigator)
+                link.navigator = self._new_navigator(link.navigator, keep_pose=False)
         self.metrics.frames.inc()
         self.last_frame = time.monotonic()
         self.frame_shape = (int(image.shape[0]), int(image.shape[1]))
