@@ -182,6 +182,8 @@ class LocalSystem:
     ) -> None:
         if delay_s < 0 or jitter_s < 0:
             raise InvalidParameter("--delay and --jitter must be >= 0")
+        if rig_nice < 0:  # raising a priority needs privileges a user seldom has
+            raise InvalidParameter(f"rig_nice must be >= 0 (below the server), got {rig_nice}")
         self.scene = scene
         self.ugvs = list(ugvs) if ugvs else [UGVLaunch("ugv1", scene.start)]
         self.token = secrets.token_urlsafe(24)

@@ -2,7 +2,11 @@
 
 import os
 
-from experiments.launcher import Children, free_port
+import pytest
+
+from camera_sim.scenes import scene_by_name
+from experiments.launcher import Children, LocalSystem, free_port
+from shared.errors import InvalidParameter
 
 
 def ugv_args() -> list[str]:
@@ -23,3 +27,8 @@ def test_a_child_started_nice_runs_that_much_below_its_parent(tmp_path):
     finally:
         children.stop()
     assert plain.poll() is not None and niced.poll() is not None
+
+
+def test_a_rig_above_the_server_is_refused_before_anything_starts():
+    with pytest.raises(InvalidParameter, match="rig_nice must be >= 0"):
+        LocalSystem(scene_by_name("several-boxes"), rig_nice=-5)
