@@ -11,6 +11,7 @@ end, on Ctrl-C, and on SIGTERM or SIGHUP.
 from __future__ import annotations
 
 import argparse
+import bisect
 import contextlib
 import itertools
 import math
@@ -190,6 +191,11 @@ def drive_fleet(system: LocalSystem, spec: Scenario, timeout_s: float, stay: boo
             f"workspace  {spec.name}: {100 * workspace['obstacle_fraction']:.1f} % obstacles, "
             f"{len(spec.ugvs)} UGVs with markers {', '.join(str(u.marker) for u in system.ugvs)}"
         )
+        seen = [
+            f"{u['id']} (marker {u['marker']}) at ({u['pose']['x']:.2f}, {u['pose']['y']:.2f})"
+            for u in http.get("/api/ugvs").json()["ugvs"]
+        ]
+        print(f"seen       {', '.join(seen)}")  # by priority, as the server lists them
         runs: dict[str, int] = {}
         for entry in spec.ugvs:
             gx, gy = entry.goal
@@ -214,21 +220,58 @@ def drive_fleet(system: LocalSystem, spec: Scenario, timeout_s: float, stay: boo
             if not any(state in ACTIVE_STATES for state in states.values()):
                 break
             time.sleep(1.0)
+        goals = {entry.id: entry.goal for entry in spec.ugvs}
+        samples: dict[str, list[dict[str, Any]]] = {}
         for ugv_id, run_id in runs.items():
             run = completed_run(http, run_id, timeout_s=5.0)
+            samples[ugv_id] = run["samples"]
             metrics = run.get("metrics") or {}
             err = metrics.get("err_mean_cm")
+            truth = [s for s in run["samples"] if s["true_x"] is not None]
+            end = (
+                ""
+                if not truth
+                else ", ends {:.2f} m from its goal".format(
+                    math.dist((truth[-1]["true_x"], truth[-1]["true_y"]), goals[ugv_id])
+                )
+            )
             print(
                 f"result     {ugv_id}: {run['end_state'] or 'running'}, "
                 f"{len(run['samples'])} control steps"
                 + ("" if err is None else f", distance to its ideal path mean {err:.2f} cm")
+                + end
             )
+        least = min(
+            (
+                closest_approach(samples[a], samples[b])
+                for a, b in itertools.combinations(samples, 2)
+            ),
+            default=math.inf,
+        )
+        if math.isfinite(least):
+            print(f"fleet      closest approach of two UGVs {least:.2f} m (true centres)")
         if stay:
             print(f"staying up: the dashboard is {base}/#token={system.token} (Ctrl-C ends)")
             with contextlib.suppress(KeyboardInterrupt):
                 while True:
                     time.sleep(1.0)
         return 0 if all(state == "arrived" for state in states.values()) else 1
+
+
+def closest_approach(a: list[dict[str, Any]], b: list[dict[str, Any]]) -> float:
+    """The least distance between two UGVs' true centres in their runs' samples (the
+    truth comes with each acknowledgement), each sample of ``a`` against the samples of
+    ``b`` next to it in time; inf without truth."""
+    b = sorted((s for s in b if s["true_x"] is not None), key=lambda s: s["t"])
+    times = [s["t"] for s in b]
+    least = math.inf
+    for s in a:
+        if s["true_x"] is None or not b:
+            continue
+        k = min(bisect.bisect_left(times, s["t"]), len(b) - 1)
+        for o in b[max(0, k - 1) : k + 1]:
+            least = min(least, math.hypot(s["true_x"] - o["true_x"], s["true_y"] - o["true_y"]))
+    return least
 
 
 def drive(system: LocalSystem, goal: tuple[float, float], timeout_s: float, stay: bool) -> int:

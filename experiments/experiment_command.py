@@ -1,5 +1,5 @@
 """``ispace experiment NAME|all [--out DIR] [--seeds K] [--workers W] [--reduced]
-[--executor process|serial|dask] [--scheduler tcp://HOST:PORT]``.
+[--max-time S] [--executor process|serial|dask] [--scheduler tcp://HOST:PORT]``.
 
 Runs the paper's experiments in the virtual-time harness and writes, per experiment,
 ``DIR/NAME/runs.csv``, PNG plots and ``summary.md``; ``all`` also writes
@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +35,14 @@ def register(sub: Any) -> None:
     p.add_argument("--seeds", type=int, default=5, help="seeds per point (default 5)")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--reduced", action="store_true", help="a 2-point grid, for quick checks")
+    p.add_argument(
+        "--max-time",
+        type=float,
+        default=None,
+        metavar="S",
+        help="end every run after at most S simulated seconds (a smoke run of the "
+        "outputs; the figures of runs cut short are not the experiment's)",
+    )
     add_executor_arguments(p)
     p.add_argument(
         "--networked",
@@ -50,6 +59,10 @@ def run_command(args: argparse.Namespace) -> int:
         )
     if args.seeds < 1 or args.workers < 1:
         raise InvalidParameter("--seeds and --workers must be at least 1")
+    if args.max_time is not None and not 0 < args.max_time <= 86_400:
+        raise InvalidParameter(
+            f"--max-time must be above 0 and at most 86400 s, got {args.max_time}"
+        )
     if args.networked:
         if args.executor != DEFAULT_EXECUTOR or args.scheduler is not None:
             raise InvalidParameter("--networked runs real processes: it takes no --executor")
@@ -69,6 +82,7 @@ def run_command(args: argparse.Namespace) -> int:
         args.reduced,
         executor=args.executor,
         scheduler=args.scheduler,
+        max_time_s=args.max_time,
     )
     if args.name == "all":
         index = args.out / "summary.md"
@@ -85,14 +99,19 @@ def run_experiments(
     reduced: bool,
     executor: str = DEFAULT_EXECUTOR,
     scheduler: str | None = None,
+    max_time_s: float | None = None,
 ) -> list[str]:
     """Run every spec of the chosen experiments in one sweep (on the ``executor`` of
-    :func:`~experiments.executors.open_executor`), then write their reports."""
+    :func:`~experiments.executors.open_executor`), then write their reports. With
+    ``max_time_s`` every run ends by then (a smoke run: its figures are not the
+    experiment's, and its summaries say so)."""
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UnreadableInput(f"{out}: cannot create the output folder ({exc.strerror})") from exc
     specs: list[RunSpec] = [s for e in chosen for s in e.specs(seeds, reduced)]
+    if max_time_s is not None:
+        specs = [replace(s, max_time_s=min(s.max_time_s, max_time_s)) for s in specs]
     t0 = time.perf_counter()
     with open_executor(executor, workers, scheduler) as pool:  # the bar starts once it is up
         bar = tqdm(total=len(specs), desc="runs", unit="run", file=sys.stderr)
@@ -114,10 +133,17 @@ def run_experiments(
         command = f"ispace experiment {experiment.name} --seeds {seeds}" + (
             " --reduced" if reduced else ""
         )
+        cut = ""
+        if max_time_s is not None:
+            command += f" --max-time {max_time_s:g}"
+            cut = (
+                f" **A smoke run: every run ended by {max_time_s:g} simulated s, so these "
+                "are not the experiment's figures.**"
+            )
         text = (
             f"## {experiment.name}: {experiment.shows} (paper {experiment.paper})\n\n"
             f"Made by `{command}`: {len(mine)} runs, mean ± standard deviation over "
-            f"{seeds} seed(s).\n\n{body}"
+            f"{seeds} seed(s).{cut}\n\n{body}"
         )
         (folder / "summary.md").write_text(text)
         summaries.append(text.replace("](", f"]({experiment.name}/"))

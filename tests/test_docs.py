@@ -17,6 +17,11 @@ must not break.
 
 Commands that serve until stopped (``ispace server``, ``ugv``, ``camera``, ``netem``) or
 need Docker are left unmarked, or marked in their ``--help`` form.
+
+Each distinct command runs once, however many pages show it, and not at all here when
+another test runs it in process and checks what it prints (``tests/documented.py``).
+Only the quick ones (``--help``, ``ispace plan``, the camera's one-shot commands) are in
+the fast tier; the rest are ``slow``.
 """
 
 from __future__ import annotations
@@ -54,6 +59,11 @@ class DocCommand:
     def id(self) -> str:
         text = shlex.join(self.argv)
         return f"{self.page}:{self.line}: {text if len(text) <= 90 else text[:87] + '...'}"
+
+    @property
+    def quick(self) -> bool:
+        """Prints help, plans the built-in example, or has the camera write one file."""
+        return "--help" in self.argv or self.argv[:2] in (("ispace", "plan"), ("ispace", "camera"))
 
 
 class BadMarker(ValueError):
@@ -170,6 +180,23 @@ def all_commands() -> list[DocCommand]:
     return [cmd for page in PAGES for cmd in commands_in(page)]
 
 
+def distinct_commands() -> list[DocCommand]:
+    """Each command once (where it first appears), less those another test runs."""
+    from tests.documented import COVERED
+
+    seen: dict[tuple[str, ...], DocCommand] = {}
+    for cmd in all_commands():
+        if cmd.argv in seen:
+            # Another page's settings must agree, or one of them would go untested.
+            first = seen[cmd.argv]
+            assert (cmd.exit_status, cmd.timeout_s) == (first.exit_status, first.timeout_s), (
+                f"{cmd.id} and {first.id} are one command with different doc-test settings"
+            )
+            continue
+        seen[cmd.argv] = cmd
+    return [cmd for argv, cmd in seen.items() if shlex.join(argv) not in COVERED]
+
+
 def executable(argv: tuple[str, ...]) -> list[str]:
     """``ispace`` and ``python`` from the venv the test runs in."""
     out = list(argv)
@@ -208,7 +235,7 @@ def run_command(argv: list[str], cwd: Path, timeout_s: int) -> tuple[int | None,
         return None, out
 
 
-COMMANDS = all_commands()
+COMMANDS = distinct_commands()
 
 
 def test_the_docs_mark_commands_to_re_run():
@@ -216,7 +243,21 @@ def test_the_docs_mark_commands_to_re_run():
     assert {cmd.page for cmd in COMMANDS} > {"README.md"}, [cmd.id for cmd in COMMANDS]
 
 
-@pytest.mark.parametrize("cmd", COMMANDS, ids=[cmd.id for cmd in COMMANDS])
+def test_commands_left_to_other_tests_are_documented_and_run_there():
+    from tests.documented import COVERED
+
+    marked = {shlex.join(cmd.argv) for cmd in all_commands()}
+    for text, test_file in COVERED.items():
+        assert text in marked, f"{text!r} is no longer marked in the docs: drop it from COVERED"
+        source = (REPO / test_file).read_text(encoding="utf-8")
+        assert f'documented("{text}")' in source, f"{test_file} does not run {text!r}"
+
+
+@pytest.mark.parametrize(
+    "cmd",
+    [pytest.param(c, marks=() if c.quick else pytest.mark.slow) for c in COMMANDS],
+    ids=[cmd.id for cmd in COMMANDS],
+)
 def test_documented_command_runs(cmd: DocCommand, tmp_path: Path):
     status, out = run_command(executable(cmd.argv), tmp_path, cmd.timeout_s)
     tail = "\n".join(out.splitlines()[-30:])

@@ -12,10 +12,25 @@ from experiments.runner import COLUMNS
 REPO = Path(__file__).resolve().parents[2]
 
 
+SMOKE_S = 2.0  # simulated seconds a run: enough for every output, not for the figures
+
+
 @pytest.fixture(scope="module")
 def reduced(tmp_path_factory):
+    """Every experiment's reduced grid, each run cut at SMOKE_S: the files they write."""
     out = tmp_path_factory.mktemp("results")
-    run_experiments(list(EXPERIMENTS.values()), out, seeds=1, workers=2, reduced=True)
+    run_experiments(
+        list(EXPERIMENTS.values()), out, seeds=1, workers=2, reduced=True, max_time_s=SMOKE_S
+    )
+    return out
+
+
+@pytest.fixture(scope="module")
+def whole(tmp_path_factory):
+    """The experiments whose reduced grid must arrive, run to the end."""
+    out = tmp_path_factory.mktemp("whole")
+    chosen = [EXPERIMENTS[n] for n in ("workspaces", "delay", "turnaround")]
+    run_experiments(chosen, out, seeds=1, workers=2, reduced=True)
     return out
 
 
@@ -31,15 +46,15 @@ def test_each_experiment_writes_csv_plots_and_summary(reduced, name):
     for r in rows:
         assert float(r["time_s"]) > 0 and float(r["err_max_cm"]) >= float(r["err_mean_cm"]) >= 0
         assert float(r["wall_s"]) > 0 and int(r["cycles"]) >= 0
+        assert float(r["time_s"]) <= SMOKE_S + 0.5
     summary = (reduced / name / "summary.md").read_text()
     assert "Paper" in summary and "Ours" in summary and "|---" in summary
+    assert f"--max-time {SMOKE_S:g}" in summary and "not the experiment's figures" in summary
     if name != "unreachable":
         assert list((reduced / name).glob("*.png"))
 
 
-def test_reduced_results_are_sane(reduced):
-    for r in read(reduced, "workspaces") + read(reduced, "delay") + read(reduced, "turnaround"):
-        assert r["arrived"] == "True" and r["collided"] == "False"
+def test_smoke_runs_keep_their_meaning(reduced):
     for r in read(reduced, "unreachable"):
         assert r["final_state"] == "unreachable" and float(r["path_length_m"]) < 0.01
     cost = read(reduced, "cost")
@@ -47,6 +62,12 @@ def test_reduced_results_are_sane(reduced):
     hpf = [float(r["work_per_cycle"]) for r in cost if r["planner"] == "hpf"]
     assert min(fm) > 10 * max(hpf)  # N checks against delta-L additions
     assert (reduced / "summary.md").exists() is False  # only 'all' from the CLI writes it
+
+
+@pytest.mark.slow
+def test_reduced_results_are_sane(whole):
+    for r in read(whole, "workspaces") + read(whole, "delay") + read(whole, "turnaround"):
+        assert r["arrived"] == "True" and r["collided"] == "False"
 
 
 def row(planner, delay, **values):

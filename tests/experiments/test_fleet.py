@@ -3,20 +3,18 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from dataclasses import replace
-from pathlib import Path
 
 import pytest
 
+import ispace_cli
 from camera_sim.scenes import builtin_scenario, scene_from_scenario
 from experiments.fleet_harness import markers_of, run_fleet
 from experiments.harness import RunConfig
 from server.control.gsm import GsmOptions
 from shared.scenario import parse_scenario
+from tests.documented import documented
 
-REPO = Path(__file__).resolve().parents[2]
 SERVER_GSM = GsmOptions(schedule=True, predict=True)
 
 CROSSING = {
@@ -41,21 +39,23 @@ def test_markers_default_to_the_place_in_the_list():
     assert markers_of(given) == [7, 1]
 
 
-def test_head_on_in_a_corridor_the_lower_priority_yields_and_both_arrive():
+def test_head_on_in_a_corridor_the_lower_priority_yields_and_both_arrive(capsys):
     """Two UGVs swap ends of a corridor too narrow for both: without the rule they
-    would stand nose to nose forever (each is the other's obstacle)."""
-    spec = builtin_scenario("fleet-corridor")
-    base = RunConfig(scene=scene_from_scenario(spec), delay_s=0.1, gsm=SERVER_GSM, max_time_s=60)
-    result = run_fleet(spec, base)
-    assert result.ugv_collisions == 0
-    assert not result.collided
-    assert result.arrived, {k: (r.final_state, r.error) for k, r in result.ugvs.items()}
-    first, second = result.ugvs["ugv1"], result.ugvs["ugv2"]
+    would stand nose to nose forever (each is the other's obstacle). Run as the docs
+    show it (``ispace simulate --scene fleet-corridor --json``, in process): the
+    server's GSM, 0.1 s of delay, seed 0."""
+    assert ispace_cli.main(documented("ispace simulate --scene fleet-corridor --json")) == 0
+    result = json.loads(capsys.readouterr().out)
+    ugvs = result["ugvs"]
+    assert result["ugv_collisions"] == 0
+    assert result["collided"] is False
+    assert result["arrived"] is True, {k: (u["final_state"], u["error"]) for k, u in ugvs.items()}
+    first, second = ugvs["ugv1"], ugvs["ugv2"]
     # ugv1 has the priority: it never yields; ugv2 gets out of its way, then follows.
-    assert result.yielding_s["ugv1"] == 0.0
-    assert result.yielding_s["ugv2"] > 1.0
-    assert first.time_s < second.time_s
-    assert first.min_clearance_cm >= 0 and second.min_clearance_cm >= 0
+    assert first["yielding_s"] == 0.0
+    assert second["yielding_s"] > 1.0
+    assert first["time_s"] < second["time_s"]
+    assert first["min_clearance_cm"] >= 0 and second["min_clearance_cm"] >= 0
 
 
 def test_a_higher_priority_ugv_waiting_at_a_corridor_has_its_way_reserved():
@@ -89,24 +89,22 @@ def test_the_guard_keeps_a_fleet_apart_while_its_re_solves_lag():
     assert guarded.ugv_collisions == 0 and not guarded.collided
 
 
-@pytest.mark.parametrize("fmt", ["json"])
-def test_simulate_prints_each_ugv_and_the_fleet_keys(tmp_path, fmt):
+def test_simulate_prints_each_ugv_and_the_fleet_keys(tmp_path, capsys):
+    """The keys a tool reads from ``ispace simulate --scenario FILE --json`` for a
+    fleet: every single-UGV key per UGV, and the fleet's own. A few simulated seconds
+    are enough for the keys (the corridor test above checks a whole run's figures)."""
     path = tmp_path / "cross.json"
     path.write_text(json.dumps(CROSSING))
-    out = subprocess.run(
-        [sys.executable, "-m", "ispace_cli", "simulate", "--scenario", str(path), "--json"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert out.returncode == 0, out.stderr
-    summary = json.loads(out.stdout)
+    argv = ["simulate", "--scenario", str(path), "--json", "--max-time", "3"]
+    assert ispace_cli.main(argv) == 0
+    summary = json.loads(capsys.readouterr().out)
     assert set(summary["ugvs"]) == {"ugv1", "ugv2"}
     for s in summary["ugvs"].values():
         # every single-UGV key, per UGV
         for key in ("arrived", "collided", "time_s", "distance_error_cm", "final_state"):
             assert key in s
-    assert summary["arrived"] is True
+        assert s["time_s"] == pytest.approx(3.0, abs=0.1) and s["path_length_m"] > 0.05
+    for key in ("arrived", "collided", "ugv_collisions", "time_s", "wall_s"):
+        assert key in summary
     assert summary["collided"] is False
     assert summary["ugv_collisions"] == 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import socket
+import sqlite3
 import threading
 import time
 from pathlib import Path
@@ -140,24 +141,34 @@ def speed_after(system: System, kill: str, after_s: float = STOP_BOUND_S) -> tup
             assert pose["t"] < t_kill + 5.0, "the UGV did not stop"
 
 
-def test_server_killed_mid_run_stops_the_ugv_at_once_and_the_run_ends_interrupted(system):
+def test_server_killed_mid_run_stops_the_ugv_the_run_ends_interrupted_and_it_reconnects(system):
     system.start_all()
     system.upload()
     run_id = system.set_goal()["run_id"]
     wait_until(lambda: abs(system.truth()["linear_x"]) > 0.1, 30, "the UGV to move")
-    time.sleep(1.0)
+    time.sleep(1.0)  # under way, with samples stored
     stop_s, speed = speed_after(system, "server")
     # Before: still at 0.17-0.20 m/s 0.5 s after the kill, still ~0.95 s to stand
     # (the watchdog's 0.5 s, then braking). Now the closed link stops it at once: braking
     # alone, the 0.1 s motor lag with the 1 m/s^2 cap, ~0.45 s from 0.2 m/s to 5 mm/s.
     assert speed < STOPPED_MPS and stop_s < STOP_BOUND_S
+    # What the dead server had stored is on disk: the run and its samples.
+    with sqlite3.connect(system.db) as db:
+        (count,) = db.execute("SELECT COUNT(*) FROM samples WHERE run_id = ?", (run_id,)).fetchone()
+        runs = db.execute("SELECT COUNT(*) FROM runs WHERE run_id = ?", (run_id,)).fetchone()
+    assert count > 10 and runs == (1,)
     system.start_server()
     run = system.http.get(f"/api/runs/{run_id}", headers=system.auth).json()
     assert run["end_state"] == "interrupted" and run["ended_at"] is not None
     assert run["metrics"]["samples"] > 10 and run["metrics"]["driven_m"] > 0.1
+    # The UGV and the camera find the new server by themselves; a new goal drives it.
+    system.wait_seen()
+    assert system.upload().status_code == 200
+    system.set_goal()
+    wait_until(lambda: abs(system.truth()["linear_x"]) > 0.05, 30, "the UGV to move again")
 
 
-def test_camera_killed_mid_run_stops_the_ugv_at_once(system):
+def test_camera_killed_mid_run_stops_the_ugv_at_once_and_a_new_camera_resumes_it(system):
     system.start_all()
     system.upload()
     system.set_goal()
@@ -166,3 +177,7 @@ def test_camera_killed_mid_run_stops_the_ugv_at_once(system):
     # Before: ~1 s to a standstill (the frame timeout, then the watchdog).
     assert speed < STOPPED_MPS and stop_s < STOP_BOUND_S
     assert system.status()["state"] == "ugv_lost"
+    # A new camera numbers its frames from 1 again: the run goes on all the same.
+    system.start_camera()
+    wait_until(lambda: system.status()["state"] == "navigating", 10, "the run to go on")
+    wait_until(lambda: abs(system.truth()["linear_x"]) > 0.05, 10, "the UGV to move again")

@@ -2,10 +2,10 @@
 
 import json
 import math
-import sqlite3
 import struct
 import time
 import zlib
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 
 import pytest
@@ -13,9 +13,14 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
 
 from experiments.launcher import completed_run
-from tests.integration.system import wait_until
+from tests.integration.system import System, wait_until
 
 pytestmark = pytest.mark.integration
+WINDOW_S = 2.0  # how long the telemetry client reads
+# The frame rate with a stalled telemetry client, over the rate while it read: 1 if the
+# stall costs nothing. 0.7 leaves room for the camera's own unevenness on a busy machine
+# (under two CPU burners the rate was measured within ~10 % of itself).
+STALLED_RATIO = 0.7
 
 
 def read_until_closed(ws: ClientConnection) -> tuple[list[str | bytes], ConnectionClosed]:
@@ -38,8 +43,35 @@ def stopped(system):
     return t is not None and abs(t["linear_x"]) < 0.005 and abs(t["angular_z"]) < 0.01
 
 
-def test_upload_goal_arrive_and_estimate_matches_truth(system):
-    system.start_all()
+@pytest.fixture(scope="module")
+def shared_system(tmp_path_factory, numba_cache_warm) -> Iterator[System]:
+    """One server, UGV and camera for the tests that need no fresh system."""
+    s = System(tmp_path_factory.mktemp("networked"))
+    try:
+        s.start_all()
+        yield s
+    finally:
+        s.close()
+
+
+@pytest.fixture
+def running(shared_system: System) -> Iterator[System]:
+    """The module's system with the default workspace uploaded and no goal, before the
+    test and after it, so that no test sees what another left."""
+
+    def reset() -> None:
+        assert shared_system.upload().status_code == 200
+        r = shared_system.http.delete("/api/ugvs/ugv1/goal", headers=shared_system.auth)
+        assert r.status_code in (200, 202, 204, 404), r.text
+        wait_until(lambda: stopped(shared_system), 10, "the UGV to stand")
+
+    reset()
+    yield shared_system
+    reset()
+
+
+def test_upload_goal_arrive_and_estimate_matches_truth(running):
+    system = running
     up = system.upload()
     assert up.status_code == 200 and 0.05 < up.json()["obstacle_fraction"] < 0.2
     r = system.http.post("/api/ugvs/ugv1/goal", json={"x": 0.9, "y": 0.28}, headers=system.auth)
@@ -63,19 +95,22 @@ def test_upload_goal_arrive_and_estimate_matches_truth(system):
     assert "ispace_frames_total" in metrics and "ispace_rtt_seconds" in metrics
 
 
-def test_without_the_token_nothing_mutates_and_nothing_drives(system):
-    system.start_server()
+def test_without_the_token_nothing_mutates_and_nothing_drives(running):
+    system = running
+    workspace = system.http.get("/api/workspace", headers=system.auth).json()
     # A UGV and a camera with a wrong token stop at once, with the reason: no retry
     # could get them in.
     wrong = dict(system.env, ISPACE_TOKEN="wrong-token")
-    ugv = system.spawn("ugv", "ugv", "--server", system.ws, "--truth-port", "0", env=wrong)
-    camera = system.spawn("camera", "camera", "--server", system.ws, env=wrong)
+    args = ("--server", system.ws)
+    ugv = system.spawn(
+        "intruder-ugv", "ugv", *args, "--id", "intruder", "--truth-port", "0", env=wrong
+    )
+    camera = system.spawn("intruder-camera", "camera", *args, env=wrong)
     assert ugv.wait(timeout=60) == 2 and camera.wait(timeout=60) == 2
-    for name in ("ugv", "camera"):
+    for name, peer in (("intruder-ugv", "ugv"), ("intruder-camera", "camera")):
         log = (system.tmp / f"{name}.log").read_text()
-        assert f"ispace {name}: error: the server at {system.ws}" in log, log
+        assert f"ispace {peer}: error: the server at {system.ws}" in log, log
         assert "a valid token is required" in log and "Traceback" not in log
-    system.start_camera()
     assert (
         system.http.put(
             "/api/workspace", content=b"x", headers={"Content-Type": "image/png"}
@@ -92,15 +127,18 @@ def test_without_the_token_nothing_mutates_and_nothing_drives(system):
         with connect(system.ws + path, proxy=None) as ws, pytest.raises(ConnectionClosed) as info:
             ws.recv(timeout=5)
         assert info.value.rcvd.code == 1008
-    time.sleep(1.0)
     assert system.http.get("/api/ugvs/ugv1").status_code == 401  # reads need it too
     assert system.http.get("/api/runs").status_code == 401
-    never_got_in = system.http.get("/api/ugvs/ugv1", headers=system.auth)
+    # Nothing changed: the same workspace, no goal, the UGV standing; the intruder,
+    # whose process has ended, was never let in.
+    assert system.http.get("/api/workspace", headers=system.auth).json() == workspace
+    assert system.status()["goal"] is None and stopped(system)
+    never_got_in = system.http.get("/api/ugvs/intruder", headers=system.auth)
     assert never_got_in.status_code == 404
 
 
-def test_bad_uploads_and_goals_get_reasons_and_keep_the_workspace(system):
-    system.start_all()
+def test_bad_uploads_and_goals_get_reasons_and_keep_the_workspace(running):
+    system = running
     assert system.upload().status_code == 200
     before = system.http.get("/api/workspace/edges.png", headers=system.auth).content
     a = system.auth
@@ -162,9 +200,8 @@ def next_error(ws):
     raise AssertionError("no error reply")
 
 
-def test_hostile_websocket_messages_leave_others_unaffected(system):
-    system.start_all()
-    system.upload()
+def test_hostile_websocket_messages_leave_others_unaffected(running):
+    system = running
     with connect(system.ws + "/ws/ugv/intruder", proxy=None, additional_headers=system.auth) as ws:
         for bad in (
             "not json",
@@ -220,57 +257,8 @@ def test_hostile_websocket_messages_leave_others_unaffected(system):
     )
 
 
-def test_server_killed_mid_run_ugv_stops_then_reconnects(system):
-    system.start_all()
-    system.upload()
-    r = system.http.post("/api/ugvs/ugv1/goal", json={"x": 3.7, "y": 2.0}, headers=system.auth)
-    run_id = r.json()["run_id"]
-    wait_until(lambda: moving(system), 30, "the UGV to move")
-    time.sleep(2.0)
-    # The UGV's own pose stream times the stop, so the test's polling adds nothing.
-    with connect(f"ws://127.0.0.1:{system.truth_port}", open_timeout=2, proxy=None) as truth:
-        system.kill("server")
-        t_kill = time.time()  # after the server is gone: if anything, this shortens the wait
-        deadline = t_kill + 5.0
-        while True:
-            pose = json.loads(truth.recv(timeout=2))
-            if abs(pose["linear_x"]) < 0.005 and abs(pose["angular_z"]) < 0.01:
-                break
-            assert pose["t"] < deadline, "the UGV did not stop after the server died"
-    # The watchdog (0.5 s without commands), then braking at the wheels' acceleration
-    # limit through the motor lag; the truth stream's period is ~0.05 s.
-    assert pose["t"] - t_kill < 0.5 + 0.6
-    with sqlite3.connect(system.db) as db:
-        (count,) = db.execute("SELECT COUNT(*) FROM samples WHERE run_id = ?", (run_id,)).fetchone()
-        assert db.execute("SELECT COUNT(*) FROM runs WHERE run_id = ?", (run_id,)).fetchone() == (
-            1,
-        )
-    assert count > 10
-    system.start_server()
-    system.wait_seen()
-    system.upload()
-    r = system.http.post("/api/ugvs/ugv1/goal", json={"x": 3.7, "y": 2.0}, headers=system.auth)
-    assert r.status_code == 202
-    wait_until(lambda: moving(system), 30, "the UGV to move again")
-
-
-def test_camera_killed_ugv_lost_and_stopped(system):
-    system.start_all()
-    system.upload()
-    system.http.post("/api/ugvs/ugv1/goal", json={"x": 3.7, "y": 2.0}, headers=system.auth)
-    wait_until(lambda: moving(system), 30, "the UGV to move")
-    system.kill("camera")
-    wait_until(lambda: system.status()["state"] == "ugv_lost", 5, "the server to report it lost")
-    wait_until(lambda: stopped(system), 5, "the UGV to stop")
-    # A new camera numbers its frames from 1 again: the run goes on all the same.
-    system.start_camera()
-    wait_until(lambda: system.status()["state"] == "navigating", 10, "the run to go on")
-    wait_until(lambda: moving(system), 10, "the UGV to move again")
-
-
-def test_telemetry_streams_status_and_frames_and_a_stalled_client_costs_nothing(system):
-    system.start_all()
-    system.upload()
+def test_telemetry_streams_status_and_frames_and_a_stalled_client_costs_nothing(running):
+    system = running
     with (
         pytest.raises(ConnectionClosed) as refused,
         connect(system.ws + "/ws/telemetry?token=wrong", proxy=None) as ws,
@@ -280,26 +268,38 @@ def test_telemetry_streams_status_and_frames_and_a_stalled_client_costs_nothing(
     url = f"{system.ws}/ws/telemetry?token={system.token}"
     with connect(url, proxy=None, max_size=2**21) as watcher:
         statuses, frames = [], []
+        seen_before = system.metric("ispace_frames_total")
         t0 = time.monotonic()
-        while time.monotonic() - t0 < 2.0:
+        while time.monotonic() - t0 < WINDOW_S:
             msg = watcher.recv(timeout=5)
             if isinstance(msg, str):
                 statuses.append(json.loads(msg))
             else:
                 frames.append(msg)
-        # Rate-limited: status at 10 Hz and frames at 5 Hz (the camera sends 15).
-        assert 12 <= len(statuses) <= 24 and 6 <= len(frames) <= 12
+        window_s = time.monotonic() - t0
+        reading_fps = (system.metric("ispace_frames_total") - seen_before) / window_s
+        # Rate-limited: status at 10 Hz and frames at 5 Hz (the camera sends 15). The
+        # limits are ceilings, whatever the load, so they are checked against the window
+        # as measured (one message of slack at each end); from below, only that both
+        # stream: a loaded machine may send fewer, and that is allowed.
+        assert 3 <= len(statuses) <= 10 * window_s + 2, (len(statuses), window_s)
+        assert 2 <= len(frames) <= 5 * window_s + 2, (len(frames), window_s)
         assert frames[-1][:2] == b"\xff\xd8"  # plain JPEG, as the camera took it
         last = statuses[-1]
         assert last["type"] == "status" and last["workspace"]["width_px"] == 320
         assert last["ugvs"][0]["id"] == "ugv1" and last["ugvs"][0]["pose"] is not None
         # This client now stops reading: its socket fills, its updates are dropped, and
-        # the control loop goes on at the camera's rate.
+        # the control loop goes on at the camera's rate: the rate it had while this
+        # client read, measured in the same run, so that a busy machine, which slows
+        # both alike, cannot fail it. (Before the fix, a stalled client froze the loop:
+        # a ratio near 0.)
         before = system.metric("ispace_frames_total")
+        t1 = time.monotonic()
         r = system.http.post("/api/ugvs/ugv1/goal", json={"x": 3.7, "y": 2.0}, headers=system.auth)
         assert r.status_code == 202
-        time.sleep(4.0)
-        assert system.metric("ispace_frames_total") - before > 40  # ~15 fps
+        time.sleep(2 * WINDOW_S)  # the client's socket fills meanwhile
+        stalled_fps = (system.metric("ispace_frames_total") - before) / (time.monotonic() - t1)
+        assert stalled_fps > STALLED_RATIO * reading_fps, (stalled_fps, reading_fps)
         assert moving(system)
         with connect(url, proxy=None, max_size=2**21) as second:  # others still served
             assert json.loads(second.recv(timeout=5))["type"] == "status"
