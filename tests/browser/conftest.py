@@ -45,7 +45,7 @@ def browser() -> Iterator[object]:
 
 
 @pytest.fixture(scope="module")
-def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[System]:
+def live(tmp_path_factory: pytest.TempPathFactory, numba_cache_warm: None) -> Iterator[System]:
     """Server, UGV and camera running for the whole module, with the workspace uploaded."""
     s = System(tmp_path_factory.mktemp("dashboard"))
     try:

@@ -14,7 +14,7 @@ from camera_sim.scenes import builtin_scenario, scene_from_scenario
 from experiments.launcher import LocalSystem, fleet_of
 from tests.integration.system import System, wait_until
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 # Chromium logs every 4xx response as a console error; these are the refusals the
 # tests provoke on purpose, and the page shows them.
 EXPECTED_REFUSAL = re.compile(r"Failed to load resource: .* status of (409|422)")
@@ -171,7 +171,7 @@ def test_the_page_fits_a_narrow_screen(browser, live, shots):
 
 
 @pytest.fixture(scope="module")
-def fleet(browser) -> Iterator[LocalSystem]:
+def fleet(browser, numba_cache_warm) -> Iterator[LocalSystem]:
     """Two UGV processes (ugv1, ugv2) under one camera, the workspace uploaded, both seen.
     (After ``browser``: without Chromium nothing is started.)"""
     spec = builtin_scenario("fleet-swap")

@@ -96,6 +96,9 @@ def test_a_written_video_plays_back_its_frames_at_its_pace(video):
     elapsed = time.monotonic() - t0
     assert [f.number for f in frames] == list(range(12))  # each frame, once, in order
     assert [f.index for f in frames] == list(range(1, 13))
+    # At its pace: 11 frame periods at least (the reader sleeps to each frame's time,
+    # less one tick of slack); at most 1.5 s more, for a loaded machine's start-up and
+    # scheduling, which can only delay frames, never bring them early.
     assert 11 / 15 - 0.05 < elapsed < 11 / 15 + 1.5
     gaps = np.diff([f.t_capture for f in frames])
     assert np.median(gaps) == pytest.approx(1 / 15, abs=0.02)

@@ -59,6 +59,7 @@ def read_rows(path: Path) -> list[dict[str, str]]:
         ]
 
 
+@pytest.mark.slow
 def test_an_experiment_on_a_local_dask_cluster_writes_the_process_pools_csv(
     tmp_path: Path, no_leaked_processes: None
 ) -> None:
@@ -85,6 +86,7 @@ SPECS = [
 ]  # fmt: skip
 
 
+@pytest.mark.slow
 def test_a_cluster_given_by_its_scheduler_runs_warmed_up_workers_and_is_left_running(
     no_leaked_processes: None,
 ) -> None:

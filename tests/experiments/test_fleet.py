@@ -39,6 +39,7 @@ def test_markers_default_to_the_place_in_the_list():
     assert markers_of(given) == [7, 1]
 
 
+@pytest.mark.slow
 def test_head_on_in_a_corridor_the_lower_priority_yields_and_both_arrive(capsys):
     """Two UGVs swap ends of a corridor too narrow for both: without the rule they
     would stand nose to nose forever (each is the other's obstacle). Run as the docs
@@ -58,6 +59,7 @@ def test_head_on_in_a_corridor_the_lower_priority_yields_and_both_arrive(capsys)
     assert first["min_clearance_cm"] >= 0 and second["min_clearance_cm"] >= 0
 
 
+@pytest.mark.slow
 def test_a_higher_priority_ugv_waiting_at_a_corridor_has_its_way_reserved():
     """ugv2 starts inside the corridor, so ugv1 finds its way cut at once and waits
     (blocked) outside, where ugv2 could drive round it. Without the reservation ugv2
@@ -74,6 +76,7 @@ def test_a_higher_priority_ugv_waiting_at_a_corridor_has_its_way_reserved():
     assert first.final_state == "navigating" and second.final_state == "yielding"
 
 
+@pytest.mark.slow
 def test_the_guard_keeps_a_fleet_apart_while_its_re_solves_lag():
     """Four UGVs swap corners, each re-solve landing 1.5 s late (a loaded machine):
     their plans are then made before they see each other coming. Without the guard

@@ -17,6 +17,7 @@ def test_deterministic_for_a_seed():
     assert not np.array_equal(a.trajectory, c.trajectory)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [n for n in STILL_SCENES if n != "barrier"])
 @pytest.mark.parametrize("delay", [0.1, 1.2])
 def test_every_scene_reaches_its_goal(name, delay):

@@ -28,7 +28,11 @@ def start_delayed(system: System, loop_delay_s: float, jitter_s: float = 0.0):
     return camera_ctl, ugv_ctl
 
 
-@pytest.mark.parametrize("loop_delay_s", [0.1, 0.6, 1.2])
+@pytest.mark.parametrize(
+    "loop_delay_s",
+    # 0.6 s is the fast tier's delayed run over real processes; the whole suite has all three.
+    [pytest.param(0.1, marks=pytest.mark.slow), 0.6, pytest.param(1.2, marks=pytest.mark.slow)],
+)
 def test_goal_reached_without_collision_under_injected_delay(system, loop_delay_s):
     start_delayed(system, loop_delay_s, jitter_s=0.05 * loop_delay_s)
     run_id = system.set_goal()["run_id"]
@@ -66,6 +70,7 @@ def test_goal_reached_without_collision_under_injected_delay(system, loop_delay_
     assert offset == pytest.approx(CAMERA_CLOCK_AHEAD_S, abs=0.02 + leg_jitter_s)
 
 
+@pytest.mark.slow
 def test_commands_older_than_the_ugvs_limit_are_refused_for_as_long_as_the_delay_lasts(
     system,
 ):
@@ -107,6 +112,7 @@ def test_commands_older_than_the_ugvs_limit_are_refused_for_as_long_as_the_delay
     wait_until(lambda: abs(system.truth()["linear_x"]) > 0.05, 20, "the UGV to go on")
 
 
+@pytest.mark.slow
 def test_injected_delay_is_measured_and_the_gain_follows_it(system):
     """GSM alone, whose gain is scheduled on the delay. (With prediction, the default,
     the gain follows the prediction's trust instead, and stays high at this delay.)"""
@@ -143,12 +149,17 @@ def test_injected_delay_is_measured_and_the_gain_follows_it(system):
     t0 = time.monotonic()
     table = GainSchedule.packaged()
     wait_until(lambda: system.status()["gain"] <= table.gain(1.0) + 0.05, 5, "the gain to drop")
+    # Within 2.5 s of the change: the first acknowledgement over the slower link comes
+    # back after its 1 s round trip, and the estimate follows within a few more (15 a
+    # second). The time is the network's, which a busy CPU does not stretch; the margin
+    # over the ~1.3 s it takes is for the test's own polling of the status.
     assert time.monotonic() - t0 < 2.5
     assert system.status()["gain"] < low_gain
     assert statistics.median(rtts()) == pytest.approx(1.0, rel=0.1)
     assert system.status()["state"] in ("navigating", "arrived")
 
 
+@pytest.mark.slow
 def test_delay_spike_stops_the_ugv_safely_and_it_recovers(system):
     # GSM alone: with prediction the gain rightly stays high through a 2 s spike.
     system.start_server(predict="false")

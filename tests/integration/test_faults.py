@@ -8,7 +8,6 @@ import socket
 import sqlite3
 import threading
 import time
-from pathlib import Path
 
 import pytest
 from websockets.client import ClientProtocol
@@ -18,7 +17,7 @@ from websockets.uri import parse_uri
 from experiments.launcher import completed_run
 from tests.integration.system import System, wait_until
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 STOPPED_MPS = 0.005
 
 
@@ -76,43 +75,45 @@ class StalledPeer:
         self.sock.close()
 
 
-def run_time(system: System) -> float:
-    """Set the scene's goal and wait for the arrival; the run's duration (from its
-    record, so the test's polling adds nothing)."""
-    run_id = system.set_goal()["run_id"]
-    wait_until(lambda: system.status()["state"] == "arrived", 90, "the arrival", interval=0.2)
-    return float(completed_run(system.http, run_id, headers=system.auth)["metrics"]["duration_s"])
+# Control steps a second with the stalled peers attached, over the frames a second the
+# server took before they came: 1 (or a little less: a step is a frame acted on) if
+# they cost nothing. Measured in the same run, so that a busy machine, which slows
+# both alike, cannot fail it; 0.7 leaves room for the camera's own unevenness. Before
+# the fix the loop froze after ~10 s: the ratio fell towards 0 and the UGV was lost.
+STALLED_RATIO = 0.7
+BASELINE_S = 3.0
 
 
-def test_a_stalled_peer_costs_the_fleet_nothing(tmp_path: Path) -> None:
+def test_a_stalled_peer_costs_the_fleet_nothing(system: System) -> None:
     """The hostile review: a peer on /ws/ugv/stall that never reads froze every UGV's
     commands after ~10 s (the frame loop awaited its send), and ugv1 went ugv_lost."""
-    durations = {}
-    for stalled in (False, True):
-        (tmp_path / f"stalled-{stalled}").mkdir()
-        system = System(tmp_path / f"stalled-{stalled}")
-        peers: list[StalledPeer] = []
-        try:
-            system.start_all()
-            assert system.upload().status_code == 200
-            if stalled:
-                peers = [
-                    StalledPeer(f"{system.ws}/ws/ugv/stall", system.token, rate=180.0),
-                    StalledPeer(f"{system.ws}/ws/telemetry", system.token, rate=0.0),
-                ]
-            durations[stalled] = run_time(system)
-            if stalled:
-                # Neither was let to hold anything for long: the one posing as a UGV
-                # acknowledged no command, the dashboard's socket filled with frames.
-                for peer, reason in (("ugv", "no_ack"), ("telemetry", "too_slow")):
-                    name = f'ispace_peers_closed_total{{peer="{peer}",reason="{reason}"}}'
-                    wait_until(lambda s=system, n=name: s.metric(n) >= 1, 30, f"the {peer} close")
-                assert system.status()["state"] == "arrived"
-        finally:
-            for peer in peers:
-                peer.close()
-            system.close()
-    assert durations[True] == pytest.approx(durations[False], rel=0.15, abs=1.0)
+    system.start_all()
+    assert system.upload().status_code == 200
+    before = system.metric("ispace_frames_total")
+    t0 = time.monotonic()
+    time.sleep(BASELINE_S)
+    frames_per_s = (system.metric("ispace_frames_total") - before) / (time.monotonic() - t0)
+    peers = [
+        StalledPeer(f"{system.ws}/ws/ugv/stall", system.token, rate=180.0),
+        StalledPeer(f"{system.ws}/ws/telemetry", system.token, rate=0.0),
+    ]
+    try:
+        run_id = system.set_goal()["run_id"]
+        wait_until(lambda: system.status()["state"] == "arrived", 90, "the arrival", interval=0.2)
+        metrics = completed_run(system.http, run_id, headers=system.auth)["metrics"]
+        # The run is longer than the ~10 s after which the loop froze, peers attached.
+        assert metrics["duration_s"] > 10.0
+        steps_per_s = metrics["samples"] / metrics["duration_s"]
+        assert steps_per_s > STALLED_RATIO * frames_per_s, (steps_per_s, frames_per_s)
+        # Neither was let to hold anything for long: the one posing as a UGV
+        # acknowledged no command, the dashboard's socket filled with frames.
+        for peer, reason in (("ugv", "no_ack"), ("telemetry", "too_slow")):
+            name = f'ispace_peers_closed_total{{peer="{peer}",reason="{reason}"}}'
+            wait_until(lambda n=name: system.metric(n) >= 1, 30, f"the {peer} close")
+        assert system.status()["state"] == "arrived"
+    finally:
+        for p in peers:
+            p.close()
 
 
 # When the speed is read after a kill: the bound on the time to stand (stop_s < 0.6).

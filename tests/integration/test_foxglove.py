@@ -18,7 +18,7 @@ from websockets.typing import Subprotocol
 from tests.foxglove_decode import decode, grid_cells, yaw
 from tests.integration.system import free_port, wait_until
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 # The protocol's name, and the name the SDK (0.30) gives the same protocol; a viewer
 # offers both, the SDK picks its own.

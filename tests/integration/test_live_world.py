@@ -6,7 +6,7 @@ from camera_sim.scenes import SCENARIO_DIR, distance_to
 from experiments.launcher import completed_run
 from tests.integration.system import System, wait_until
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 UGV_RADIUS_M = 0.10
 # A person walks back and forth across the room's middle at 0.475 m/s: every 8 s they

@@ -257,6 +257,7 @@ def test_hostile_websocket_messages_leave_others_unaffected(running):
     )
 
 
+@pytest.mark.slow
 def test_telemetry_streams_status_and_frames_and_a_stalled_client_costs_nothing(running):
     system = running
     with (

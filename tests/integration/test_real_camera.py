@@ -34,7 +34,7 @@ from server.vision.localize import localize
 from shared.wire import AckMsg, CommandMsg, decode_json, encode_json
 from tests.integration.system import wait_until
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 SECONDS = 6.0
 FPS = 15.0

@@ -65,11 +65,14 @@ def test_a_stalled_peer_costs_the_offering_side_nothing_and_misses_its_deadline(
         t0 = loop.time()
         for k in range(1000):  # the frame loop offering commands: never waits
             box.put_latest("cmd", f"cmd{k}")
+        # 1000 offers of a dict entry each: microseconds. 0.1 s is the "never waits"
+        # bound, thousands of times over; a wait on the stalled socket would be 0.2 s.
         assert loop.time() - t0 < 0.1 and box.pending == 1
         with pytest.raises(PeerTooSlow, match=r"0\.2 s"):
             await pump
         return loop.time() - t0
 
+    # The deadline is 0.2 s: not before it, and within 0.8 s more of scheduling slack.
     assert 0.2 <= asyncio.run(main()) < 1.0
 
 
@@ -96,6 +99,8 @@ def test_flush_lets_the_sender_hand_over_what_waits_and_gives_up_on_a_stalled_on
         return socket.got, waited
 
     got, waited = asyncio.run(main(stalled=False))
+    # Handed over at once (a fake socket takes each at once), so less than the 0.3 s
+    # it would wait for a stalled one: the bound is the flush's own limit.
     assert got == ["error0", "error1", "error2"] and waited < 0.3
     got, waited = asyncio.run(main(stalled=True))
     assert got == [] and waited >= 0.3

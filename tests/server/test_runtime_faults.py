@@ -190,7 +190,9 @@ def test_a_jpeg_bomb_upload_is_refused_before_it_is_decoded(make_live):
             await live.runtime.upload_workspace(jpeg_bomb())
         return time.perf_counter() - t0
 
-    assert asyncio.run(main()) < 1.0  # before: 9.5 s and 2.66 GB
+    # Before: 9.5 s and 2.66 GB. The refusal reads the header (milliseconds): the 1 s
+    # bound is far above it on any machine and far below the decode it replaces.
+    assert asyncio.run(main()) < 1.0
 
 
 def test_a_jpeg_bomb_camera_frame_is_refused_and_the_ugv_keeps_its_commands(make_live):

@@ -14,6 +14,11 @@ from shared import images
 from shared.errors import BadImage
 from shared.images import declared_size, decode_image
 
+# "Quickly": the refusals read a few headers, in well under a millisecond; the walks
+# they replace took 9.5-23 s. 0.5 s is a margin of hundreds of times over the refusal,
+# which no busy machine eats, and still tens of times under the old walk.
+QUICK_S = 0.5
+
 
 def png_bytes(array: np.ndarray[Any, Any]) -> bytes:
     ok, data = cv2.imencode(".png", array)
@@ -119,7 +124,7 @@ def test_fill_byte_bomb_is_refused_quickly_before_decoding() -> None:
     start = time.perf_counter()
     with decoder_not_called(), pytest.raises(BadImage, match="declares 20000x20000 px"):
         decode_image(bomb)
-    assert time.perf_counter() - start < 0.5
+    assert time.perf_counter() - start < QUICK_S
 
 
 def test_fill_bytes_before_markers_are_legal() -> None:
@@ -292,7 +297,7 @@ def test_jpeg_with_too_many_segments_before_its_frame_is_refused_quickly() -> No
     start = time.perf_counter()
     with decoder_not_called(), pytest.raises(BadImage, match="more than 4096 marker segments"):
         decode_image(many)
-    assert time.perf_counter() - start < 0.5
+    assert time.perf_counter() - start < QUICK_S
 
 
 def test_png_with_too_many_chunks_is_refused_quickly() -> None:
@@ -304,4 +309,4 @@ def test_png_with_too_many_chunks_is_refused_quickly() -> None:
     start = time.perf_counter()
     with decoder_not_called(), pytest.raises(BadImage, match="more than 65536 chunks"):
         decode_image(many)
-    assert time.perf_counter() - start < 0.5
+    assert time.perf_counter() - start < QUICK_S
