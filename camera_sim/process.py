@@ -241,13 +241,23 @@ class RenderFeed:
 
     async def tick(self) -> bool:
         self.next_tick += self.period
-        await asyncio.sleep(max(0.0, self.next_tick - time.monotonic()))
+        now = time.monotonic()
+        if self.next_tick < now:
+            # Behind (a busy machine): skip the ticks missed, as a real camera drops
+            # frames, rather than render them back to back and starve the loop.
+            self.next_tick = now
+        await asyncio.sleep(self.next_tick - now)
         return bool(self.process.truths)
 
     async def capture(self) -> tuple[float, bytes]:
         t_capture = self.process.clock()
         ugvs = self.process.ugvs()
-        jpeg = self.camera.jpeg_ugvs(ugvs, time.time() - self.process.epoch)
+        # Off the event loop (a frame with movers takes tens of ms on a busy core): the
+        # truth followers and the clock-sync answers wait for nothing meanwhile, so the
+        # poses drawn are the newest, never a backlog of old ones.
+        jpeg = await asyncio.to_thread(
+            self.camera.jpeg_ugvs, ugvs, time.time() - self.process.epoch
+        )
         return t_capture, jpeg
 
     def close(self) -> None:

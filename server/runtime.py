@@ -85,6 +85,16 @@ class UGVLink(Session):
         return {**super().status(), "connected": self.sender is not None}
 
 
+@dataclass(frozen=True)
+class AdmittedFrame:
+    """A frame that passed :meth:`ServerRuntime.admit_frame`'s checks, not yet decoded."""
+
+    seq: int
+    t_capture: float  # on the server's clock
+    jpeg: bytes
+    t_recv: float  # perf_counter when it arrived: the processing time counts from here
+
+
 class Metrics:
     def __init__(self) -> None:
         self.registry = CollectorRegistry()
@@ -93,6 +103,11 @@ class Metrics:
         )
         self.bad_frames = Counter(
             "ispace_bad_frames_total", "Frames refused", registry=self.registry
+        )
+        self.superseded_frames = Counter(
+            "ispace_superseded_frames_total",
+            "Frames replaced by a newer one before the server could process them",
+            registry=self.registry,
         )
         self.unsynced_frames = Counter(
             "ispace_unsynced_frames_total",
@@ -552,6 +567,13 @@ class ServerRuntime:
         numbers are only compared within one (a camera that reconnects starts again).
         With ``use`` false the frame is checked (a bad one still raises) but not acted
         on: its capture time cannot be put on our clock yet."""
+        await self.process_frame(self.admit_frame(data, clock), source, use)
+
+    def admit_frame(self, data: bytes, clock: ClockSync | None = None) -> AdmittedFrame:
+        """The cheap checks of a frame, as it arrives (its envelope, its capture time on
+        our clock, the image's declared size): a bad frame raises here, before it can
+        wait for anything. What passes is processed by :meth:`process_frame`, unless a
+        newer frame replaces it first (the camera socket's shell keeps only the newest)."""
         t_recv = time.perf_counter()
         seq, t_camera, jpeg = decode_frame(data)
         t_capture = clock.to_local(t_camera) if clock is not None else t_camera
@@ -561,6 +583,13 @@ class ServerRuntime:
                 f"the frame was captured {ahead:.2f} s in the server's future: the camera's "
                 "clock is off and not synchronized (a camera must answer clock-sync requests)"
             )
+        declared_size(jpeg)
+        return AdmittedFrame(seq, t_capture, jpeg, t_recv)
+
+    async def process_frame(self, frame: AdmittedFrame, source: int = 0, use: bool = True) -> None:
+        """An admitted frame: decoded, localized, each UGV's command sent, then the live
+        world looked at."""
+        seq, t_capture, jpeg, t_recv = frame.seq, frame.t_capture, frame.jpeg, frame.t_recv
         image = await self._decode_frame(jpeg)
         if not use:
             self.metrics.unsynced_frames.inc()

@@ -16,7 +16,7 @@ from server.api.deps import websocket_token_ok
 from server.api.errors import close_code_of
 from server.errors import UGVBusy
 from server.peers import Outbox, PeerDropped
-from server.runtime import ServerRuntime
+from server.runtime import AdmittedFrame, ServerRuntime
 from server.telemetry import TelemetryClient
 from shared.clock import ClockSync
 from shared.errors import InvalidParameter, InvalidUGVId, IspaceError
@@ -72,6 +72,28 @@ async def _close(ws: WebSocket, code: int, reason: str) -> None:
     either, and the connection is dropped when the endpoint returns."""
     with contextlib.suppress(Exception):
         await asyncio.wait_for(ws.close(code=code, reason=reason[:120]), CLOSE_WAIT_S)
+
+
+class NewestFrame:
+    """A one-slot mailbox between a camera socket's receiver and its processor."""
+
+    def __init__(self) -> None:
+        self._item: tuple[AdmittedFrame, bool] | None = None
+        self._ready = asyncio.Event()
+
+    def put(self, item: tuple[AdmittedFrame, bool]) -> bool:
+        """Offer the newest frame; True when it replaced one not yet taken."""
+        replaced = self._item is not None
+        self._item = item
+        self._ready.set()
+        return replaced
+
+    async def take(self) -> tuple[AdmittedFrame, bool]:
+        await self._ready.wait()
+        self._ready.clear()
+        item, self._item = self._item, None
+        assert item is not None
+        return item
 
 
 class BadMessage(Exception):
@@ -155,6 +177,8 @@ async def camera(ws: WebSocket) -> None:
     source = runtime.new_camera_source()
     connected = time.monotonic()
 
+    newest = NewestFrame()
+
     async def frame(msg: Mapping[str, Any]) -> bool:
         data = msg.get("bytes")
         if data is None:
@@ -173,11 +197,26 @@ async def camera(ws: WebSocket) -> None:
             return False
         synced = clock.offset_s is not None or time.monotonic() - connected > CLOCK_SYNC_WAIT_S
         try:
-            await runtime.on_frame(data, clock, source, use=synced)
+            admitted = runtime.admit_frame(data, clock)
         except IspaceError:
             runtime.metrics.bad_frames.inc()
             raise
+        if newest.put((admitted, synced)):
+            runtime.metrics.superseded_frames.inc()
         return True
+
+    async def process() -> None:
+        """Newest wins: while a frame is processed, the frames that arrive replace one
+        another, and the next one processed is the newest. Without this a busy server
+        fell behind the camera for good (frames 13 s old were steered by, on a loaded
+        machine, while the UGV drove on)."""
+        while True:
+            admitted, synced = await newest.take()
+            try:
+                await runtime.process_frame(admitted, source, use=synced)
+            except IspaceError as err:
+                runtime.metrics.bad_frames.inc()
+                _error(outbox, err)
 
     async def sync() -> None:
         for i in itertools.count():
@@ -186,7 +225,7 @@ async def camera(ws: WebSocket) -> None:
 
     try:
         serve = _serve(ws, outbox, frame, Flood(rate=120.0), "frames")
-        await _converse(ws, runtime, "camera", outbox, sync(), serve)
+        await _converse(ws, runtime, "camera", outbox, sync(), process(), serve)
     finally:
         runtime.camera_disconnected()
 

@@ -8,6 +8,7 @@ the OpenAPI document promises, so a status documented later needs a test here.""
 
 from __future__ import annotations
 
+import asyncio
 import csv
 import io
 import json
@@ -788,3 +789,43 @@ def test_a_marker_that_names_no_ugv_is_refused(server: Server, bad: str) -> None
     close = closed(server, f"/ws/ugv/ugv1?marker={bad}", AUTH)
     assert close.code == 1008 and "marker" in close.reason
     assert server.runtime.ugvs == {}
+
+
+def test_a_camera_faster_than_the_server_is_served_newest_first(
+    server: Server, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A server slower than its camera (a busy machine) once took every frame in turn,
+    and fell behind for good: on a loaded 2-core machine it steered by frames 13 s old
+    while the UGV drove on. Now the frames that arrive while one is processed replace
+    one another, and the next one processed is the newest."""
+    runtime = server.client.app.state.runtime  # type: ignore[attr-defined]
+    processed: list[int] = []
+    original = runtime.process_frame
+
+    async def slow(frame: Any, source: int = 0, use: bool = True) -> None:
+        processed.append(frame.seq)
+        await asyncio.sleep(0.1)  # a frame takes longer than the camera's period
+        await original(frame, source, use)
+
+    monkeypatch.setattr(runtime, "process_frame", slow)
+    server.connect()
+    sent = 20
+    with server.client.websocket_connect("/ws/camera", headers=AUTH) as ws:
+        request = json.loads(ws.receive_text())
+        now = time.time()
+        ws.send_text(json.dumps({"type": "sync", "t1": request["t1"], "t2": now, "t3": now}))
+        jpeg = server.camera.jpeg(server.scene.start)
+        for seq in range(1, sent + 1):
+            ws.send_bytes(encode_frame(seq, time.time(), jpeg))
+        deadline = time.monotonic() + 10
+        while not processed or processed[-1] != sent:
+            assert time.monotonic() < deadline, f"the newest frame was not processed: {processed}"
+            time.sleep(0.02)
+    assert processed == sorted(processed) and len(processed) < sent, processed
+    metrics = server.client.get("/metrics", headers=AUTH).text
+    superseded = next(
+        float(line.split()[1])
+        for line in metrics.splitlines()
+        if line.startswith("ispace_superseded_frames_total ")
+    )
+    assert superseded == sent - len(processed)
