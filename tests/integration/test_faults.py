@@ -78,8 +78,9 @@ class StalledPeer:
 # Control steps a second with the stalled peers attached, over the frames a second the
 # server took before they came: 1 (or a little less: a step is a frame acted on) if
 # they cost nothing. Measured in the same run, so that a busy machine, which slows
-# both alike, cannot fail it; 0.7 leaves room for the camera's own unevenness. Before
-# the fix the loop froze after ~10 s: the ratio fell towards 0 and the UGV was lost.
+# both alike, cannot fail it; 0.7 leaves room for the camera's own unevenness (measured
+# 0.99 quiet and 1.01 under two CPU burners, 2026-12-18). Before the fix the loop froze
+# after ~10 s: the ratio fell towards 0 and the UGV was lost.
 STALLED_RATIO = 0.7
 BASELINE_S = 3.0
 

@@ -19,7 +19,7 @@ pytestmark = pytest.mark.integration
 WINDOW_S = 2.0  # how long the telemetry client reads
 # The frame rate with a stalled telemetry client, over the rate while it read: 1 if the
 # stall costs nothing. 0.7 leaves room for the camera's own unevenness on a busy machine
-# (under two CPU burners the rate was measured within ~10 % of itself).
+# (measured 0.99 quiet and 0.96 under two CPU burners, 2026-12-18).
 STALLED_RATIO = 0.7
 
 
