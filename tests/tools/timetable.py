@@ -25,7 +25,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[2]
 
 
-def table(record: dict[str, Any], slowest: int = 15) -> str:
+def table(record: dict[str, Any], slowest: int = 15, min_seconds: float = 0.0) -> str:
     tests = record["tests"]
     per_file: dict[str, dict[str, float]] = defaultdict(lambda: {"n": 0, "fast": 0.0, "slow": 0.0})
     for t in tests:
@@ -38,11 +38,23 @@ def table(record: dict[str, Any], slowest: int = 15) -> str:
         "|---|---:|---:|---:|---:|---:|",
     ]
     ordered = sorted(per_file.items(), key=lambda kv: -(kv[1]["fast"] + kv[1]["slow"]))
+    rest = {"files": 0, "n": 0, "fast": 0.0, "slow": 0.0}
     for name, r in ordered:
         both = r["fast"] + r["slow"]
+        if both < min_seconds:
+            rest["files"] += 1
+            for key in ("n", "fast", "slow"):
+                rest[key] += r[key]
+            continue
         lines.append(
             f"| `{name}` | {int(r['n'])} | {r['fast']:.1f} | {r['slow']:.1f} | {both:.1f} "
             f"| {100 * both / total:.1f} % |"
+        )
+    if rest["files"]:
+        both = rest["fast"] + rest["slow"]
+        lines.append(
+            f"| {int(rest['files'])} files under {min_seconds:g} s each | {int(rest['n'])} "
+            f"| {rest['fast']:.1f} | {rest['slow']:.1f} | {both:.1f} | {100 * both / total:.1f} % |"
         )
     fast = sum(r["fast"] for r in per_file.values())
     slow = sum(r["slow"] for r in per_file.values())
@@ -121,6 +133,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--from", dest="source", type=Path, help="tabulate this --timing-json")
     parser.add_argument("--junit", type=Path, help="tabulate this --junitxml report")
     parser.add_argument("--slowest", type=int, default=15, help="slowest tests listed (15)")
+    parser.add_argument(
+        "--min-seconds", type=float, default=0.0, help="fold files cheaper than this into one row"
+    )
     parser.add_argument("pytest_args", nargs="*", help="after --: arguments for pytest")
     args = parser.parse_args(argv)
     status = 0
@@ -137,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"pytest wrote no record (exit {status})", file=sys.stderr)
                 return status or 1
             record = json.loads(out.read_text(encoding="utf-8"))
-    sys.stdout.write(table(record, args.slowest))
+    sys.stdout.write(table(record, args.slowest, args.min_seconds))
     return status
 
 
