@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import itertools
+import logging
 import time
 from collections.abc import Awaitable, Callable, Mapping
 from typing import Any
@@ -25,6 +26,7 @@ from shared.markers import check_marker
 from shared.wire import AckMsg, ErrorMsg, SyncMsg, WireError, decode_json, encode_json
 
 router = APIRouter()
+log = logging.getLogger(__name__)
 POLICY_VIOLATION = 1008
 UNSUPPORTED = 1003
 FLUSH_BEFORE_CLOSE_S = 0.5
@@ -217,6 +219,11 @@ async def camera(ws: WebSocket) -> None:
             except IspaceError as err:
                 runtime.metrics.bad_frames.inc()
                 _error(outbox, err)
+            except Exception:
+                # Not the frame's fault: said here, since the conversation that this
+                # ends swallows what its tasks raise.
+                log.exception("processing camera frame %d failed", admitted.seq)
+                raise
 
     async def sync() -> None:
         for i in itertools.count():
