@@ -92,7 +92,6 @@ class AdmittedFrame:
     seq: int
     t_capture: float  # on the server's clock
     jpeg: bytes
-    t_recv: float  # perf_counter when it arrived: the processing time counts from here
 
 
 class Metrics:
@@ -574,7 +573,6 @@ class ServerRuntime:
         our clock, the image's declared size): a bad frame raises here, before it can
         wait for anything. What passes is processed by :meth:`process_frame`, unless a
         newer frame replaces it first (the camera socket's shell keeps only the newest)."""
-        t_recv = time.perf_counter()
         seq, t_camera, jpeg = decode_frame(data)
         t_capture = clock.to_local(t_camera) if clock is not None else t_camera
         ahead = t_capture - self.clock()
@@ -584,12 +582,15 @@ class ServerRuntime:
                 "clock is off and not synchronized (a camera must answer clock-sync requests)"
             )
         declared_size(jpeg)
-        return AdmittedFrame(seq, t_capture, jpeg, t_recv)
+        return AdmittedFrame(seq, t_capture, jpeg)
 
     async def process_frame(self, frame: AdmittedFrame, source: int = 0, use: bool = True) -> None:
         """An admitted frame: decoded, localized, each UGV's command sent, then the live
         world looked at."""
-        seq, t_capture, jpeg, t_recv = frame.seq, frame.t_capture, frame.jpeg, frame.t_recv
+        # The processing time counts from here, as it did before frames could wait in
+        # the newest-frame slot: what a frame waited there is the superseded count's.
+        t_recv = time.perf_counter()
+        seq, t_capture, jpeg = frame.seq, frame.t_capture, frame.jpeg
         image = await self._decode_frame(jpeg)
         if not use:
             self.metrics.unsynced_frames.inc()
