@@ -18,6 +18,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from experiments.arguments import number
 from experiments.catalog import EXPERIMENTS, Experiment
 from experiments.executors import DEFAULT_EXECUTOR, add_executor_arguments, open_executor
 from experiments.runner import RunSpec, run_specs, write_csv
@@ -37,7 +38,7 @@ def register(sub: Any) -> None:
     p.add_argument("--reduced", action="store_true", help="a 2-point grid, for quick checks")
     p.add_argument(
         "--max-time",
-        type=float,
+        type=number(0.0, 86_400.0, open_low=True),
         default=None,
         metavar="S",
         help="end every run after at most S simulated seconds (a smoke run of the "
@@ -59,10 +60,6 @@ def run_command(args: argparse.Namespace) -> int:
         )
     if args.seeds < 1 or args.workers < 1:
         raise InvalidParameter("--seeds and --workers must be at least 1")
-    if args.max_time is not None and not 0 < args.max_time <= 86_400:
-        raise InvalidParameter(
-            f"--max-time must be above 0 and at most 86400 s, got {args.max_time}"
-        )
     if args.networked:
         if args.executor != DEFAULT_EXECUTOR or args.scheduler is not None:
             raise InvalidParameter("--networked runs real processes: it takes no --executor")

@@ -33,6 +33,7 @@ from camera_sim.scenes import (
     scene_from_scenario,
     user_workspace,
 )
+from experiments.arguments import floats, number, seed, writable_path
 from experiments.harness import LINK_CASES, Clearance, RunConfig, run
 from experiments.runner import GSM_VARIANTS
 from server.control.gsm import GsmOptions
@@ -67,19 +68,19 @@ def register(sub: Any) -> None:
     p.add_argument("--truth-mask", type=Path, help="grayscale image, non-zero = obstacle")
     p.add_argument(
         "--workspace-size",
-        type=_floats(2, "x"),
+        type=floats(2, "x"),
         default=(4.0, 3.0),
         metavar="XxY",
         help="the workspace image's extent in meters (default 4.0x3.0)",
     )
-    p.add_argument("--start", type=_floats(3, ","), help="X,Y,THETA_DEG (default: the scene's)")
-    p.add_argument("--goal", type=_floats(2, ","), help="X,Y (default: the scene's)")
+    p.add_argument("--start", type=floats(3, ","), help="X,Y,THETA_DEG (default: the scene's)")
+    p.add_argument("--goal", type=floats(2, ","), help="X,Y (default: the scene's)")
     # Half the loop delay goes on each link, and a link takes at most 60 s.
     p.add_argument(
-        "--delay", type=_number(0.0, 120.0), default=0.1, help="total added loop delay, s"
+        "--delay", type=number(0.0, 120.0), default=0.1, help="total added loop delay, s"
     )
     p.add_argument(
-        "--jitter", type=_number(0.0, 120.0), default=0.0, help="delay jitter, s (normal)"
+        "--jitter", type=number(0.0, 120.0), default=0.0, help="delay jitter, s (normal)"
     )
     p.add_argument(
         "--link",
@@ -96,11 +97,11 @@ def register(sub: Any) -> None:
         help=f"Gain Scheduler Middleware variant (default {SERVER_GSM}, as the server runs)",
     )
     p.add_argument(
-        "--seed", type=_seed, default=0, help="seed of the camera, UGV and delay noise (default 0)"
+        "--seed", type=seed, default=0, help="seed of the camera, UGV and delay noise (default 0)"
     )
     p.add_argument(
         "--max-time",
-        type=_number(0.0, 86_400.0, open_low=True),
+        type=number(0.0, 86_400.0, open_low=True),
         default=120.0,
         help="give up after this, s of simulated time (default 120)",
     )
@@ -121,19 +122,19 @@ def register(sub: Any) -> None:
     )
     drift.add_argument(
         "--ugv-lag-scale",
-        type=_number(0.0, 3.0, open_low=True),
+        type=number(0.0, 3.0, open_low=True),
         default=1.0,
         help="the UGV's true motor lag over the modelled one (default 1)",
     )
     drift.add_argument(
         "--ugv-speed-scale",
-        type=_number(0.0, 2.0, open_low=True),
+        type=number(0.0, 2.0, open_low=True),
         default=1.0,
         help="the UGV's true wheel speed over the commanded one (default 1)",
     )
     drift.add_argument(
         "--ugv-slip-noise",
-        type=_number(0.0, 0.5),
+        type=number(0.0, 0.5),
         default=0.0,
         help="std of each wheel's slowly varying relative slip (default 0)",
     )
@@ -142,7 +143,7 @@ def register(sub: Any) -> None:
     )
     busy.add_argument(
         "--world-lag",
-        type=_number(0.0, 10.0),
+        type=number(0.0, 10.0),
         default=0.0,
         help="each frame's live-world job (its re-solve) lands this many seconds later "
         "(default 0: within its frame)",
@@ -154,9 +155,7 @@ def register(sub: Any) -> None:
         "against plans that lag)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument(
-        "--plot", type=_writable_path, help="draw the ideal and actual paths to this PNG"
-    )
+    p.add_argument("--plot", type=writable_path, help="draw the ideal and actual paths to this PNG")
     p.set_defaults(run=run_command)
 
 
@@ -171,56 +170,6 @@ def server_gsm() -> str:
 
 
 SERVER_GSM = server_gsm()
-
-
-def _number(low: float, high: float, open_low: bool = False) -> Any:
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-        above = value > low if open_low else value >= low
-        if not (above and value <= high):  # NaN fails too
-            bound = f"{'above' if open_low else 'at least'} {low:g} and at most {high:g}"
-            raise argparse.ArgumentTypeError(f"must be {bound}, got {text!r}")
-        return value
-
-    return parse
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if not 0 <= value < 2**63:
-        raise argparse.ArgumentTypeError(f"a seed is a whole number >= 0, got {text!r}")
-    return value
-
-
-def _writable_path(text: str) -> Path:
-    path = Path(text)
-    if not path.parent.is_dir():
-        raise argparse.ArgumentTypeError(f"the folder {str(path.parent)!r} does not exist")
-    return path
-
-
-def _floats(count: int, sep: str) -> Any:
-    def parse(text: str) -> tuple[float, ...]:
-        parts = text.lower().split(sep)
-        try:
-            values = tuple(float(v) for v in parts)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"expected {count} numbers separated by '{sep}', got {text!r}"
-            ) from None
-        if len(values) != count or not all(math.isfinite(v) for v in values):
-            raise argparse.ArgumentTypeError(
-                f"expected {count} numbers separated by '{sep}', got {text!r}"
-            )
-        return values
-
-    return parse
 
 
 def parse_lookahead(text: str) -> QuadraticParams:

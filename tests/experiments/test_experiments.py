@@ -121,3 +121,14 @@ def test_the_catalog_loads_matplotlib_only_to_plot():
         [sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, check=True
     )
     assert done.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize("bad", ["0", "-1", "nan", "1e9", "soon"])
+def test_a_bad_max_time_is_refused_in_one_line(bad, capsys):
+    import ispace_cli
+
+    with pytest.raises(SystemExit) as info:
+        ispace_cli.main(["experiment", "unreachable", "--reduced", "--max-time", bad])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert "--max-time" in err and "Traceback" not in err

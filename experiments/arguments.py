@@ -1,0 +1,65 @@
+"""Value parsers for the commands' options: each refuses a bad value with a line that
+says what was wanted (argparse prints it and exits 2)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+from typing import Any
+
+
+def number(low: float, high: float, open_low: bool = False) -> Any:
+    """A number in [low, high] (or (low, high] with ``open_low``); NaN is refused."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        above = value > low if open_low else value >= low
+        if not (above and value <= high):  # NaN fails too
+            bound = f"{'above' if open_low else 'at least'} {low:g} and at most {high:g}"
+            raise argparse.ArgumentTypeError(f"must be {bound}, got {text!r}")
+        return value
+
+    return parse
+
+
+def seed(text: str) -> int:
+    """A simulation seed: a whole number in [0, 2**63)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not 0 <= value < 2**63:
+        raise argparse.ArgumentTypeError(f"a seed is a whole number >= 0, got {text!r}")
+    return value
+
+
+def writable_path(text: str) -> Path:
+    """A file to write, in a folder that exists."""
+    path = Path(text)
+    if not path.parent.is_dir():
+        raise argparse.ArgumentTypeError(f"the folder {str(path.parent)!r} does not exist")
+    return path
+
+
+def floats(count: int, sep: str) -> Any:
+    """``count`` finite numbers separated by ``sep`` (as in ``X,Y`` or ``WxH``)."""
+
+    def parse(text: str) -> tuple[float, ...]:
+        parts = text.lower().split(sep)
+        try:
+            values = tuple(float(v) for v in parts)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected {count} numbers separated by '{sep}', got {text!r}"
+            ) from None
+        if len(values) != count or not all(math.isfinite(v) for v in values):
+            raise argparse.ArgumentTypeError(
+                f"expected {count} numbers separated by '{sep}', got {text!r}"
+            )
+        return values
+
+    return parse
