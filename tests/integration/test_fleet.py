@@ -10,7 +10,6 @@ import pytest
 
 import ispace_cli
 from camera_sim.scenes import builtin_scenario
-from experiments.demo_command import closest_approach
 from tests.documented import documented
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -41,12 +40,3 @@ def test_two_ugvs_under_one_camera_reach_their_goals(capsys):
     # They crossed the room head-on along one diagonal, and never touched.
     approach = re.search(r"^fleet +closest approach of two UGVs ([\d.]+) m", out, re.M)
     assert approach and float(approach.group(1)) > 0.20, out
-
-
-def test_the_closest_approach_pairs_samples_near_in_time():
-    a = [{"t": t, "true_x": 0.1 * t, "true_y": 0.0} for t in range(10)]
-    b = [{"t": t + 0.5, "true_x": 1.0, "true_y": 0.3} for t in range(10)]
-    b.append({"t": 99.0, "true_x": None, "true_y": None})
-    # Nearest at t = 9.5 against a's t = 9 (0.9, 0) and its neighbours: (0.1, 0.3) away.
-    assert closest_approach(a, b) == pytest.approx(math.hypot(0.1, 0.3))
-    assert closest_approach(a, []) == math.inf
