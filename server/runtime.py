@@ -51,7 +51,15 @@ from shared.clock import ClockSync
 from shared.errors import BadImage
 from shared.geometry import GridGeometry
 from shared.images import declared_size, decode_image
-from shared.wire import AckMsg, CommandMsg, SyncMsg, WireError, decode_frame, encode_json
+from shared.wire import (
+    AckMsg,
+    CommandMsg,
+    SyncMsg,
+    Verdict,
+    WireError,
+    decode_frame,
+    encode_json,
+)
 
 if TYPE_CHECKING:
     from server.viz.live import FoxglovePublisher
@@ -747,7 +755,7 @@ class ServerRuntime:
             self.metrics.camera_clock_offset.set(clock.offset_s)
 
     def on_ack(self, link: UGVLink, ack: AckMsg) -> None:
-        if not ack.accepted and ack.verdict != "unsynced":
+        if not ack.accepted and ack.verdict != Verdict.UNSYNCED:
             self.metrics.rejected.inc()
         sample = link.on_ack(ack, self.clock())
         if link.rtt_s is not None:

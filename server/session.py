@@ -40,7 +40,7 @@ from server.planning.interfaces import Plan
 from server.planning.path_error import distance_to_path
 from server.vision.localize import PoseEstimate, UGVNotFound
 from shared.clock import ClockSync
-from shared.wire import AckMsg, CommandMsg
+from shared.wire import AckMsg, CommandMsg, Verdict
 
 # Commands whose send time is kept for their acknowledgement: over 8 s at 30 Hz, for a
 # command link whose round trip is the designed 5 s (ugv_client.intake) plus jitter.
@@ -242,7 +242,7 @@ class Session:
                 self.navigator.gsm.on_rtt(self.rtt_s)
         if ack.accepted:
             self.navigator.ugv_synced = True
-        if not ack.accepted and ack.verdict != "unsynced":
+        if not ack.accepted and ack.verdict != Verdict.UNSYNCED:
             # Refused as stale or out of order; a command refused before the UGV knew
             # our clock (the first of a connection) says nothing about the link.
             self.rejected += 1
@@ -263,7 +263,7 @@ class Session:
     def _judge_link(self, ack: AckMsg) -> None:
         """A link whose commands the UGV keeps refusing as too old is too slow to drive
         on; a few accepted in a row make it usable again (one odd ack changes nothing)."""
-        if ack.verdict == "stale":
+        if ack.verdict == Verdict.STALE:
             self.stale_in_a_row, self.fresh_in_a_row = self.stale_in_a_row + 1, 0
         elif ack.accepted:
             self.stale_in_a_row, self.fresh_in_a_row = 0, self.fresh_in_a_row + 1

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import struct
+from enum import StrEnum
 from typing import Annotated, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
@@ -78,6 +79,16 @@ class CommandMsg(_Message):
     t_ack_recv: Timestamp | None = None
 
 
+class Verdict(StrEnum):
+    """The UGV's judgement of a command, carried by its acknowledgement; both sides
+    compare against these members, never against strings."""
+
+    ACCEPTED = "accepted"
+    OUT_OF_ORDER = "out_of_order"
+    STALE = "stale"  # may be older than the UGV's limit
+    UNSYNCED = "unsynced"  # its age cannot be told yet: the clock sync is not complete
+
+
 class AckMsg(_Message):
     """The UGV's acknowledgement: when it received and applied command ``seq``.
 
@@ -92,7 +103,7 @@ class AckMsg(_Message):
     t_recv: Timestamp
     t_apply: Timestamp
     accepted: bool = True
-    verdict: Literal["accepted", "stale", "unsynced", "out_of_order"] | None = None
+    verdict: Verdict | None = None
     age_s: Annotated[float, Field(ge=-1e6, le=1e6, allow_inf_nan=False)] | None = None
     true_x: Coordinate | None = None
     true_y: Coordinate | None = None

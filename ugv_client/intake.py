@@ -23,12 +23,11 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from dataclasses import dataclass
-from enum import StrEnum
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from shared.clock import ClockSync
-from shared.wire import AckMsg, CommandMsg
+from shared.wire import AckMsg, CommandMsg, Verdict
 
 # Commands whose acknowledgement may still be echoed back: an echo comes a round trip
 # and a frame after the command, over 5 s on the slowest designed command link.
@@ -53,13 +52,6 @@ class IntakeParams(BaseModel):
         gt=0.0,
         description="refuse commands that may be older than this (s); None: no limit",
     )
-
-
-class Verdict(StrEnum):
-    ACCEPTED = "accepted"
-    OUT_OF_ORDER = "out_of_order"
-    STALE = "stale"
-    UNSYNCED = "unsynced"
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,7 +118,7 @@ class CommandIntake:
             t_recv=now,
             t_apply=now,
             accepted=verdict == Verdict.ACCEPTED,
-            verdict=verdict.value,
+            verdict=verdict,
             age_s=None if age is None else max(-1e6, min(1e6, age)),
             true_x=x,
             true_y=y,

@@ -25,8 +25,8 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from shared.errors import InvalidParameter, IspaceError
 from shared.ids import UGV_ID_RULE, check_ugv_id
 from shared.startup import close_refused_for_good, handshake_refused_for_good, websocket_base
-from shared.wire import AckMsg, CommandMsg, PoseMsg, decode_json, encode_json
-from ugv_client.intake import MAX_COMMAND_AGE_S, CommandIntake, IntakeParams, Verdict
+from shared.wire import AckMsg, CommandMsg, PoseMsg, Verdict, decode_json, encode_json
+from ugv_client.intake import MAX_COMMAND_AGE_S, CommandIntake, IntakeParams
 from ugv_client.kinematics import DiffDrive, UGVParams
 
 log = logging.getLogger("ispace.ugv")
@@ -123,7 +123,7 @@ class SimulatedUGV:
     def accept(self, cmd: CommandMsg) -> AckMsg:
         """Judge a command and acknowledge it (with the true pose, for scoring)."""
         ack = self.intake.take(cmd, time.time(), self.body.state.pose)
-        if ack.verdict == Verdict.STALE.value:
+        if ack.verdict == Verdict.STALE:
             log.warning(
                 "refused command %d: it may be %.2f s old, over the %.2f s limit",
                 cmd.seq,

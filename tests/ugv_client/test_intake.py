@@ -1,11 +1,11 @@
 import pytest
 
+from shared.wire import Verdict
 from ugv_client.intake import (
     MAX_COMMAND_AGE_S,
     CommandIntake,
     IntakeParams,
     VelocityCommand,
-    Verdict,
 )
 
 
