@@ -31,7 +31,7 @@ import httpx
 
 from camera_sim.camera import Camera
 from camera_sim.scenes import Pose, Scene
-from shared.errors import InvalidParameter, SolverFailed
+from shared.errors import InvalidParameter, ProcessNotReady
 from shared.scenario import Scenario
 
 # A kill, or the terminal closing, must stop the children too; Ctrl-C (SIGINT) already
@@ -98,7 +98,7 @@ def wait_for(check: Any, timeout: float, what: str) -> Any:
         except (httpx.HTTPError, KeyError) as exc:
             last = exc
         time.sleep(0.1)
-    raise SolverFailed(f"timed out waiting for {what}" + (f" ({last})" if last else ""))
+    raise ProcessNotReady(f"timed out waiting for {what}" + (f" ({last})" if last else ""))
 
 
 def netem_args(

@@ -26,6 +26,47 @@ class UnknownUGV(IspaceError):
     code = "unknown_ugv"
 
 
+class NotFound(IspaceError):
+    """What the request names is not there (yet). Its subclasses say what; on the wire
+    they share the one code ``not_found`` (the API's contract, docs/api.md)."""
+
+    code = "not_found"
+
+
+class NoRun(NotFound):
+    """No stored run has that id."""
+
+
+class NoPlan(NotFound):
+    """The UGV has no plan: no goal was set, or it was reached or cancelled."""
+
+
+class NoWorkspace(NotFound):
+    """Neither an uploaded workspace image nor a camera frame has given a map yet."""
+
+
+class NoLiveView(NotFound):
+    """The live world is off: the map is the workspace image's alone."""
+
+
+class Unauthorized(IspaceError):
+    """The request lacks the server's bearer token, or presents another."""
+
+    code = "unauthorized"
+
+
+class UploadTooLarge(IspaceError):
+    """An upload larger than the server takes (``max_upload_bytes``)."""
+
+    code = "too_large"
+
+
+class UnsupportedMediaType(IspaceError):
+    """An upload whose content type the route does not take."""
+
+    code = "unsupported_media_type"
+
+
 class UGVBusy(IspaceError):
     """A UGV connection the server will not take: one of that id is connected already,
     or the server follows as many UGVs as it may."""

@@ -85,6 +85,14 @@ class SolverFailed(IspaceError):
     code = "solver_failed"
 
 
+class ProcessNotReady(IspaceError):
+    """A child process (the server, a UGV, the camera) did not become ready in time:
+    it died at start-up or the machine is too busy. Nothing was wrong with the input."""
+
+    fault = "local"
+    code = "process_not_ready"
+
+
 class UnreadableInput(IspaceError):
     """An input file that is missing or cannot be read."""
 

@@ -5,9 +5,10 @@ from __future__ import annotations
 import hmac
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request, WebSocket, status
+from fastapi import Depends, Request, WebSocket
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
+from server.errors import Unauthorized
 from server.runtime import ServerRuntime
 
 
@@ -47,11 +48,7 @@ def require_token(request: Request, credentials: Credentials) -> None:
     runtime: ServerRuntime = request.app.state.runtime
     presented = credentials.credentials if credentials is not None else None
     if not token_ok(runtime.settings.token, presented):
-        raise HTTPException(
-            status.HTTP_401_UNAUTHORIZED,
-            "a valid bearer token is required (Authorization: Bearer $ISPACE_TOKEN)",
-            headers={"WWW-Authenticate": "Bearer"},
-        )
+        raise Unauthorized("a valid bearer token is required (Authorization: Bearer $ISPACE_TOKEN)")
 
 
 # Applied to whole routers (every /api route, and /metrics where configured), not per

@@ -66,12 +66,22 @@ STATUS: dict[type[e.IspaceError], Codes] = {
     s.WorkspaceBusy: NOT_YET,  # another upload is being processed
     UGVNotFound: NOT_YET,  # not in the camera's view (yet)
     s.UnknownUGV: Codes(404, WS_POLICY_VIOLATION),
+    s.NotFound: Codes(404, WS_POLICY_VIOLATION),
+    s.NoRun: Codes(404, WS_POLICY_VIOLATION),
+    s.NoPlan: Codes(404, WS_POLICY_VIOLATION),
+    s.NoWorkspace: Codes(404, WS_POLICY_VIOLATION),
+    s.NoLiveView: Codes(404, WS_POLICY_VIOLATION),
+    # the request itself
+    s.Unauthorized: Codes(401, WS_POLICY_VIOLATION),
+    s.UploadTooLarge: Codes(413, WS_UNSUPPORTED_DATA),
+    s.UnsupportedMediaType: Codes(415, WS_UNSUPPORTED_DATA),
     # the UGV cannot be driven now: its link is down or too slow
     s.UGVLinkDown: UNAVAILABLE,
     s.LinkTooSlow: UNAVAILABLE,
     # the server's own failures
     s.StoreUnavailable: Codes(503, WS_INTERNAL_ERROR),
     e.SolverFailed: OUR_FAULT,
+    e.ProcessNotReady: OUR_FAULT,
     s.InvalidTransition: OUR_FAULT,
 }
 
@@ -143,7 +153,11 @@ def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
 def install(app: FastAPI) -> None:
     async def handle(request: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, e.IspaceError)
-        return JSONResponse({"error": exc.code, "detail": str(exc)}, status_code=status_of(exc))
+        # RFC 9110 section 11.6.1: a 401 names the scheme that would be accepted.
+        headers = {"WWW-Authenticate": "Bearer"} if isinstance(exc, s.Unauthorized) else None
+        return JSONResponse(
+            {"error": exc.code, "detail": str(exc)}, status_code=status_of(exc), headers=headers
+        )
 
     async def invalid(request: Request, exc: Exception) -> Response:
         # Say what is wrong without echoing the input back: it may hold NaN, which is
@@ -151,7 +165,7 @@ def install(app: FastAPI) -> None:
         assert isinstance(exc, RequestValidationError)
         refused = await token_refusal(request)
         if refused is not None:
-            return await http_error(request, refused)
+            return await handle(request, refused)
         problems = [problem(err, exc.body) for err in exc.errors()[:5]]
         return JSONResponse(
             {"error": "invalid_request", "detail": "; ".join(problems)}, status_code=422
@@ -162,7 +176,8 @@ def install(app: FastAPI) -> None:
         assert isinstance(exc, StarletteHTTPException)
         if exc.status_code == 400:  # FastAPI's own, for a body it cannot parse
             refused = await token_refusal(request)
-            exc = refused if refused is not None else exc
+            if refused is not None:
+                return await handle(request, refused)
         code = HTTP_CODES.get(exc.status_code, "http_error")
         headers = getattr(exc, "headers", None)
         allowed = allowed_methods(request) if exc.status_code == 405 else None
@@ -180,7 +195,7 @@ def install(app: FastAPI) -> None:
     document_errors(app)
 
 
-async def token_refusal(request: Request) -> StarletteHTTPException | None:
+async def token_refusal(request: Request) -> s.Unauthorized | None:
     """The 401 for an operation that the OpenAPI document says needs the token, when
     the request lacks it. FastAPI parses a JSON body before it runs the route's
     dependencies, so without this a caller without the token would learn from a 422 or
@@ -195,7 +210,7 @@ async def token_refusal(request: Request) -> StarletteHTTPException | None:
         return None
     try:
         require_token(request, await BEARER(request))
-    except StarletteHTTPException as refused:
+    except s.Unauthorized as refused:
         return refused
     return None
 

@@ -9,13 +9,13 @@ from typing import Any
 import cv2
 import numpy as np
 import numpy.typing as npt
-from fastapi import APIRouter, HTTPException
+from fastapi import APIRouter
 
 from server.api.deps import RuntimeDep
 from server.api.errors import error_responses
 from server.api.ugvs import UGVId
 from server.api.workspace import BINARY, PNGResponse
-from server.errors import NotReady
+from server.errors import NoLiveView, NotReady
 from server.vision.live import LiveView
 from shared.errors import BadImage
 
@@ -65,8 +65,7 @@ async def live(ugv_id: UGVId, runtime: RuntimeDep) -> PNGResponse:
     frame has been compared with the empty workspace."""
     nav = runtime.link(ugv_id).navigator
     if nav.params.live is None:
-        raise HTTPException(
-            404,
+        raise NoLiveView(
             f"UGV {ugv_id!r} has no live view: the live world is off, so the map is the "
             "workspace image's alone (see GET /api/workspace/overlay/obstacles.png)",
         )

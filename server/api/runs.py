@@ -4,11 +4,12 @@ import csv
 import io
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, HTTPException, Path, Response
+from fastapi import APIRouter, Path, Response
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.api.deps import RuntimeDep
 from server.api.errors import error_responses
+from server.errors import NoRun
 from server.store import SAMPLE_COLUMNS
 
 # Under /api: the token dependency is the parent router's (server.app).
@@ -103,14 +104,14 @@ def run(run_id: RunId, runtime: RuntimeDep, format: Literal["json", "csv", "mcap
 
         data = run_mcap(runtime.store, run_id)
         if data is None:
-            raise HTTPException(404, f"no run {run_id}")
+            raise NoRun(f"no run {run_id}")
         disposition = f'attachment; filename="run-{run_id}.mcap"'
         return Response(
             data, media_type=MCAP_MEDIA_TYPE, headers={"Content-Disposition": disposition}
         )
     found = runtime.store.run(run_id)
     if found is None:
-        raise HTTPException(404, f"no run {run_id}")
+        raise NoRun(f"no run {run_id}")
     if format == "json":
         return found
     out = io.StringIO()

@@ -2,12 +2,13 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, Path, Query
+from fastapi import APIRouter, Path, Query
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.api.arrows import DEFAULT_STEP, field_arrows
 from server.api.deps import RuntimeDep
 from server.api.errors import error_responses
+from server.errors import NoPlan
 from server.fleet import priority_key
 from shared.ids import UGV_ID_PATTERN, UGV_ID_RULE
 
@@ -167,7 +168,7 @@ def plan(
     plan_ = link.navigator.plan
     geo = runtime.geometry
     if path is None or plan_ is None or geo is None:
-        raise HTTPException(404, f"UGV {ugv_id!r} has no plan: set a goal first")
+        raise NoPlan(f"UGV {ugv_id!r} has no plan: set a goal first")
     arrows = []
     for a in field_arrows(plan_, step):
         x, y = geo.pixel_to_world(a.row, a.col)

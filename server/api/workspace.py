@@ -4,12 +4,13 @@ from typing import Any, Literal
 
 import cv2
 import numpy as np
-from fastapi import APIRouter, HTTPException, Request, Response
+from fastapi import APIRouter, Request, Response
 from pydantic import BaseModel, Field
 
 from server.api.arrows import field_arrows
 from server.api.deps import RuntimeDep
 from server.api.errors import error_responses
+from server.errors import NoWorkspace, UnsupportedMediaType, UploadTooLarge
 from server.planning.interfaces import FieldPlan
 from shared.errors import BadImage
 
@@ -69,16 +70,18 @@ async def upload(request: Request, runtime: RuntimeDep) -> dict[str, Any]:
     factorization are computed from it. A bad upload leaves the previous one in place."""
     kind = (request.headers.get("content-type") or "").split(";")[0].strip().lower()
     if kind not in IMAGE_TYPES:
-        raise HTTPException(415, f"content type {kind or 'missing'}: send image/png or image/jpeg")
+        raise UnsupportedMediaType(
+            f"content type {kind or 'missing'}: send image/png or image/jpeg"
+        )
     declared = request.headers.get("content-length")
     limit = runtime.settings.max_upload_bytes
     if declared is not None and declared.isdigit() and int(declared) > limit:
-        raise HTTPException(413, f"upload of {declared} bytes exceeds the {limit}-byte limit")
+        raise UploadTooLarge(f"upload of {declared} bytes exceeds the {limit}-byte limit")
     body = bytearray()
     async for chunk in request.stream():
         body += chunk
         if len(body) > limit:
-            raise HTTPException(413, f"upload exceeds the {limit}-byte limit")
+            raise UploadTooLarge(f"upload exceeds the {limit}-byte limit")
     return await runtime.upload_workspace(bytes(body))
 
 
@@ -95,7 +98,7 @@ def info(runtime: RuntimeDep) -> dict[str, Any]:
     whenever a new workspace is uploaded."""
     found = runtime.workspace_info()
     if found is None:
-        raise HTTPException(404, "no workspace yet: upload one or connect the camera")
+        raise NoWorkspace("no workspace yet: upload one or connect the camera")
     return found
 
 
@@ -160,4 +163,4 @@ def _obstacles(runtime: RuntimeDep) -> Any:
     for link in runtime.ugvs.values():
         if link.navigator.obstacles is not None:
             return link.navigator.obstacles
-    raise HTTPException(404, "no workspace yet: upload one or connect the camera")
+    raise NoWorkspace("no workspace yet: upload one or connect the camera")

@@ -67,14 +67,18 @@ def test_every_error_class_is_in_the_table(cls: type[IspaceError]) -> None:
 
 @pytest.mark.parametrize("cls", ERRORS, ids=lambda c: c.__name__)
 def test_every_error_class_declares_its_own_code(cls: type[IspaceError]) -> None:
-    assert "code" in vars(cls) and cls.code != IspaceError.code
+    """Or it is one case of a family of ours that shares one code on the wire (NoRun and
+    NoPlan are the API's ``not_found``): the class tells the cases apart in Python."""
+    family = next(c for c in cls.__mro__ if "code" in vars(c))
+    assert family in ERRORS and cls.code != IspaceError.code
+    assert STATUS[cls] == STATUS[family]
     assert cls.fault in ("local", "remote")
     if cls.fault == "local":  # our failure is never answered as the caller's
         assert STATUS[cls].http >= 500
 
 
 def test_codes_are_unique_and_the_table_holds_nothing_else() -> None:
-    codes = [c.code for c in ERRORS]
+    codes = [c.code for c in ERRORS if "code" in vars(c)]
     assert len(codes) == len(set(codes)), sorted(codes)
     assert set(STATUS) == set(ERRORS)
 
