@@ -1,4 +1,5 @@
-"""The virtual-time harness: the whole loop of the paper's Fig. 9, on a virtual clock.
+"""The virtual-time harness: the whole loop of the paper's Fig. 9, on a virtual clock,
+for one UGV or a fleet under one camera.
 
 The same cores the networked processes use, wired through an event queue instead of
 sockets (h11's ConnectionPair, grown up)::
@@ -16,8 +17,8 @@ from __future__ import annotations
 import heapq
 import math
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from enum import IntEnum
 from typing import Any, Literal
 
@@ -26,16 +27,29 @@ import numpy.typing as npt
 
 from camera_sim.camera import Camera, CameraParams
 from camera_sim.perspective import Perspective
-from camera_sim.scenes import Pose, Scene, clearance_map, distance_to
-from server.control.gsm import DriveModel, GainSchedule, GainScheduler, GsmOptions
-from server.control.quadratic import Controller, QuadraticCurveController, QuadraticParams
+from camera_sim.scenes import Pose, Scene, scene_from_scenario
+from experiments.scoring import (
+    Clearance,
+    Contacts,
+    PeerContacts,
+    Sample,
+    error_stats,
+    prediction_stats,
+    step_sample,
+)
+from server.control.gsm import DriveModel, GainSchedule, GsmOptions
+from server.control.quadratic import Controller, QuadraticParams
+from server.fleet_loop import locate_fleet, tell_peers
+from server.link import LinkState
 from server.maps import image_map
 from server.navigator import Navigator, NavigatorParams, NavState, PlannerFactory, WorldResult
+from server.navigator_factory import NavigatorSpec, Workspace
 from server.planning.hpf import HarmonicPlanner
-from server.planning.path_error import distance_to_path
 from server.session import SampleRecord, Session
+from server.vision.live import LiveObstacles
 from shared.delay import DelayModel, DelaySpec, Distribution, OrderedLink
 from shared.images import decode_image
+from shared.scenario import Scenario
 from shared.wire import AckMsg, CommandMsg
 from ugv_client.intake import CommandIntake, IntakeParams
 from ugv_client.kinematics import DiffDrive, UGVParams
@@ -102,21 +116,6 @@ class RunConfig:
 
 
 @dataclass
-class Sample:
-    """One control step, as the server saw it and as it truly was."""
-
-    t: float
-    true_pose: Pose
-    estimate: Pose | None
-    linear_x: float
-    angular_z: float
-    steps: int
-    distance_error_m: float | None
-    state: str
-    gain: float = 1.0
-
-
-@dataclass
 class RunResult:
     arrived: bool
     collided: bool
@@ -175,93 +174,6 @@ class Kind(IntEnum):
     CAMERA = 4
 
 
-class Clearance:
-    """Distance from the UGV's body to the true static obstacles (negative: collision)."""
-
-    def __init__(self, scene: Scene, radius_m: float, scale: int = 4) -> None:
-        self.dist, self.pixel_m = clearance_map(scene, scale)
-        self.radius_m = radius_m
-        self.height_m = scene.geometry.height * scene.geometry.resolution_m
-
-    def __call__(self, x: float, y: float) -> float:
-        r = int((self.height_m - y) / self.pixel_m)
-        c = int(x / self.pixel_m)
-        if not (0 <= r < self.dist.shape[0] and 0 <= c < self.dist.shape[1]):
-            return -self.radius_m
-        return float(self.dist[r, c]) - self.radius_m
-
-
-@dataclass
-class Contacts:
-    """The UGV's contacts with the movers' true geometry, judged as each begins.
-
-    A contact is the UGV's fault (``collided``) when, as it begins, the UGV's velocity
-    has a component toward the mover; otherwise the mover ran into a UGV that stood or
-    drew away (``struck``). A contact that goes on is judged once.
-    """
-
-    scene: Scene
-    radius_m: float
-    touching: set[int] = field(default_factory=set)
-    collided: bool = False
-    struck: bool = False
-
-    def clearance(self, t: float, x: float, y: float, vx: float, vy: float) -> float:
-        """The least clearance to a mover at time ``t``, judging contacts that begin."""
-        least = math.inf
-        for k, shape in enumerate(self.scene.movers_at(t)):
-            d, nx, ny = distance_to(shape, x, y)
-            gap = d - self.radius_m
-            least = min(least, gap)
-            if gap >= 0:
-                self.touching.discard(k)
-            elif k not in self.touching:
-                self.touching.add(k)
-                if vx * nx + vy * ny > 1e-3:  # moving toward it, faster than 1 mm/s
-                    self.collided = True
-                else:
-                    self.struck = True
-        return least
-
-
-def step_sample(
-    t: float,
-    navigator: Navigator,
-    body: DiffDrive,
-    command: CommandMsg,
-    reference: npt.NDArray[np.float64] | None,
-) -> Sample:
-    """The simulation's own record of a control step: the truth at the frame (which
-    only a simulation knows), beside what the server estimated and sent."""
-    error = None
-    if reference is not None and navigator.state == NavState.NAVIGATING:
-        error = distance_to_path((body.state.x, body.state.y), reference)
-    est, out = navigator.pose, navigator.last_output
-    return Sample(
-        t,
-        body.state.pose,
-        (est.x, est.y, est.theta) if est is not None else None,
-        command.linear_x,
-        command.angular_z,
-        out.steps if out is not None else 0,
-        error,
-        navigator.state.value,
-        command.gain,
-    )
-
-
-def error_stats(samples: list[Sample]) -> dict[str, float]:
-    """The paper's distance error over a run's samples: mean, median and max, in cm."""
-    errors = [s.distance_error_m for s in samples if s.distance_error_m is not None]
-    if not errors:
-        return {"mean": 0.0, "median": 0.0, "max": 0.0}
-    return {
-        "mean": 100 * float(np.mean(errors)),
-        "median": 100 * float(np.median(errors)),
-        "max": 100 * float(np.max(errors)),
-    }
-
-
 def drive_model(ugv: UGVParams) -> DriveModel:
     """The predictor's model of this UGV's drive: its nominal parameters, as a server
     would be configured with them; never its state or its noise."""
@@ -282,30 +194,9 @@ def warmup_frames(config: RunConfig) -> int:
     return math.ceil(loop_s * config.camera.fps) + 3
 
 
-def prediction_stats(navigator: Navigator) -> dict[str, float] | None:
-    """How far the GSM's pose predictions were from the poses later seen (cm)."""
-    gsm = navigator.gsm
-    if gsm is None or not gsm.options.predict or gsm.check.checked == 0:
-        return None
-    check = gsm.check
-    return {"mean": round(check.total_cm / check.checked, 3), "max": round(check.worst_cm, 3)}
-
-
-def run(config: RunConfig, controller: Controller | None = None) -> RunResult:
-    """Simulate one run to arrival, collision, an unreachable verdict or the time limit.
-
-    ``controller`` replaces the one ``config.controller`` describes (to instrument it).
-    """
-    return Simulation(config, controller).run()
-
-
-def navigator_for(config: RunConfig, controller: Controller | None = None) -> Navigator:
-    """The Navigator a server would run for this UGV: its controller saturated to the
+def spec_for(config: RunConfig, controller: Controller | None = None) -> NavigatorSpec:
+    """The steering a server would run for this UGV: its controller saturated to the
     UGV's drive, and the GSM predicting that drive."""
-    limits = config.controller.for_drive(config.ugv)
-    gsm = None
-    if config.gsm is not None:
-        gsm = GainScheduler(config.gsm_schedule, config.gsm, limits, drive_model(config.ugv))
     params = NavigatorParams(
         make_planner=config.make_planner,
         blocked_wait_s=config.blocked_wait_s,
@@ -313,85 +204,260 @@ def navigator_for(config: RunConfig, controller: Controller | None = None) -> Na
     )
     if not config.live:
         params = params.model_copy(update={"live": None})
-    return Navigator(
-        config.scene.geometry, controller or QuadraticCurveController(limits), params, gsm=gsm
+    return NavigatorSpec(
+        config.controller.for_drive(config.ugv),
+        params,
+        config.gsm,
+        config.gsm_schedule,
+        drive_model(config.ugv),
+        controller,
     )
 
 
+def navigator_for(config: RunConfig, controller: Controller | None = None) -> Navigator:
+    """A Navigator as a server would run it for this UGV, on the scene's grid alone
+    (for tests that drive one by hand; a simulation's come from its sessions)."""
+    return spec_for(config, controller).build(Workspace(config.scene.geometry), LinkState())
+
+
+@dataclass(frozen=True)
+class UGVEntry:
+    """One UGV of a simulation: where it starts, its goal, and the marker on its top
+    (None: the disc marking, which only a lone UGV may carry)."""
+
+    ugv_id: str
+    start: Pose
+    goal_xy: tuple[float, float]
+    marker: int | None = None
+
+
+def markers_of(spec: Scenario) -> list[int | None]:
+    """Each UGV's marker: its entry's ``marker``, else its place in the list (a single
+    UGV with no marker given carries the disc marking, as the paper's did)."""
+    out: list[int | None] = []
+    for k, entry in enumerate(spec.ugvs):
+        given = entry.marker
+        out.append(given if given is not None else (k if len(spec.ugvs) > 1 else None))
+    return out
+
+
+def entries_of(spec: Scenario) -> list[UGVEntry]:
+    return [
+        UGVEntry(
+            u.id, (u.start[0], u.start[1], math.radians(u.start[2])), (u.goal[0], u.goal[1]), m
+        )
+        for u, m in zip(spec.ugvs, markers_of(spec), strict=True)
+    ]
+
+
+@dataclass
+class Agent:
+    """One UGV of the simulation: its physics and intake, its links, the server's
+    session of it, and what is scored of its run."""
+
+    entry: UGVEntry
+    body: DiffDrive
+    intake: CommandIntake
+    session: Session
+    command_link: OrderedLink
+    ack_link: OrderedLink
+    contacts: Contacts
+    run_id: int
+    trajectory: list[tuple[float, float]] = field(default_factory=list)
+    samples: list[Sample] = field(default_factory=list)
+    records: list[SampleRecord] = field(default_factory=list)  # as the server stores them
+    commands: list[CommandMsg] = field(default_factory=list)  # as sent on the wire
+    reference: npt.NDArray[np.float64] | None = None
+    path_length: float = 0.0
+    min_clear: float = math.inf
+    collided: bool = False
+    end_time: float | None = None
+    unreachable_since: float | None = None
+    replan_ms: list[float] = field(default_factory=list)
+    blocked_s: float = 0.0
+    yielding_s: float = 0.0
+    result: RunResult | None = None
+
+    @property
+    def ugv_id(self) -> str:
+        return self.entry.ugv_id
+
+    @property
+    def navigator(self) -> Navigator:
+        return self.session.navigator
+
+    @property
+    def done(self) -> bool:
+        return self.result is not None
+
+
+@dataclass
+class FleetResult:
+    """A run of several UGVs: each one's :class:`RunResult`, and their contacts."""
+
+    ugvs: dict[str, RunResult]
+    ugv_collisions: int
+    contacts: list[tuple[float, str, str]]  # (t, id, id) of each UGV-UGV contact
+    yielding_s: dict[str, float]
+    wall_s: float
+
+    @property
+    def arrived(self) -> bool:
+        return all(r.arrived for r in self.ugvs.values())
+
+    @property
+    def collided(self) -> bool:
+        return any(r.collided for r in self.ugvs.values())
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "arrived": self.arrived,
+            "collided": self.collided,
+            "ugv_collisions": self.ugv_collisions,
+            "time_s": round(max((r.time_s for r in self.ugvs.values()), default=0.0), 3),
+            "wall_s": round(self.wall_s, 3),
+            "ugvs": {
+                k: {**r.summary(), "yielding_s": round(self.yielding_s[k], 3)}
+                for k, r in self.ugvs.items()
+            },
+        }
+
+
 class Simulation:
-    """One run on the virtual clock: an event queue and one method per kind of event.
+    """N UGVs under one camera on the virtual clock: an event queue and one method per
+    kind of event. A single UGV is N = 1.
 
-    The server's side is the deployed :class:`server.session.Session` (numbering,
-    acknowledgements, samples, the end of a run) around the Navigator; the UGV's is its
-    deployed :class:`ugv_client.intake.CommandIntake` (the clock it shares with the
-    server, the stale-command filter, the watchdog). Only the links, the camera and the
-    physics are simulated.
+    The server's side is the deployed :class:`server.session.Session` of each UGV
+    (numbering, acknowledgements, samples, the end of a run) around its Navigator, and
+    the deployed fleet glue of :mod:`server.fleet_loop` (every UGV found in one pass
+    over the frame, each told of the others), in the order the server's frame loop
+    runs them; the UGV's is its deployed :class:`ugv_client.intake.CommandIntake` (the
+    clock it shares with the server, the stale-command filter, the watchdog). Only the
+    links, the camera and the physics are simulated.
 
-    As in a deployment, the UGV is connected before it is given a goal: the loop runs
-    idle from a few round trips before t = 0, so that the UGV knows the server's clock
-    (it moves only on commands it knows to be fresh) and the server has measured the
-    link when the goal is set, at t = 0. Everything reported is from t = 0 on.
+    As in a deployment, the UGVs are connected before they are given goals: the loop
+    runs idle from a few round trips before t = 0, so that each UGV knows the server's
+    clock (it moves only on commands it knows to be fresh) and the server has measured
+    the link when the goals are set, at t = 0. Everything reported is from t = 0 on.
     """
 
-    RUN_ID = 1
-
-    def __init__(self, config: RunConfig, controller: Controller | None = None) -> None:
-        self.config = config
+    def __init__(
+        self,
+        config: RunConfig,
+        ugvs: Sequence[UGVEntry] | None = None,
+        controller: Controller | None = None,
+    ) -> None:
+        """``ugvs`` None: one UGV, from the config's (or the scene's) start and goal.
+        ``controller`` replaces the one the config describes (to instrument it; one
+        UGV only)."""
         self.wall0 = time.perf_counter()
-        scene = config.scene
-        self.start = config.start or scene.start
+        self.config = config
+        scene = self.scene = config.scene
+        if ugvs is None:
+            start = config.start or scene.start
+            ugvs = [UGVEntry("ugv1", start, config.goal_xy or scene.goal_xy)]
+        if controller is not None and len(ugvs) > 1:
+            raise ValueError("an instrumented controller is for one UGV")
         camera, command = config.link_delays()
-        self.camera_link = OrderedLink(DelayModel(camera, config.seed * 7 + 1))
-        self.command_link = OrderedLink(DelayModel(command, config.seed * 7 + 2))
-        self.ack_link = OrderedLink(DelayModel(command, config.seed * 7 + 3))  # the same link
-        self.camera = Camera(scene, config.camera, seed=config.seed)
-        self.body = DiffDrive(self.start, config.ugv, seed=config.seed)
-        self.intake = CommandIntake(config.intake)
-        self.navigator = navigator_for(config, controller)
-        self.session = Session("ugv1", self.navigator)
-        self.goal_set = False
+        seed = config.seed
+        self.camera_link = OrderedLink(DelayModel(camera, seed * 7 + 1))
+        self.camera = Camera(scene, config.camera, seed=seed)
         self.clearance = Clearance(scene, config.ugv.radius_m)
-        self.contacts = Contacts(scene, config.ugv.radius_m)
-        self.replan_ms: list[float] = []
-        self.blocked_s = 0.0
+        self.peer_contacts = PeerContacts(config.ugv.radius_m)
         self._calibration = None
         if config.mount is not None:
             geo = scene.geometry
             self._calibration = config.mount.calibration(geo.size_m, (geo.width, geo.height))
-        if scene.movers:
-            # As a user does, the empty workspace is uploaded before the run: a mover in
-            # view at the start must not become part of the map.
-            empty = decode_image(self.camera.jpeg_of(self.seen(self.camera.empty_frame())))
-            loaded = image_map(empty, scene.geometry.size_m)
-            assert loaded.obstacles is not None
-            self.navigator.set_obstacle_map(loaded.obstacles, background=empty)
+        spec = spec_for(config, controller)
+        workspace = self._workspace(spec, len(ugvs))
+        self.agents: list[Agent] = []
+        for k, entry in enumerate(ugvs):
+            # A lone UGV keeps the links' and the body's seeds it always had; a fleet's
+            # each get their own.
+            link_seed = seed * 7 if len(ugvs) == 1 else seed * 7 + 10 * (k + 1)
+            start = entry.start
+            self.agents.append(
+                Agent(
+                    entry,
+                    DiffDrive(start, config.ugv, seed=seed + 101 * k),
+                    CommandIntake(config.intake),
+                    Session(entry.ugv_id, spec, workspace, marker=entry.marker),
+                    OrderedLink(DelayModel(command, link_seed + 2)),
+                    OrderedLink(DelayModel(command, link_seed + 3)),  # the same link
+                    Contacts(scene, config.ugv.radius_m),
+                    run_id=k + 1,
+                    trajectory=[(start[0], start[1])],
+                    min_clear=self.clearance(start[0], start[1]),
+                )
+            )
+        for a in self.agents:
+            a.collided = a.min_clear < 0
+        self.sessions = [a.session for a in self.agents]
         self.queue: list[tuple[float, int, int, Any]] = []
         self._counter = 0
-        self.t_phys = 0.0
-        self.path_length = 0.0
-        self.min_clear = self.clearance(self.start[0], self.start[1])
-        self.collided = self.min_clear < 0
-        self.trajectory = [(self.start[0], self.start[1])]
-        self.samples: list[Sample] = []
-        self.records: list[SampleRecord] = []  # the session's, as the server stores them
-        self.commands: list[CommandMsg] = []  # as sent on the wire
-        self.reference: npt.NDArray[np.float64] | None = None
-        self.end_time: float | None = None
-        self.unreachable_since: float | None = None
+        self.goal_set = False
         self.frame_period = 1.0 / config.camera.fps
-        self._outcome: RunResult | None = None
-
         self.t_phys = -warmup_frames(config) * self.frame_period
         self.push(self.t_phys, Kind.CAMERA, 0)
-        self.push(0.0, Kind.GOAL, config.goal_xy or scene.goal_xy)
+        self.push(0.0, Kind.GOAL, None)
 
+    def _workspace(self, spec: NavigatorSpec, n: int) -> Workspace:
+        """The map the UGVs start on. As a user does, the empty workspace is uploaded
+        before a run with movers or several UGVs, so that neither a mover in view nor a
+        UGV at its start becomes part of the map; a lone UGV among still obstacles maps
+        the first frame, as the paper's did. A fleet shares one live model and one
+        factorization of the field, as the server keeps them."""
+        scene, geometry = self.scene, self.scene.geometry
+        if n == 1 and not scene.movers:
+            return Workspace(geometry)
+        empty = decode_image(self.camera.jpeg_of(self.seen(self.camera.empty_frame())))
+        loaded = image_map(empty, geometry.size_m)
+        assert loaded.obstacles is not None
+        obstacles = loaded.obstacles
+        live_params = spec.params.live
+        if n == 1 or live_params is None:
+            return Workspace(geometry, obstacles, empty)
+        planner = None
+        if self.config.make_planner is HarmonicPlanner:
+            planner = HarmonicPlanner(obstacles.free, geometry)
+            planner.prepare_live()
+        live = LiveObstacles(empty, obstacles, live_params)
+        return Workspace(geometry, obstacles, empty, live, planner)
+
+    # -- one UGV's view, for the callers that run one -----------------------------------
+    @property
+    def session(self) -> Session:
+        return self.agents[0].session
+
+    @property
+    def navigator(self) -> Navigator:
+        return self.agents[0].navigator
+
+    @property
+    def intake(self) -> CommandIntake:
+        return self.agents[0].intake
+
+    @property
+    def commands(self) -> list[CommandMsg]:
+        return self.agents[0].commands
+
+    @property
+    def records(self) -> list[SampleRecord]:
+        return self.agents[0].records
+
+    @property
+    def done(self) -> bool:
+        return all(a.done for a in self.agents)
+
+    # -- the event loop -----------------------------------------------------------------
     def push(self, t: float, kind: Kind, payload: Any) -> None:
         self._counter += 1
         heapq.heappush(self.queue, (t, int(kind), self._counter, payload))
 
-    def run(self) -> RunResult:
-        """Process events until the run is over; then let the last acknowledgements in
-        (the server completes a run once they are), and return the outcome."""
+    def step(self) -> bool:
+        """Process the next event; False once the simulation is over. Once every run
+        is over, only what is in flight still counts: the last acknowledgements, which
+        the server waits for (briefly) before it completes a run."""
         handlers: dict[Kind, Callable[[float, Any], None]] = {
             Kind.GOAL: self.on_goal,
             Kind.CAMERA: self.on_camera,
@@ -400,76 +466,118 @@ class Simulation:
             Kind.ACK: self.on_ack,
             Kind.WORLD: self.on_world,
         }
-        while self.queue:
-            t, kind, _, payload = heapq.heappop(self.queue)
-            if self._outcome is None and t > self.config.max_time_s:
-                break
-            if self._outcome is not None:
-                if kind in (Kind.CAMERA, Kind.FRAME) or not self.session.closing:
-                    continue  # the run is over: only what is in flight still counts
-                if t > self.session.closing[0].deadline:
-                    break
-            self.advance_to(t)
-            if self.collided and self._outcome is None:
-                self.end_time = self.t_phys
-                self._finish()
-                break
+        if not self.queue:
+            return False
+        t, kind, _, payload = heapq.heappop(self.queue)
+        if self.done:
+            closing = [run for s in self.sessions for run in s.closing]
+            if not closing or t > min(run.deadline for run in closing):
+                return False
+            if kind in (Kind.CAMERA, Kind.FRAME):
+                return True
+        elif t > self.config.max_time_s:
+            return False
+        self.advance_to(t)
+        for a in self.agents:
+            if a.collided and not a.done:
+                a.end_time = self.t_phys
+                self._finish(a)
+        if not (self.done and kind in (Kind.CAMERA, Kind.FRAME)):
             handlers[Kind(kind)](t, payload)
-            self._store_ready(t)
-        if self._outcome is None:
-            self._finish()
+        self._store_ready(t)
+        return True
+
+    def run_all(self) -> list[RunResult]:
+        """Process events until every run is over; each UGV's outcome."""
+        while self.step():
+            pass
+        for a in self.agents:
+            if not a.done:
+                self._finish(a)
         self._store_ready(math.inf, force=True)
-        assert self._outcome is not None
-        self._outcome.records = self.records
-        return self._outcome
+        results = []
+        for a in self.agents:
+            assert a.result is not None
+            a.result.records = a.records
+            results.append(a.result)
+        return results
+
+    def run(self) -> RunResult:
+        """The run of a single UGV (N = 1)."""
+        if len(self.agents) != 1:
+            raise ValueError("run() is for one UGV; use run_fleet() for several")
+        return self.run_all()[0]
+
+    def run_fleet(self) -> FleetResult:
+        results = self.run_all()
+        return FleetResult(
+            {a.ugv_id: r for a, r in zip(self.agents, results, strict=True)},
+            len(self.peer_contacts.found),
+            self.peer_contacts.found,
+            {a.ugv_id: a.yielding_s for a in self.agents},
+            time.perf_counter() - self.wall0,
+        )
 
     # -- events ---------------------------------------------------------------------
     def advance_to(self, t_end: float) -> None:
-        while self.t_phys < t_end - 1e-12 and not self.collided:
+        while self.t_phys < t_end - 1e-12:
+            if all(a.collided for a in self.agents):
+                return  # nothing moves any more
             step_end = min(t_end, self.t_phys + PHYSICS_STEP_S)
-            expiry = self.intake.expires_at()
-            if self.t_phys < expiry < step_end:
-                step_end = expiry  # the watchdog stops the UGV mid-step
-            v, w = self.intake.twist(self.t_phys)
-            t0, x0, y0 = self.t_phys, self.body.state.x, self.body.state.y
-            self.body.advance(step_end - self.t_phys, v, w)
+            for a in self.agents:
+                expiry = a.intake.expires_at()
+                if self.t_phys < expiry < step_end:
+                    step_end = expiry  # a watchdog stops its UGV mid-step
+            t0 = self.t_phys
+            for a in self.agents:
+                if a.collided:
+                    continue  # a UGV that hit something stays where it hit
+                v, w = a.intake.twist(t0)
+                x0, y0 = a.body.state.x, a.body.state.y
+                a.body.advance(step_end - t0, v, w)
+                if a.done or not self.goal_set:
+                    continue  # before the goal and after the end: physics only
+                x1, y1 = a.body.state.x, a.body.state.y
+                a.path_length += math.hypot(x1 - x0, y1 - y0)
+                a.trajectory.append((x1, y1))
+                c = self.clearance(x1, y1)
+                if self.scene.movers:
+                    dt = max(step_end - t0, 1e-9)  # the UGV's true velocity over the step
+                    vx, vy = (x1 - x0) / dt, (y1 - y0) / dt
+                    c = min(c, a.contacts.clearance(step_end, x1, y1, vx, vy))
+                a.min_clear = min(a.min_clear, c)
+                if c < 0 and (self.clearance(x1, y1) < 0 or a.contacts.collided):
+                    a.collided = True
             self.t_phys = step_end
-            if self._outcome is not None or not self.goal_set:
-                continue  # before the goal and after the end: physics only
-            x1, y1 = self.body.state.x, self.body.state.y
-            self.path_length += math.hypot(x1 - x0, y1 - y0)
-            self.trajectory.append((x1, y1))
-            c = self.clearance(x1, y1)
-            if self.config.scene.movers:
-                dt = max(self.t_phys - t0, 1e-9)  # the UGV's true velocity over the step
-                vx, vy = (x1 - x0) / dt, (y1 - y0) / dt
-                c = min(c, self.contacts.clearance(self.t_phys, x1, y1, vx, vy))
-            self.min_clear = min(self.min_clear, c)
-            if c < 0 and (self.clearance(x1, y1) < 0 or self.contacts.collided):
-                self.collided = True
+            if self.goal_set and len(self.agents) > 1:
+                self.peer_contacts.judge(
+                    step_end, [(a.ugv_id, a.body.state.x, a.body.state.y) for a in self.agents]
+                )
 
-    def on_goal(self, t: float, goal: tuple[float, float]) -> None:
-        """Set the goal and, as the server does, plan at once from the pose last seen
-        (before any frame, the plan waits for the first)."""
-        self.navigator.set_goal(goal)
+    def on_goal(self, t: float, goal: tuple[float, float] | None) -> None:
+        """Set each UGV's goal (``goal``: a lone UGV's, instead of its own) and, as the
+        server does, plan at once from the pose last seen (before any frame, the plan
+        waits for the first)."""
         self.goal_set = True
-        self._plan()
+        for a in self.agents:
+            a.navigator.set_goal(goal if goal is not None else a.entry.goal_xy)
+            self._plan(a)
 
-    def _plan(self) -> None:
-        navigator = self.navigator
-        job = navigator.next_job()
+    def _plan(self, a: Agent) -> None:
+        job = a.navigator.next_job()
         if job is None:
             return
-        navigator.plan_finished(job.run())
-        if navigator.plan is not None:
-            self.reference = self.session.reference_path()
-            self.session.start_run(self.RUN_ID)  # as the server does once a plan is ready
+        a.navigator.plan_finished(job.run())
+        if a.navigator.plan is not None:
+            a.reference = a.session.reference_path()
+            a.session.start_run(a.run_id)  # as the server does once a plan is ready
 
     def on_camera(self, t: float, seq: int) -> None:
+        drawn = [(a.body.state.pose, a.entry.marker) for a in self.agents]
         if self.config.mount is None:
-            jpeg = self.camera.jpeg(self.body.state.pose, t)
+            jpeg = self.camera.jpeg_ugvs(drawn, t)
         else:
-            jpeg = self.camera.jpeg_of(self.seen(self.camera.frame(self.body.state.pose, t)))
+            jpeg = self.camera.jpeg_of(self.seen(self.camera.frame_ugvs(drawn, t)))
         self.push(self.camera_link.arrival(t), Kind.FRAME, (seq, t, jpeg))
         self.push(t + self.frame_period, Kind.CAMERA, seq + 1)
 
@@ -481,96 +589,133 @@ class Simulation:
         return self._calibration.rectify(self.config.mount.view(image))
 
     def on_frame(self, t: float, payload: tuple[int, float, bytes]) -> None:
+        """A frame at the server: every UGV located in one pass, each one's command
+        sent, then (the commands out) each one's live world looked at."""
         seq, t_capture, jpeg = payload
-        navigator, session = self.navigator, self.session
         image = decode_image(jpeg)
-        command = session.on_frame(image, seq, t_capture, t)
-        if command is None:
-            return  # the GSM dropped a stale frame: nothing is sent
-        self.push(self.command_link.arrival(t), Kind.COMMAND, command)
-        job = navigator.world_job(image, t_capture, t)  # once the command is sent, as the
-        if job is not None:  # server does
-            result = job.run()
-            if self.config.world_lag_s > 0:
-                self.push(t + self.config.world_lag_s, Kind.WORLD, result)
-            else:
-                self.on_world(t, result)
-        self._plan()
-        if self.goal_set and navigator.state == NavState.BLOCKED:
-            self.blocked_s += self.frame_period
-        if self.goal_set:
-            self._sample(t, command)
-        self.commands.append(command)
-        state = navigator.state
+        seen = locate_fleet(self.sessions, image, self.scene.geometry)
+        tell_peers(self.sessions, seen)  # for each one's guard, as the server does
+        sent: list[tuple[Agent, CommandMsg]] = []
+        for a in self.agents:
+            command = a.session.on_frame(image, seq, t_capture, t, seen=seen[a.ugv_id])
+            if command is not None:  # None: the GSM dropped a stale frame
+                self.push(a.command_link.arrival(t), Kind.COMMAND, (a, command))
+                sent.append((a, command))
+        tell_peers(self.sessions)  # once the commands are out, as the server does
+        for a, command in sent:
+            self._see(a, image, t_capture, t)
+            self._plan(a)
+            a.commands.append(command)
+            if a.done or not self.goal_set:
+                continue
+            self._score_frame(a, t, command)
+
+    def _see(self, a: Agent, image: npt.NDArray[np.uint8], t_capture: float, t: float) -> None:
+        job = a.navigator.world_job(image, t_capture, t)
+        if job is None:
+            return
+        result = job.run()
+        if self.config.world_lag_s > 0:
+            self.push(t + self.config.world_lag_s, Kind.WORLD, (a, result))
+        else:
+            self.on_world(t, (a, result))
+
+    def _score_frame(self, a: Agent, t: float, command: CommandMsg) -> None:
+        """What a frame's command adds to the UGV's score, and whether its run is over:
+        arrived, given up as unreachable (watched for ``settle_s`` first), or stopped
+        with an error."""
+        nav = a.navigator
+        if nav.state == NavState.BLOCKED:
+            a.blocked_s += self.frame_period
+        if nav.state == NavState.YIELDING:
+            a.yielding_s += self.frame_period
+        a.samples.append(step_sample(t, nav, a.body, command, a.reference))
+        state = nav.state
         if state == NavState.ARRIVED:
-            self.end_time = t
-            self._finish()
+            a.end_time = t
+            self._finish(a)
         elif state == NavState.UNREACHABLE:
-            if self.unreachable_since is None:
-                self.unreachable_since = t
-            if t - self.unreachable_since >= self.config.settle_s:
-                self.end_time = t
-                self._finish()
-        elif state == NavState.IDLE and navigator.last_error is not None:
-            self.end_time = t
-            self._finish()
+            if a.unreachable_since is None:
+                a.unreachable_since = t
+            if t - a.unreachable_since >= self.config.settle_s:
+                a.end_time = t
+                self._finish(a)
+        elif state == NavState.IDLE and nav.last_error is not None:
+            a.end_time = t
+            self._finish(a)
 
-    def on_world(self, t: float, result: WorldResult) -> None:
-        replans = self.navigator.replans
-        self.session.world_finished(result, t)
-        if self.navigator.replans > replans:
-            self.replan_ms.append(self.navigator.replan_log[-1][1])
+    def on_world(self, t: float, payload: tuple[Agent, WorldResult]) -> None:
+        a, result = payload
+        replans = a.navigator.replans
+        a.session.world_finished(result, t)
+        if a.navigator.replans > replans:
+            a.replan_ms.append(a.navigator.replan_log[-1][1])
 
-    def on_command(self, t: float, command: CommandMsg) -> None:
-        ack = self.intake.take(command, t, self.body.state.pose)
-        self.push(self.ack_link.arrival(t), Kind.ACK, ack)
+    def on_command(self, t: float, payload: tuple[Agent, CommandMsg]) -> None:
+        a, command = payload
+        ack = a.intake.take(command, t, a.body.state.pose)
+        self.push(a.ack_link.arrival(t), Kind.ACK, (a, ack))
 
-    def on_ack(self, t: float, ack: AckMsg) -> None:
-        record = self.session.on_ack(ack, t)
+    def on_ack(self, t: float, payload: tuple[Agent, AckMsg]) -> None:
+        a, ack = payload
+        record = a.session.on_ack(ack, t)
         if record is not None:
-            self.records.append(record)
+            a.records.append(record)
 
     # -- what is kept ---------------------------------------------------------------
-    def _sample(self, t: float, command: CommandMsg) -> None:
-        self.samples.append(step_sample(t, self.navigator, self.body, command, self.reference))
-
     def _store_ready(self, now: float, force: bool = False) -> None:
-        session = self.session
-        for sample in session.overdue(now):
-            self.records.append(sample)
-        for run, samples in session.ready_runs(now, force):
-            self.records.extend(samples)
-            session.run_closed(run)
+        for a in self.agents:
+            for sample in a.session.overdue(now):
+                a.records.append(sample)
+            for run, samples in a.session.ready_runs(now, force):
+                a.records.extend(samples)
+                a.session.run_closed(run)
 
-    def _finish(self) -> None:
-        """The outcome, as of now: what happens after (the last acknowledgements) only
-        completes the session's records."""
-        config = self.config
-        stats = error_stats(self.samples)
-        state = self.navigator.state
-        last_error = self.navigator.last_error
-        error_text = str(last_error) if last_error is not None else None
-        if state == NavState.UGV_LOST or (state not in (NavState.IDLE, NavState.UNREACHABLE)):
-            error_text = error_text if state == NavState.UGV_LOST else None
-        self.session.end_run(state.value, self.t_phys)
-        self._outcome = RunResult(
-            arrived=state == NavState.ARRIVED,
-            collided=self.collided,
-            time_s=self.end_time
-            if self.end_time is not None
-            else min(self.t_phys, config.max_time_s),
-            path_length_m=self.path_length,
-            distance_error_cm=stats,
-            min_clearance_cm=100 * self.min_clear,
-            final_state="collided" if self.collided else state.value,
+    def _finish(self, a: Agent) -> None:
+        """The UGV's outcome, as of now: what happens after (the last
+        acknowledgements) only completes the session's records."""
+        nav = a.navigator
+        state = nav.state
+        error_text = str(nav.last_error) if nav.last_error is not None else None
+        if state not in (NavState.IDLE, NavState.UNREACHABLE, NavState.UGV_LOST):
+            error_text = None
+        a.session.end_run(state.value, self.t_phys)
+        a.result = RunResult(
+            arrived=state == NavState.ARRIVED and not a.collided,
+            collided=a.collided,
+            time_s=a.end_time
+            if a.end_time is not None
+            else min(self.t_phys, self.config.max_time_s),
+            path_length_m=a.path_length,
+            distance_error_cm=error_stats(a.samples),
+            min_clearance_cm=100 * a.min_clear,
+            final_state="collided" if a.collided else state.value,
             wall_s=time.perf_counter() - self.wall0,
             error=error_text,
-            reference_path=self.reference if self.reference is not None else np.zeros((0, 2)),
-            trajectory=np.array(self.trajectory),
-            samples=self.samples,
-            struck=self.contacts.struck,
-            replans=self.navigator.replans,
-            replan_ms=self.replan_ms,
-            blocked_s=self.blocked_s,
-            prediction_cm=prediction_stats(self.navigator),
+            reference_path=a.reference if a.reference is not None else np.zeros((0, 2)),
+            trajectory=np.array(a.trajectory),
+            samples=a.samples,
+            struck=a.contacts.struck,
+            replans=nav.replans,
+            replan_ms=a.replan_ms,
+            blocked_s=a.blocked_s,
+            prediction_cm=prediction_stats(nav),
         )
+
+
+def run(config: RunConfig, controller: Controller | None = None) -> RunResult:
+    """Simulate one UGV's run to arrival, collision, an unreachable verdict or the time
+    limit. ``controller`` replaces the one ``config.controller`` describes."""
+    return Simulation(config, controller=controller).run()
+
+
+def fleet_simulation(spec: Scenario, base: RunConfig | None = None) -> Simulation:
+    """The scenario's UGVs together (one per entry), every other setting from ``base``."""
+    scene = scene_from_scenario(spec, 0)
+    config = replace(base or RunConfig(scene=scene), scene=scene)
+    return Simulation(config, entries_of(spec))
+
+
+def run_fleet(spec: Scenario, base: RunConfig | None = None) -> FleetResult:
+    """Simulate the scenario's UGVs together to their goals (or the time limit)."""
+    return fleet_simulation(spec, base).run_fleet()

@@ -155,10 +155,10 @@ def execute(spec: RunSpec) -> dict[str, Any]:
 
 
 def execute_fleet(spec: RunSpec) -> dict[str, Any]:
-    """A run of a scenario's several UGVs at once (:mod:`experiments.fleet_harness`):
+    """A run of a scenario's several UGVs at once (:mod:`experiments.harness`):
     the fleet's outcome, and each UGV's time as ``time_<id>`` and yielding as
     ``yield_<id>``."""
-    from experiments.fleet_harness import run_fleet
+    from experiments.harness import run_fleet
 
     assert spec.scenario is not None
     scenario = parse_scenario(spec.scenario)

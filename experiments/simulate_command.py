@@ -34,8 +34,9 @@ from camera_sim.scenes import (
     user_workspace,
 )
 from experiments.arguments import floats, number, seed, writable_path
-from experiments.harness import LINK_CASES, Clearance, RunConfig, run
+from experiments.harness import LINK_CASES, RunConfig, run
 from experiments.runner import GSM_VARIANTS
+from experiments.scoring import Clearance
 from server.control.gsm import GsmOptions
 from server.control.quadratic import QuadraticParams
 from server.maps import read_bytes
@@ -301,8 +302,8 @@ def fleet_spec(args: argparse.Namespace) -> Scenario | None:
 
 
 def run_fleet_command(args: argparse.Namespace, spec: Scenario, controller: QuadraticParams) -> int:
-    """Every UGV of the scenario at once (:mod:`experiments.fleet_harness`)."""
-    from experiments.fleet_harness import run_fleet
+    """Every UGV of the scenario at once (:mod:`experiments.harness`)."""
+    from experiments.harness import run_fleet
 
     result = run_fleet(spec, run_config(args, scene_from_scenario(spec), controller))
     summary = result.summary()

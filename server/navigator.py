@@ -41,8 +41,7 @@ from server.control.quadratic import (
     QuadraticCurveController,
     Twist,
 )
-from server.errors import InvalidTransition, UGVLinkDown
-from server.errors import LinkTooSlow as LinkTooSlow  # the session imports it from here
+from server.errors import InvalidTransition, LinkTooSlow, UGVLinkDown
 from server.fleet import (
     Peer,
     Priority,
@@ -52,6 +51,7 @@ from server.fleet import (
     reachable,
     yield_point,
 )
+from server.link import LinkState
 from server.planning.hpf import HarmonicPlanner
 from server.planning.interfaces import Plan, Planner
 from server.vision.live import LiveObstacles, LiveParams, LiveView
@@ -413,8 +413,18 @@ class Navigator:
         controller: Controller | None = None,
         params: NavigatorParams | None = None,
         gsm: GainScheduler | None = None,
+        *,
+        link: LinkState | None = None,
+        planner: Planner | None = None,
+        priority: Priority = (),
+        pose: PoseEstimate | None = None,
     ) -> None:
+        """``link`` is the Session's record of the command link, which this Navigator
+        reads and never writes; ``planner`` one already made for the map (the runtime
+        factorizes the field once, at upload, for every UGV); ``priority`` the UGV's in
+        its fleet; ``pose`` where the UGV was last seen (a new map on the same grid)."""
         self.geometry = geometry
+        self.link = link if link is not None else LinkState()
         self.controller = controller or QuadraticCurveController()
         self.gsm = gsm
         self.params = params or NavigatorParams()
@@ -422,22 +432,14 @@ class Navigator:
         self.obstacles: ObstacleMap | None = None
         self.goal_xy: tuple[float, float] | None = None
         self.plan: Plan | None = None
-        self.pose: PoseEstimate | None = None
+        self.pose: PoseEstimate | None = pose
         self.last_output: ControlOutput | None = None
         self.last_error: IspaceError | None = None
-        self._planner: Planner | None = None
+        self._planner: Planner | None = planner
         self._job_issued = False
-        self.link_up = True  # whether commands reach the UGV (see on_link_down)
-        # Whether the UGV acts on our commands yet: until its clock sync has completed a
-        # first exchange it refuses each one as unsynced (ugv_client.intake), so moving
-        # commands are held back and the predictor is never told of motion that cannot
-        # happen. Set by the session from the acknowledgements.
-        self.ugv_synced = True
-        self.link_too_slow: LinkTooSlow | None = None  # see on_link_too_slow
         # The live world: what each frame shows beyond the empty workspace.
         self.live: LiveObstacles | None = None
         self.live_view: LiveView | None = None
-        self.command_delay_s = 0.0  # how late a command acts once sent (the session's)
         self.replans = 0
         self.replan_log: deque[tuple[float, float]] = deque(maxlen=REPLAN_LOG)  # (now, ms)
         self.blocked_since: float | None = None
@@ -454,10 +456,10 @@ class Navigator:
         # Bumped whenever a WorldJob's re-solve would no longer apply: a new map, goal
         # or plan, a cancel.
         self._generation = 0
-        # The fleet (server.fleet): the other UGVs as last seen, set by the glue before
-        # each world job; this UGV's priority; where it waits while it yields.
+        # The fleet (server.fleet): the other UGVs as last seen (see_peers); this UGV's
+        # priority; where it waits while it yields.
         self.peers: tuple[Peer, ...] = ()
-        self.priority: Priority = ()
+        self.priority: Priority = priority
         self.yield_xy: tuple[float, float] | None = None
         self.yielding_to: tuple[str, ...] = ()
         # The peers this frame's command was held for (fleet.closing_in): its plan
@@ -467,6 +469,23 @@ class Navigator:
         self._planned_at = -math.inf  # when the live world last made the plan
         self._peer_cells: BoolGrid | None = None
         self._peer_states: tuple[tuple[str, bool, bool], ...] = ()
+
+    # The link as the Session records it (read-only here).
+    @property
+    def link_up(self) -> bool:
+        return self.link.up
+
+    @property
+    def ugv_synced(self) -> bool:
+        return self.link.synced
+
+    @property
+    def link_too_slow(self) -> LinkTooSlow | None:
+        return self.link.too_slow
+
+    @property
+    def command_delay_s(self) -> float:
+        return self.link.command_delay_s
 
     # -- the one place where state changes -----------------------------------------
     def _fire(self, event: Event) -> None:
@@ -481,16 +500,18 @@ class Navigator:
         obstacles: ObstacleMap,
         background: npt.NDArray[np.uint8] | None = None,
         live: LiveObstacles | None = None,
+        planner: Planner | None = None,
     ) -> None:
         """Use this map (e.g. from an uploaded empty-workspace image) from now on;
         ``background`` is the image it came from, which live frames are compared with
         (None: the next frame is taken as the empty workspace). ``live``: the live model
         of the UGVs under the same camera, to share instead of making one (made from
-        this map and background, with these Navigator's live parameters)."""
+        this map and background, with these Navigator's live parameters); ``planner``:
+        one made for this map already (None: made when a goal is first planned)."""
         if obstacles.free.shape != (self.geometry.height, self.geometry.width):
             raise ValueError("obstacle map does not match the camera geometry")
         self.obstacles = obstacles
-        self._planner = None
+        self._planner = planner
         self._generation += 1
         self.live = None
         self.live_view = None
@@ -554,23 +575,20 @@ class Navigator:
             self._fire(Event.CANCEL)
 
     def on_link_down(self) -> None:
-        """The UGV's command link dropped. Its own watchdog stops it; here a run pauses
-        as lost, and goes on once the link is back and the UGV is seen again."""
-        self.link_up = False
+        """The UGV's command link dropped (the Session's record says so already). Its
+        own watchdog stops it; here a run pauses as lost, and goes on once the link is
+        back and the UGV is seen again."""
         if self.state in MOVING_STATES:
             self.last_error = UGVLinkDown("the UGV's command link dropped; waiting for it")
             self._fire(Event.UGV_LOST)
 
     def on_link_up(self) -> None:
-        self.link_up = True
-        self.ugv_synced = False  # a new connection: the UGV learns our clock again
         if isinstance(self.last_error, UGVLinkDown):
             self.last_error = None
 
     def on_link_too_slow(self, err: LinkTooSlow) -> None:
         """The UGV refuses our commands as too old. It stands still (it executes
         nothing it refuses); here a run pauses, saying why, until :meth:`on_link_fast`."""
-        self.link_too_slow = err
         if self.state in (NavState.NAVIGATING, NavState.LINK_TOO_SLOW, NavState.YIELDING):
             self.last_error = err
             if self.state != NavState.LINK_TOO_SLOW:
@@ -578,7 +596,6 @@ class Navigator:
 
     def on_link_fast(self) -> None:
         """The UGV accepts our commands again: a paused run goes on."""
-        self.link_too_slow = None
         if isinstance(self.last_error, LinkTooSlow):
             self.last_error = None
         if self.state == NavState.LINK_TOO_SLOW:
@@ -589,6 +606,14 @@ class Navigator:
         """A run that paused while yielding goes back to yielding, not to its goal."""
         if self.state == NavState.NAVIGATING and self.yield_xy is not None:
             self._fire(Event.YIELD)
+
+    def interrupted(self, err: IspaceError) -> None:
+        """Say why the UGV stands (a new map ended its run): the status shows it."""
+        self.last_error = err
+
+    def see_peers(self, peers: tuple[Peer, ...]) -> None:
+        """The fleet's other UGVs as last seen (:func:`server.fleet_loop.tell_peers`)."""
+        self.peers = peers
 
     def on_frames_stopped(self) -> None:
         """The camera has gone quiet: a UGV we cannot see is a UGV we must not drive."""

@@ -24,8 +24,8 @@ import numpy as np
 import numpy.typing as npt
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
-from server.control.gsm import DriveModel, GainScheduler, GsmOptions
-from server.control.quadratic import QuadraticCurveController, QuadraticParams
+from server.control.gsm import DriveModel, GsmOptions
+from server.control.quadratic import QuadraticParams
 from server.errors import (
     GoalCancelled,
     NotReady,
@@ -35,8 +35,10 @@ from server.errors import (
     WorkspaceBusy,
     WorkspaceReplaced,
 )
-from server.fleet import Seen, locate_fleet, tell_peers
-from server.navigator import ACTIVE_STATES, Navigator, NavigatorParams, NavState, PlanResult
+from server.fleet import Seen
+from server.fleet_loop import locate_fleet, tell_peers
+from server.navigator import ACTIVE_STATES, NavigatorParams, NavState, PlanResult
+from server.navigator_factory import NavigatorSpec, Workspace
 from server.planning.goal_check import goal_cell, map_cell
 from server.planning.hpf import HarmonicPlanner
 from server.run_summary import summarize
@@ -173,6 +175,7 @@ class Metrics:
 class ServerRuntime:
     def __init__(self, settings: ServerSettings, clock: Callable[[], float] = time.time) -> None:
         self.settings = settings
+        self.spec = self._navigator_spec()
         # The server's clock (wall time: it is compared with the camera's and the
         # UGV's); a test may drive the runtime on another.
         self.clock = clock
@@ -290,17 +293,9 @@ class ServerRuntime:
             else None
         )
         self.workspace_version += 1
+        workspace = self._workspace()
         for link in self.ugvs.values():
-            running = link.run_id is not None
-            link.end_run("workspace_replaced", self.clock())
-            link.navigator = self._new_navigator(link.navigator)
-            if link.sender is None:
-                link.navigator.on_link_down()
-            if running:
-                link.navigator.last_error = WorkspaceReplaced(
-                    "a new workspace image replaced the map mid-run, so the UGV stopped; "
-                    "set the goal again"
-                )
+            link.use_workspace(workspace, self.clock())
         return {
             "width_px": geometry.width,
             "height_px": geometry.height,
@@ -319,33 +314,23 @@ class ServerRuntime:
                 f"most {limit} px (ISPACE_SERVER_MAX_WORKSPACE_PIXELS)"
             )
 
-    def _new_navigator(
-        self, replaces: Navigator | None = None, keep_pose: bool = True
-    ) -> Navigator:
-        """A Navigator on the current workspace. It takes over the link's state from
-        the one it ``replaces`` (whether commands reach the UGV and whether the UGV acts
-        on them yet), which a new map does not change: a new Navigator that took the UGV
-        for synced would drive it while it refuses every command. With ``keep_pose``
-        (the same grid) it keeps that one's pose too."""
-        assert self.geometry is not None
+    def _navigator_spec(self) -> NavigatorSpec:
+        """Every UGV's steering, from the settings."""
         drive = self.settings.drive()
-        limits = QuadraticParams().for_drive(drive)
         gsm = None
         if self.settings.gsm:
-            options = GsmOptions(schedule=True, predict=self.settings.predict)
-            gsm = GainScheduler(options=options, limits=limits, drive=DriveModel.of(drive))
+            gsm = GsmOptions(schedule=True, predict=self.settings.predict)
         params = NavigatorParams(blocked_wait_s=self.settings.blocked_wait_s)
         if not self.settings.live_world:
             params = params.model_copy(update={"live": None})
-        nav = Navigator(self.geometry, QuadraticCurveController(limits), params, gsm=gsm)
-        if self.obstacles is not None:
-            nav.set_obstacle_map(self.obstacles, background=self.background, live=self.live)
-            nav._planner = self.planner  # the factorization made at upload
-        if replaces is not None:
-            nav.link_up, nav.ugv_synced = replaces.link_up, replaces.ugv_synced
-            if keep_pose:
-                nav.pose = replaces.pose
-        return nav
+        limits = QuadraticParams().for_drive(drive)
+        return NavigatorSpec(limits, params, gsm, drive=DriveModel.of(drive))
+
+    def _workspace(self) -> Workspace:
+        """The map the sessions' Navigators are made on now."""
+        assert self.geometry is not None
+        planner = self.planner if self.obstacles is not None else None
+        return Workspace(self.geometry, self.obstacles, self.background, self.live, planner)
 
     # -- UGVs and goals -----------------------------------------------------------------
     def link(self, ugv_id: str, create: bool = False) -> UGVLink:
@@ -354,7 +339,7 @@ class ServerRuntime:
                 raise UnknownUGV(f"no UGV {ugv_id!r} has connected")
             if self.geometry is None:
                 self.geometry = self._geometry_for((240, 320))
-            self.ugvs[ugv_id] = UGVLink(ugv_id, self._new_navigator())
+            self.ugvs[ugv_id] = UGVLink(ugv_id, self.spec, self._workspace())
         return self.ugvs[ugv_id]
 
     def ugv_connected(self, ugv_id: str, sender: Sender, marker: int | None = None) -> UGVLink:
@@ -382,14 +367,13 @@ class ServerRuntime:
         if link.sender is not None:
             raise UGVBusy(f"UGV {ugv_id!r} is already connected: one connection per UGV")
         link.sender = sender
-        link.marker = marker
-        link.navigator.on_link_up()
+        link.connected(marker)
         return link
 
     def ugv_disconnected(self, link: UGVLink, sender: Sender) -> None:
         if link.sender is sender:
             link.sender = None
-            link.navigator.on_link_down()
+            link.disconnected()
             self._prune_links()
 
     def _prune_links(self) -> None:
@@ -610,8 +594,9 @@ class ServerRuntime:
                     f"{self.geometry.width if self.geometry else '?'} px wide"
                 )
             self.geometry = self._geometry_for(image.shape)
+            workspace = self._workspace()
             for link in self.ugvs.values():
-                link.navigator = self._new_navigator(link.navigator, keep_pose=False)
+                link.use_workspace(workspace, self.clock(), keep_pose=False)
         self.metrics.frames.inc()
         self.last_frame = time.monotonic()
         self.frame_shape = (int(image.shape[0]), int(image.shape[1]))
@@ -716,7 +701,7 @@ class ServerRuntime:
                 f"{limit:g} s): a UGV acknowledges every command",
                 "no_ack",
             )
-            link.awaiting_ack_since = None  # dropped once; the endpoint now closes it
+            link.silence_handled()  # dropped once; the endpoint now closes it
 
     def _offer(self, link: UGVLink, msg: CommandMsg) -> None:
         if link.sender is not None:

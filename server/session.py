@@ -35,7 +35,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from server.navigator import Command, LinkTooSlow, Navigator, NavState, WorldResult
+from server.errors import LinkTooSlow, WorkspaceReplaced
+from server.fleet import Peer, priority_key
+from server.link import LinkState
+from server.navigator import Command, Navigator, NavState, WorldResult
+from server.navigator_factory import NavigatorSpec, Workspace
 from server.planning.interfaces import Plan
 from server.planning.path_error import distance_to_path
 from server.vision.localize import PoseEstimate, UGVNotFound
@@ -103,9 +107,12 @@ class Session:
     """The server's view of one UGV: see the module docstring for the contract."""
 
     ugv_id: str
-    navigator: Navigator
-    run_id: int | None = None
+    spec: NavigatorSpec  # how its Navigators are made, one per map
+    workspace: Workspace  # the map they are made on
     marker: int | None = None  # the fiducial marker on its top (None: the disc marking)
+    run_id: int | None = None
+    # The command link, as this session alone records it; each Navigator reads it.
+    link: LinkState = field(default_factory=LinkState)
     sent: OrderedDict[int, float] = field(default_factory=OrderedDict)
     rtt_s: float | None = None
     loop_delay_s: float | None = None
@@ -133,6 +140,49 @@ class Session:
     _last_seen: tuple[float, float, float] | None = None  # (t_capture, x, y)
     _plan_cache: tuple[Plan, npt.NDArray[np.float64]] | None = None
     _run_reference: npt.NDArray[np.float64] | None = None  # the ideal path of the run
+    navigator: Navigator = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.navigator = self._make_navigator(None)
+
+    def _make_navigator(self, pose: PoseEstimate | None) -> Navigator:
+        return self.spec.build(self.workspace, self.link, priority_key(self.ugv_id), pose)
+
+    # -- the link's events ------------------------------------------------------------
+    def use_workspace(self, workspace: Workspace, now: float, keep_pose: bool = True) -> None:
+        """A new map (an upload, or frames of another size): the run ends, and a new
+        Navigator steers on it, with this session's link. With ``keep_pose`` (the same
+        grid) it starts from where the UGV was last seen."""
+        running = self.run_id is not None
+        self.end_run("workspace_replaced", now)
+        self.workspace = workspace
+        self.navigator = self._make_navigator(self.navigator.pose if keep_pose else None)
+        if running:
+            self.navigator.interrupted(
+                WorkspaceReplaced(
+                    "a new workspace image replaced the map mid-run, so the UGV stopped; "
+                    "set the goal again"
+                )
+            )
+
+    def connected(self, marker: int | None) -> None:
+        """A command connection for this UGV opened; it carries ``marker``."""
+        self.marker = marker
+        self.link.up = True
+        self.link.synced = False  # a new connection: the UGV learns our clock again
+        self.navigator.on_link_up()
+
+    def disconnected(self) -> None:
+        self.link.up = False
+        self.navigator.on_link_down()
+
+    def see_peers(self, peers: tuple[Peer, ...]) -> None:
+        self.navigator.see_peers(peers)
+
+    def silence_handled(self) -> None:
+        """The shell has acted on the silence :meth:`silent_s` measured (it dropped the
+        connection): it is not reported again."""
+        self.awaiting_ack_since = None
 
     # -- frames in, commands out ------------------------------------------------------
     def on_frame(
@@ -213,7 +263,7 @@ class Session:
             t_ack_recv=None if self.last_ack is None else self.last_ack[1],
         )
         self.last_command = msg
-        if self.navigator.link_up:
+        if self.link.up:
             if self.awaiting_ack_since is None:
                 self.awaiting_ack_since = now
             self.sent[msg.seq] = now
@@ -237,11 +287,11 @@ class Session:
             self.clock.add(sent, ack.t_recv, ack.t_apply, now)
             self.rtt_s = now - sent
             # Half a round trip: how late a command acts, for inflating what moves.
-            self.navigator.command_delay_s = self.rtt_s / 2
+            self.link.command_delay_s = self.rtt_s / 2
             if self.navigator.gsm is not None:
                 self.navigator.gsm.on_rtt(self.rtt_s)
         if ack.accepted:
-            self.navigator.ugv_synced = True
+            self.link.synced = True
         if not ack.accepted and ack.verdict != Verdict.UNSYNCED:
             # Refused as stale or out of order; a command refused before the UGV knew
             # our clock (the first of a connection) says nothing about the link.
@@ -267,17 +317,17 @@ class Session:
             self.stale_in_a_row, self.fresh_in_a_row = self.stale_in_a_row + 1, 0
         elif ack.accepted:
             self.stale_in_a_row, self.fresh_in_a_row = 0, self.fresh_in_a_row + 1
-        nav = self.navigator
-        if self.stale_in_a_row >= LINK_VERDICTS and nav.link_too_slow is None:
+        link = self.link
+        if self.stale_in_a_row >= LINK_VERDICTS and link.too_slow is None:
             age = "" if ack.age_s is None else f" may be {ack.age_s:.2f} s old and"
-            nav.on_link_too_slow(
-                LinkTooSlow(
-                    f"the UGV refuses the commands: they{age} are older than its limit "
-                    "(ISPACE_UGV_MAX_AGE_S); it stays stopped until the link is faster"
-                )
+            link.too_slow = LinkTooSlow(
+                f"the UGV refuses the commands: they{age} are older than its limit "
+                "(ISPACE_UGV_MAX_AGE_S); it stays stopped until the link is faster"
             )
-        elif self.fresh_in_a_row >= LINK_VERDICTS and nav.link_too_slow is not None:
-            nav.on_link_fast()
+            self.navigator.on_link_too_slow(link.too_slow)
+        elif self.fresh_in_a_row >= LINK_VERDICTS and link.too_slow is not None:
+            link.too_slow = None
+            self.navigator.on_link_fast()
 
     def silent_s(self, now: float) -> float:
         """How long commands have gone unacknowledged (0 when none is waiting)."""
@@ -407,8 +457,8 @@ class Session:
         return {
             "id": self.ugv_id,
             "marker": self.marker,
-            "connected": nav.link_up,
-            "synced": nav.ugv_synced,
+            "connected": self.link.up,
+            "synced": self.link.synced,
             "state": nav.state.value,
             "pose": None if pose is None else {"x": pose.x, "y": pose.y, "theta": pose.theta},
             "goal": None if goal is None else {"x": goal[0], "y": goal[1]},

@@ -9,8 +9,7 @@ import pytest
 
 import ispace_cli
 from camera_sim.scenes import builtin_scenario, scene_from_scenario
-from experiments.fleet_harness import markers_of, run_fleet
-from experiments.harness import RunConfig
+from experiments.harness import RunConfig, markers_of, run_fleet
 from server.control.gsm import GsmOptions
 from shared.scenario import parse_scenario
 from tests.documented import documented

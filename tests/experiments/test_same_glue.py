@@ -78,7 +78,7 @@ def test_the_same_frames_give_the_same_commands_and_samples(tmp_path):
             ack_sim = ugv_sim.take(simulated, arrival, (0.3, 0.3, 0.0))
             clock.t = arrival + COMMAND_S
             runtime.on_ack(link, ack_live)
-            sim.on_ack(clock.t, ack_sim)
+            sim.on_ack(clock.t, (sim.agents[0], ack_sim))
             clock.t = t_capture + 1.0 / FPS
 
     try:

@@ -5,8 +5,8 @@ import time
 
 import pytest
 
-from experiments.harness import Clearance
 from experiments.launcher import completed_run
+from experiments.scoring import Clearance
 from server.control.gsm import GainSchedule
 from tests.integration.system import System, wait_until
 

@@ -5,8 +5,8 @@ import warnings
 import pytest
 
 from camera_sim.scenes import SCENARIO_DIR
-from experiments.harness import Contacts
 from experiments.launcher import completed_run
+from experiments.scoring import Contacts
 from tests.integration.system import System, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]

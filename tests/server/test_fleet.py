@@ -156,18 +156,18 @@ def test_the_yielding_place_is_the_nearest_by_the_way_clear_of_the_other():
 
 
 def session(ugv_id: str, marker: int | None, xy: tuple[float, float]):
-    from server.navigator import Navigator
+    from server.navigator_factory import NavigatorSpec, Workspace
     from server.session import Session
     from server.vision.localize import PoseEstimate
 
-    nav = Navigator(GEO)
+    s = Session(ugv_id, NavigatorSpec(), Workspace(GEO), marker=marker)
     row, col = GEO.world_to_pixel(*xy)
-    nav.pose = PoseEstimate(xy[0], xy[1], 0.0, row, col, 100.0)
-    return Session(ugv_id, nav, marker=marker)
+    s.navigator.pose = PoseEstimate(xy[0], xy[1], 0.0, row, col, 100.0)  # as if seen
+    return s
 
 
 def test_peers_are_the_others_and_unmarked_ugvs_cannot_be_told_apart():
-    from server.fleet import peers_of, tell_peers
+    from server.fleet_loop import peers_of, tell_peers
 
     fleet = [session("ugv1", 0, (1.0, 1.0)), session("ugv2", 1, (2.0, 1.0))]
     peers = peers_of(fleet)

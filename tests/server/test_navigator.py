@@ -4,6 +4,7 @@ import pytest
 
 from camera_sim.camera import Camera
 from camera_sim.scenes import scene_by_name
+from server.link import LinkState
 from server.navigator import TRANSITIONS, Event, InvalidTransition, Navigator, NavState
 from shared.errors import GoalOccupied
 from shared.images import decode_image
@@ -15,7 +16,8 @@ class Rig:
     def __init__(self, name="several-boxes"):
         self.scene = scene_by_name(name)
         self.camera = Camera(self.scene, seed=1)
-        self.nav = Navigator(self.scene.geometry)
+        self.link = LinkState()  # the session's record, which the Navigator reads
+        self.nav = Navigator(self.scene.geometry, link=self.link)
         self.seq = 0
 
     def frame(self, pose):
@@ -126,13 +128,14 @@ def test_a_new_link_holds_the_ugv_still_until_it_acts_on_commands():
     """A UGV refuses every command until it has learned the server's clock: the server
     sends stops meanwhile (which complete the UGV's first exchange), so the GSM's
     predictor is never told of motion that cannot happen. An accepted acknowledgement
-    (here, the flag the session sets from it) lets it drive."""
+    (here, the record the session keeps of it) lets it drive."""
     from server.control.gsm import GainScheduler
 
     rig = Rig()
     rig.nav.gsm = GainScheduler()
     start = rig.scene.start
-    rig.nav.on_link_up()  # a (re)connection
+    rig.link.synced = False  # a (re)connection, as the session records it
+    rig.nav.on_link_up()
     rig.frame(start)
     rig.nav.set_goal(rig.scene.goal_xy)
     rig.frame(start)
@@ -140,7 +143,7 @@ def test_a_new_link_holds_the_ugv_still_until_it_acts_on_commands():
     held = rig.frame(start)
     assert held.state == NavState.NAVIGATING and (held.linear_x, held.angular_z) == (0.0, 0.0)
     assert {c.linear_x for c in rig.nav.gsm.preprocessor.sent} == {0.0}
-    rig.nav.ugv_synced = True
+    rig.link.synced = True
     assert rig.frame(start).linear_x > 0
 
 
@@ -162,10 +165,10 @@ def test_a_ugv_whose_plan_drives_into_a_peer_is_held_until_a_re_solve_catches_up
     assert driving.linear_x > 0
     x, y, theta = start
     ahead = (x + 0.3 * math.cos(theta), y + 0.3 * math.sin(theta))
-    rig.nav.peers = (Peer("ugv2", *ahead, theta + math.pi, 0.2, 0.0, 0.10, True),)
+    rig.nav.see_peers((Peer("ugv2", *ahead, theta + math.pi, 0.2, 0.0, 0.10, True),))
     held = rig.frame(start)
     assert held.state == NavState.NAVIGATING and (held.linear_x, held.angular_z) == (0.0, 0.0)
     assert rig.nav.held_by == ("ugv2",) and rig.nav.live_status()["held_by"] == ["ugv2"]
     assert rig.nav.gsm.preprocessor.sent[-1].linear_x == 0.0
-    rig.nav.peers = ()  # it has gone
+    rig.nav.see_peers(())  # it has gone
     assert rig.frame(start).linear_x > 0 and rig.nav.held_by == ()
