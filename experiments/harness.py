@@ -567,7 +567,7 @@ class Simulation:
         job = a.navigator.next_job()
         if job is None:
             return
-        a.navigator.plan_finished(job.run())
+        a.session.plan_finished(job.run())
         if a.navigator.plan is not None:
             a.reference = a.session.reference_path()
             a.session.start_run(a.run_id)  # as the server does once a plan is ready

@@ -328,9 +328,21 @@ class WorldJob:
                         target,
                         tuple(p.ugv_id for p in higher),
                         states,
+                        _ideal(way),
                     )
         ms = 1000 * (time.perf_counter() - t0)
-        return WorldResult(self, view, version, True, plan, error, ms, cells, peer_states=states)
+        return WorldResult(
+            self,
+            view,
+            version,
+            True,
+            plan,
+            error,
+            ms,
+            cells,
+            peer_states=states,
+            reference=_ideal(plan),
+        )
 
     def _plan(
         self, free: BoolGrid, goal_xy: tuple[float, float]
@@ -347,6 +359,12 @@ class WorldJob:
         if prepare is not None:
             prepare()  # here, on the world's thread, not in the next frame's command
         return plan, None
+
+
+def _ideal(plan: Plan | None) -> npt.NDArray[np.float64] | None:
+    """A new plan's ideal path, traced here (off the event loop) when the plan is made,
+    so that no reader of the status ever traces one."""
+    return None if plan is None else plan.reference_path()
 
 
 def _clear(free: BoolGrid, geometry: GridGeometry, xy: tuple[float, float]) -> bool:
@@ -370,6 +388,7 @@ class WorldResult:
     yield_xy: tuple[float, float] | None = None
     yielding_to: tuple[str, ...] = ()
     peer_states: tuple[tuple[str, bool, bool], ...] = ()
+    reference: npt.NDArray[np.float64] | None = None  # the ideal path of ``plan``
 
 
 class NavigatorParams(BaseModel):

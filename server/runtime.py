@@ -412,13 +412,11 @@ class ServerRuntime:
                 "a new workspace image replaced the map while this goal was being planned; "
                 "set the goal again"
             )
-        nav.plan_finished(result)
+        link.plan_finished(result, ideal)
         if result.error is not None:
             raise result.error
         if nav.state != NavState.NAVIGATING:
             raise GoalCancelled("the goal was cancelled while it was being planned")
-        if result.plan is not None and ideal is not None:
-            link.cache_reference(result.plan, ideal)
         start = (nav.pose.x, nav.pose.y, nav.pose.theta)
         try:
             link.start_run(self.store.start_run(link.ugv_id, goal, start))

@@ -38,7 +38,7 @@ import numpy.typing as npt
 from server.errors import LinkTooSlow, WorkspaceReplaced
 from server.fleet import Peer, priority_key
 from server.link import LinkState
-from server.navigator import Command, Navigator, NavState, WorldResult
+from server.navigator import Command, Navigator, NavState, PlanResult, WorldResult
 from server.navigator_factory import NavigatorSpec, Workspace
 from server.planning.interfaces import Plan
 from server.planning.path_error import distance_to_path
@@ -234,9 +234,27 @@ class Session:
     def world_finished(self, result: WorldResult, now: float) -> None:
         """Take a :class:`WorldJob`'s result (:meth:`Navigator.world_finished`), and end
         the run if the wait for a way ran out."""
-        before = self.navigator.state
-        self.navigator.world_finished(result, now)
+        nav = self.navigator
+        before, plan = nav.state, nav.plan
+        nav.world_finished(result, now)
+        landed = nav.plan
+        if landed is not plan and landed is result.plan and result.reference is not None:
+            assert landed is not None
+            self._cache_reference(landed, result.reference)
         self._after_frame(before, now)
+
+    def plan_finished(
+        self, result: PlanResult, reference: npt.NDArray[np.float64] | None = None
+    ) -> None:
+        """Take a goal's :class:`PlanJob` result (:meth:`Navigator.plan_finished`), with
+        its plan's ideal path if the caller traced it off the event loop already (else
+        it is traced here)."""
+        self.navigator.plan_finished(result)
+        plan = self.navigator.plan
+        if plan is not None and plan is result.plan:
+            self._cache_reference(
+                plan, reference if reference is not None else plan.reference_path()
+            )
 
     def stop_command(self, now: float) -> CommandMsg:
         """A numbered zero command: to stop the UGV at once (its camera is gone)."""
@@ -422,19 +440,16 @@ class Session:
                 )
         self._last_seen = (t_capture, pose.x, pose.y)
 
-    def cache_reference(self, plan: Plan, path: npt.NDArray[np.float64]) -> None:
+    def _cache_reference(self, plan: Plan, path: npt.NDArray[np.float64]) -> None:
         self._plan_cache = (plan, path)
         self.plan_version += 1
 
     def reference_path(self) -> npt.NDArray[np.float64] | None:
-        """The current plan's ideal path (computed once per plan)."""
-        plan = self.navigator.plan
-        if plan is None:
+        """The current plan's ideal path, traced when the plan landed (never here)."""
+        plan, cache = self.navigator.plan, self._plan_cache
+        if plan is None or cache is None or cache[0] is not plan:
             return None
-        if self._plan_cache is None or self._plan_cache[0] is not plan:
-            self.cache_reference(plan, plan.reference_path())
-        assert self._plan_cache is not None
-        return self._plan_cache[1]
+        return cache[1]
 
     def cached_reference(self) -> npt.NDArray[np.float64] | None:
         """The ideal path last computed (of the current plan or an earlier one), without
