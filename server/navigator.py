@@ -27,7 +27,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from enum import StrEnum
-from typing import Any, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
@@ -54,6 +54,7 @@ from server.fleet import (
 from server.link import LinkState
 from server.planning.hpf import HarmonicPlanner
 from server.planning.interfaces import Plan, Planner
+from server.status import LiveStatus, Mover, ReplanTimes
 from server.vision.live import LiveObstacles, LiveParams, LiveView
 from server.vision.localize import PoseEstimate, UGVNotFound, localize
 from server.vision.obstacles import Disc, ObstacleMap, obstacle_map_from_frame
@@ -863,7 +864,7 @@ class Navigator:
                 )
                 self._fire(Event.WAIT_EXPIRED)
 
-    def live_status(self) -> dict[str, Any] | None:
+    def live_status(self) -> LiveStatus | None:
         """The live world as the status shows it (None: a frozen world)."""
         view = self.live_view
         if self.params.live is None:
@@ -875,38 +876,29 @@ class Navigator:
             else []
         )
         method = getattr(self._planner, "replan_method", None)
-        return {
-            "replans": self.replans,
-            "replans_per_s": len(recent) / RATE_WINDOW_S,
-            "replan_ms": None
+        return LiveStatus(
+            replans=self.replans,
+            replans_per_s=len(recent) / RATE_WINDOW_S,
+            replan_ms=None
             if not ms
-            else {
-                "p50": ms[len(ms) // 2],
-                "p95": ms[min(len(ms) - 1, int(0.95 * len(ms)))],
-                "max": ms[-1],
-            },
-            "replan_method": method,
-            "world_lag_s": self.world_lag_s,
-            "blocked_since": self.blocked_since,
-            "yield_point": None if self.yield_xy is None else list(self.yield_xy),
-            "yielding_to": list(self.yielding_to),
-            "held_by": list(self.held_by),
-            "obstacle_cells": 0 if view is None else int(view.obstacles.sum()),
-            "blocked_cells": 0 if view is None else int(view.blocked.sum()),
-            "movers": []
+            else ReplanTimes(
+                p50=ms[len(ms) // 2], p95=ms[min(len(ms) - 1, int(0.95 * len(ms)))], max=ms[-1]
+            ),
+            replan_method=method,
+            world_lag_s=self.world_lag_s,
+            blocked_since=self.blocked_since,
+            yield_point=None if self.yield_xy is None else list(self.yield_xy),
+            yielding_to=list(self.yielding_to),
+            held_by=list(self.held_by),
+            obstacle_cells=0 if view is None else int(view.obstacles.sum()),
+            blocked_cells=0 if view is None else int(view.blocked.sum()),
+            movers=[]
             if view is None
             else [
-                {
-                    "id": t.id,
-                    "x": t.x,
-                    "y": t.y,
-                    "vx": t.vx,
-                    "vy": t.vy,
-                    "radius_m": t.radius_m,
-                }
+                Mover(id=t.id, x=t.x, y=t.y, vx=t.vx, vy=t.vy, radius_m=t.radius_m)
                 for t in view.tracks
             ],
-        }
+        )
 
     def _yield(self, t_capture: float, now: float) -> Twist:
         """To the place out of the way (``yield_xy``), then still until a way opens."""

@@ -18,7 +18,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -35,7 +35,7 @@ from server.errors import (
     WorkspaceBusy,
     WorkspaceReplaced,
 )
-from server.fleet import Seen
+from server.fleet import Seen, priority_key
 from server.fleet_loop import locate_fleet, tell_peers
 from server.navigator import ACTIVE_STATES, NavigatorParams, NavState, PlanResult
 from server.navigator_factory import NavigatorSpec, Workspace
@@ -44,6 +44,16 @@ from server.planning.hpf import HarmonicPlanner
 from server.run_summary import summarize
 from server.session import Session
 from server.settings import ServerSettings
+from server.status import (
+    GoalAccepted,
+    Point,
+    StatusSnapshot,
+    UGVStatus,
+    UGVView,
+    UploadSummary,
+    View,
+    WorkspaceInfo,
+)
 from server.store import MAP, PLAN, RunStore, pack_map, pack_path
 from server.telemetry import TelemetryHub
 from server.vision.edges import detect_edges
@@ -91,8 +101,9 @@ class UGVLink(Session):
     # one goal at a time: planning runs in a thread between ending a run and starting one
     goal_lock: asyncio.Lock = field(default_factory=asyncio.Lock)
 
-    def status(self) -> dict[str, Any]:
-        return {**super().status(), "connected": self.sender is not None}
+    @property
+    def connected(self) -> bool:
+        return self.sender is not None
 
 
 @dataclass(frozen=True)
@@ -249,7 +260,7 @@ class ServerRuntime:
             int(shape[0]), int(shape[1]), (s.workspace_width_m, s.workspace_height_m)
         )
 
-    async def upload_workspace(self, data: bytes) -> dict[str, Any]:
+    async def upload_workspace(self, data: bytes) -> UploadSummary:
         """Replace the workspace with an empty-workspace image; the old one stays on error."""
         if len(data) > self.settings.max_upload_bytes:
             raise BadImage(f"upload of {len(data)} bytes exceeds {self.settings.max_upload_bytes}")
@@ -263,8 +274,7 @@ class ServerRuntime:
         finally:
             self._uploading = False
 
-    async def _upload_workspace(self, data: bytes) -> dict[str, Any]:
-
+    async def _upload_workspace(self, data: bytes) -> UploadSummary:
         def work() -> tuple[GridGeometry, ObstacleMap, HarmonicPlanner, npt.NDArray[np.uint8]]:
             self._check_pixels(declared_size(data), "workspace image")
             image = decode_image(data)
@@ -296,13 +306,13 @@ class ServerRuntime:
         workspace = self._workspace()
         for link in self.ugvs.values():
             link.use_workspace(workspace, self.clock())
-        return {
-            "width_px": geometry.width,
-            "height_px": geometry.height,
-            "resolution_m": geometry.resolution_m,
-            "obstacle_fraction": obstacles.obstacle_fraction,
-            "free_fraction": float(obstacles.free.mean()),
-        }
+        return UploadSummary(
+            width_px=geometry.width,
+            height_px=geometry.height,
+            resolution_m=geometry.resolution_m,
+            obstacle_fraction=obstacles.obstacle_fraction,
+            free_fraction=float(obstacles.free.mean()),
+        )
 
     def _check_pixels(self, size: tuple[int, int], what: str) -> None:
         """Refuse an image of ``size`` (width, height) that the field may not be planned
@@ -367,13 +377,13 @@ class ServerRuntime:
         if link.sender is not None:
             raise UGVBusy(f"UGV {ugv_id!r} is already connected: one connection per UGV")
         link.sender = sender
-        link.connected(marker)
+        link.link_opened(marker)
         return link
 
     def ugv_disconnected(self, link: UGVLink, sender: Sender) -> None:
         if link.sender is sender:
             link.sender = None
-            link.disconnected()
+            link.link_closed()
             self._prune_links()
 
     def _prune_links(self) -> None:
@@ -384,12 +394,12 @@ class ServerRuntime:
             if link.sender is None and not pursuing and not link.pending:
                 del self.ugvs[ugv_id]
 
-    async def set_goal(self, ugv_id: str, goal: tuple[float, float]) -> dict[str, Any]:
+    async def set_goal(self, ugv_id: str, goal: tuple[float, float]) -> GoalAccepted:
         link = self.link(ugv_id)
         async with link.goal_lock:
             return await self._set_goal(link, goal)
 
-    async def _set_goal(self, link: UGVLink, goal: tuple[float, float]) -> dict[str, Any]:
+    async def _set_goal(self, link: UGVLink, goal: tuple[float, float]) -> GoalAccepted:
         nav = link.navigator
         if self.geometry is not None:
             map_cell(self.geometry, goal, "goal")
@@ -397,8 +407,7 @@ class ServerRuntime:
             raise NotReady("the UGV has not been seen by the camera yet; try again shortly")
         goal_cell(nav.obstacles.free, nav.geometry, goal)  # refused: the current run goes on
         link.end_run("replaced", self.clock())
-        nav.set_goal(goal)
-        job = nav.next_job()
+        job = link.set_goal(goal)
         assert job is not None
 
         def plan() -> tuple[PlanResult, npt.NDArray[np.float64] | None]:
@@ -421,19 +430,20 @@ class ServerRuntime:
         try:
             link.start_run(self.store.start_run(link.ugv_id, goal, start))
         except StoreUnavailable:
-            nav.cancel()  # no record, no run: a run that is not stored is not driven
+            link.cancel()  # no record, no run: a run that is not stored is not driven
             raise
         ref = link.reference_path()
         self._keep_for_recording(link, ref)
         path = ref if ref is not None else np.zeros((0, 2))
         length = float(np.sum(np.hypot(*np.diff(path, axis=0).T))) if len(path) > 1 else 0.0
-        return {
-            "run_id": link.run_id,
-            "state": nav.state.value,
-            "goal": {"x": goal[0], "y": goal[1]},
-            "path_length_m": length,
-            "path_points": len(path),
-        }
+        assert link.run_id is not None
+        return GoalAccepted(
+            run_id=link.run_id,
+            state=nav.state.value,
+            goal=Point(x=goal[0], y=goal[1]),
+            path_length_m=length,
+            path_points=len(path),
+        )
 
     def _keep_for_recording(self, link: UGVLink, ideal: npt.NDArray[np.float64] | None) -> None:
         """Store what the run's recording (MCAP) needs besides its samples: its ideal
@@ -463,11 +473,11 @@ class ServerRuntime:
             self._frame_recorded_at = t_capture
             self.store.add_frame(t_capture, jpeg)
 
-    def cancel(self, ugv_id: str) -> dict[str, Any]:
+    def cancel(self, ugv_id: str) -> UGVStatus:
         link = self.link(ugv_id)
         link.end_run("cancelled", self.clock())
-        link.navigator.cancel()
-        return link.status()
+        link.cancel()
+        return link.snapshot()
 
     def _store_overdue(self, link: UGVLink, now: float) -> None:
         """Store samples whose acknowledgement has not come in time, without truth."""
@@ -492,44 +502,83 @@ class ServerRuntime:
                 link.run_closed(run)
 
     # -- telemetry ------------------------------------------------------------------
-    def workspace_info(self) -> dict[str, Any] | None:
+    def current_map(self) -> ObstacleMap | None:
+        """The uploaded map, else the one a Navigator took from the first frame."""
+        return self.obstacles or next(
+            (lk.navigator.obstacles for lk in self.ugvs.values() if lk.navigator.obstacles), None
+        )
+
+    def workspace_info(self) -> WorkspaceInfo | None:
         geo = self.geometry
         if geo is None:
             return None
-        obstacles = self.obstacles or next(
-            (lk.navigator.obstacles for lk in self.ugvs.values() if lk.navigator.obstacles), None
+        obstacles = self.current_map()
+        return WorkspaceInfo(
+            version=self.workspace_version,
+            width_px=geo.width,
+            height_px=geo.height,
+            resolution_m=geo.resolution_m,
+            size_m=list(geo.size_m),
+            uploaded=self.obstacles is not None,
+            has_map=obstacles is not None,
         )
-        return {
-            "version": self.workspace_version,
-            "width_px": geo.width,
-            "height_px": geo.height,
-            "resolution_m": geo.resolution_m,
-            "size_m": list(geo.size_m),
-            "uploaded": self.obstacles is not None,
-            "has_map": obstacles is not None,
-        }
 
-    def telemetry_status(self) -> dict[str, Any]:
-        return {
-            "type": "status",
-            "t": self.clock(),
-            "workspace": self.workspace_info(),
-            "camera_connected": time.monotonic() - self.last_frame < FRAME_TIMEOUT_S,
-            "ugvs": [link.status() for link in self.ugvs.values()],
-        }
+    def ugv_status(self, ugv_id: str) -> UGVStatus:
+        """A UGV's newest status snapshot (:meth:`Session.snapshot`); UnknownUGV if it
+        never connected or was forgotten."""
+        return self.link(ugv_id).snapshot()
+
+    def ugv_statuses(self) -> list[UGVStatus]:
+        """Every UGV's, first the highest priority (the lowest id in natural order)."""
+        links = sorted(self.ugvs.values(), key=lambda lk: priority_key(lk.ugv_id))
+        return [link.snapshot() for link in links]
+
+    def status_snapshot(self) -> StatusSnapshot:
+        """The whole server's status now: what the telemetry stream and the Foxglove
+        view send. Cheap: each UGV's part is its session's snapshot."""
+        return StatusSnapshot(
+            t=self.clock(),
+            workspace=self.workspace_info(),
+            camera_connected=time.monotonic() - self.last_frame < FRAME_TIMEOUT_S,
+            ugvs=[link.snapshot() for link in self.ugvs.values()],
+        )
 
     def publish_telemetry(self, jpeg: bytes | None = None) -> None:
         try:
-            self.telemetry.publish(time.monotonic(), self.telemetry_status, jpeg)
+            self.telemetry.publish(
+                time.monotonic(), lambda: self.status_snapshot().model_dump(), jpeg
+            )
         except ValueError:  # a non-finite number in the status: skip this tick, never the loop
             log.exception("telemetry status could not be encoded")
         if self.foxglove is not None:
             # After what the loop has pending, the sends of this frame's commands among
             # them: the view never goes before a command. It never raises.
             try:
-                asyncio.get_running_loop().call_soon(self.foxglove.publish, self, jpeg)
+                asyncio.get_running_loop().call_soon(self._publish_view, jpeg)
             except RuntimeError:  # no loop running: a test driving the runtime by hand
-                self.foxglove.publish(self, jpeg)
+                self._publish_view(jpeg)
+
+    def _publish_view(self, jpeg: bytes | None) -> None:
+        if self.foxglove is not None:
+            self.foxglove.publish(self.view(), jpeg)
+
+    def view(self) -> View:
+        """The server as a viewer sees it now (see :class:`server.status.View`)."""
+        obstacles = self.current_map()
+        ugvs = []
+        for link in list(self.ugvs.values()):
+            cmd = link.last_command
+            sample = None if cmd is None else link.unacked.get(cmd.seq)
+            ugvs.append(
+                UGVView(
+                    link.snapshot(),
+                    link.navigator.pose,
+                    link.reference_path(),
+                    link.navigator.plan,
+                    None if sample is None else sample.processing_s,
+                )
+            )
+        return View(self.status_snapshot(), obstacles, tuple(ugvs))
 
     # -- the camera stream ---------------------------------------------------------
     def new_camera_source(self) -> int:
@@ -544,7 +593,7 @@ class ServerRuntime:
         if self._cameras:
             return
         for link in list(self.ugvs.values()):
-            link.navigator.on_frames_stopped()
+            link.frames_stopped()
             self._offer(link, link.stop_command(self.clock()))
         self.publish_telemetry()
 
@@ -722,7 +771,7 @@ class ServerRuntime:
             self._prune_links()
             if time.monotonic() - self.last_frame > timeout_s:
                 for link in self.ugvs.values():
-                    link.navigator.on_frames_stopped()
+                    link.frames_stopped()
                 self.publish_telemetry()  # dashboards still learn the state without frames
 
     # -- clocks ---------------------------------------------------------------------

@@ -38,10 +38,11 @@ import numpy.typing as npt
 from server.errors import LinkTooSlow, WorkspaceReplaced
 from server.fleet import Peer, priority_key
 from server.link import LinkState
-from server.navigator import Command, Navigator, NavState, PlanResult, WorldResult
+from server.navigator import Command, Navigator, NavState, PlanJob, PlanResult, WorldResult
 from server.navigator_factory import NavigatorSpec, Workspace
 from server.planning.interfaces import Plan
 from server.planning.path_error import distance_to_path
+from server.status import Point, Pose, Reference, UGVStatus
 from server.vision.localize import PoseEstimate, UGVNotFound
 from shared.clock import ClockSync
 from shared.wire import AckMsg, CommandMsg, Verdict
@@ -141,6 +142,7 @@ class Session:
     _plan_cache: tuple[Plan, npt.NDArray[np.float64]] | None = None
     _run_reference: npt.NDArray[np.float64] | None = None  # the ideal path of the run
     navigator: Navigator = field(init=False)
+    _snapshot: UGVStatus | None = field(default=None, init=False)
 
     def __post_init__(self) -> None:
         self.navigator = self._make_navigator(None)
@@ -153,10 +155,12 @@ class Session:
         """A new map (an upload, or frames of another size): the run ends, and a new
         Navigator steers on it, with this session's link. With ``keep_pose`` (the same
         grid) it starts from where the UGV was last seen."""
+        self._changed()
         running = self.run_id is not None
         self.end_run("workspace_replaced", now)
         self.workspace = workspace
         self.navigator = self._make_navigator(self.navigator.pose if keep_pose else None)
+        self._changed()  # built by end_run, with the old Navigator
         if running:
             self.navigator.interrupted(
                 WorkspaceReplaced(
@@ -165,16 +169,37 @@ class Session:
                 )
             )
 
-    def connected(self, marker: int | None) -> None:
+    def link_opened(self, marker: int | None) -> None:
         """A command connection for this UGV opened; it carries ``marker``."""
+        self._changed()
         self.marker = marker
         self.link.up = True
         self.link.synced = False  # a new connection: the UGV learns our clock again
         self.navigator.on_link_up()
 
-    def disconnected(self) -> None:
+    def link_closed(self) -> None:
+        self._changed()
         self.link.up = False
         self.navigator.on_link_down()
+
+    def set_goal(self, goal_xy: tuple[float, float]) -> PlanJob | None:
+        """A new goal (:meth:`Navigator.set_goal`): the planning job to run now, None
+        until the UGV has been seen on a map."""
+        self._changed()
+        self.navigator.set_goal(goal_xy)
+        return self.navigator.next_job()
+
+    def next_job(self) -> PlanJob | None:
+        return self.navigator.next_job()
+
+    def cancel(self) -> None:
+        self._changed()
+        self.navigator.cancel()
+
+    def frames_stopped(self) -> None:
+        """The camera has gone quiet (:meth:`Navigator.on_frames_stopped`)."""
+        self._changed()
+        self.navigator.on_frames_stopped()
 
     def see_peers(self, peers: tuple[Peer, ...]) -> None:
         self.navigator.see_peers(peers)
@@ -197,6 +222,7 @@ class Session:
         """The command for this frame, numbered; None when the GSM dropped the frame.
         ``seen``: where the fleet's one pass over the frame found this UGV (see
         :meth:`Navigator.on_frame`)."""
+        self._changed()
         nav = self.navigator
         before = nav.state
         self.camera_latency_s = now - t_capture
@@ -234,6 +260,7 @@ class Session:
     def world_finished(self, result: WorldResult, now: float) -> None:
         """Take a :class:`WorldJob`'s result (:meth:`Navigator.world_finished`), and end
         the run if the wait for a way ran out."""
+        self._changed()
         nav = self.navigator
         before, plan = nav.state, nav.plan
         nav.world_finished(result, now)
@@ -249,6 +276,7 @@ class Session:
         """Take a goal's :class:`PlanJob` result (:meth:`Navigator.plan_finished`), with
         its plan's ideal path if the caller traced it off the event loop already (else
         it is traced here)."""
+        self._changed()
         self.navigator.plan_finished(result)
         plan = self.navigator.plan
         if plan is not None and plan is result.plan:
@@ -258,6 +286,7 @@ class Session:
 
     def stop_command(self, now: float) -> CommandMsg:
         """A numbered zero command: to stop the UGV at once (its camera is gone)."""
+        self._changed()
         return self._number(None, now, now)
 
     def record_processing(self, seq: int, processing_s: float) -> None:
@@ -298,6 +327,7 @@ class Session:
     # -- acknowledgements in, samples out ---------------------------------------------
     def on_ack(self, ack: AckMsg, now: float) -> SampleRecord | None:
         """Take the UGV's acknowledgement; the sample it completes, if any."""
+        self._changed()
         sent = self.sent.pop(ack.seq, None)
         if sent is not None:
             self.last_ack = (ack.seq, now)
@@ -371,6 +401,7 @@ class Session:
 
     # -- runs -------------------------------------------------------------------------
     def start_run(self, run_id: int) -> None:
+        self._changed()
         self.run_id = run_id
         # The run is scored against the ideal path of its start: the live world's later
         # plans start wherever the UGV was then, and would score it against themselves.
@@ -381,6 +412,7 @@ class Session:
         :meth:`ready_runs` once its commands in flight are acknowledged."""
         if self.run_id is None:
             return
+        self._changed()
         self.closing.append(
             ClosingRun(
                 run_id=self.run_id,
@@ -388,12 +420,13 @@ class Session:
                 reference=self._run_reference
                 if self._run_reference is not None
                 else self.reference_path(),
-                final=self.status(),
+                final=self.snapshot().model_dump(),
                 deadline=now + self.ack_wait_s(),
             )
         )
         self.run_id = None
         self._run_reference = None
+        self._changed()  # the final status above was built with the run
 
     def ready_runs(
         self, now: float, force: bool = False
@@ -464,53 +497,64 @@ class Session:
             return None
         return distance_to_path((pose.x, pose.y), path)
 
-    def status(self) -> dict[str, Any]:
+    # -- the status ---------------------------------------------------------------------
+    @property
+    def connected(self) -> bool:
+        """Whether the UGV's command link is up (a shell with sockets knows better)."""
+        return self.link.up
+
+    def _changed(self) -> None:
+        self._snapshot = None
+
+    def snapshot(self) -> UGVStatus:
+        """The UGV's status now: immutable, built at most once per change of state (a
+        frame, an acknowledgement, a plan landing, a link event), and cheap to build:
+        the ideal path was traced when its plan landed."""
+        if self._snapshot is None:
+            self._snapshot = self._build_snapshot()
+        return self._snapshot
+
+    def _build_snapshot(self) -> UGVStatus:
         nav = self.navigator
-        pose = nav.pose
-        goal = nav.goal_xy
-        cmd = self.last_command
-        return {
-            "id": self.ugv_id,
-            "marker": self.marker,
-            "connected": self.link.up,
-            "synced": self.link.synced,
-            "state": nav.state.value,
-            "pose": None if pose is None else {"x": pose.x, "y": pose.y, "theta": pose.theta},
-            "goal": None if goal is None else {"x": goal[0], "y": goal[1]},
-            "distance_to_goal_m": None
+        pose, goal, gsm = nav.pose, nav.goal_xy, nav.gsm
+        out = nav.last_output if nav.state == NavState.NAVIGATING else None
+        return UGVStatus(
+            id=self.ugv_id,
+            marker=self.marker,
+            connected=self.connected,
+            synced=self.link.synced,
+            state=nav.state.value,
+            pose=None if pose is None else Pose(x=pose.x, y=pose.y, theta=pose.theta),
+            goal=None if goal is None else Point(x=goal[0], y=goal[1]),
+            distance_to_goal_m=None
             if pose is None or goal is None
             else math.hypot(pose.x - goal[0], pose.y - goal[1]),
-            "last_command": None if cmd is None else cmd.model_dump(),
-            "rtt_s": self.rtt_s,
-            "loop_delay_s": self.loop_delay_s,
-            "gain": self.gain,
-            "commands_rejected": self.rejected,
-            "command_age_s": self.command_age_s,
-            "camera_latency_s": self.camera_latency_s,
-            "ugv_clock_offset_s": self.clock.offset_s,
-            "estimated_loop_delay_s": (nav.gsm.loop_delay_s if nav.gsm is not None else None),
-            "prediction_error_cm": (nav.gsm.prediction_error_cm if nav.gsm is not None else None),
-            "run_id": self.run_id,
-            "error": str(nav.last_error) if nav.last_error is not None else None,
-            "speed_mps": self.speed_mps,
-            "distance_error_m": self.distance_error_m(),
-            "plan_version": self.plan_version if self.reference_path() is not None else None,
-            "reference": self._reference(),
-            "true_pose": None
+            last_command=self.last_command,
+            rtt_s=self.rtt_s,
+            loop_delay_s=self.loop_delay_s,
+            gain=self.gain,
+            commands_rejected=self.rejected,
+            command_age_s=self.command_age_s,
+            camera_latency_s=self.camera_latency_s,
+            ugv_clock_offset_s=self.clock.offset_s,
+            estimated_loop_delay_s=None if gsm is None else gsm.loop_delay_s,
+            prediction_error_cm=None if gsm is None else gsm.prediction_error_cm,
+            run_id=self.run_id,
+            error=None if nav.last_error is None else str(nav.last_error),
+            speed_mps=self.speed_mps,
+            distance_error_m=self.distance_error_m(),
+            plan_version=self.plan_version if self.reference_path() is not None else None,
+            reference=None
+            if out is None
+            else Reference(
+                x=out.reference_xy[0],
+                y=out.reference_xy[1],
+                steps=out.steps,
+                lookahead_m=out.lookahead_m,
+                curvature=out.curvature,
+            ),
+            true_pose=None
             if self.true_pose is None
-            else dict(zip(("x", "y", "theta"), self.true_pose, strict=True)),
-            "live": nav.live_status(),
-        }
-
-    def _reference(self) -> dict[str, Any] | None:
-        """Where the controller is steering: the reference point and its look-ahead."""
-        out = self.navigator.last_output
-        if out is None or self.navigator.state != NavState.NAVIGATING:
-            return None
-        return {
-            "x": out.reference_xy[0],
-            "y": out.reference_xy[1],
-            "steps": out.steps,
-            "lookahead_m": out.lookahead_m,
-            "curvature": out.curvature,
-        }
+            else Pose(x=self.true_pose[0], y=self.true_pose[1], theta=self.true_pose[2]),
+            live=nav.live_status(),
+        )

@@ -5,6 +5,7 @@ import io
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Path, Response
+from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.api.deps import RuntimeDep
@@ -75,9 +76,9 @@ class RunDetail(RunRow):
 
 
 @router.get("", response_model=list[RunSummary], responses=error_responses(503))
-def runs(runtime: RuntimeDep) -> list[dict[str, Any]]:
+def runs(runtime: RuntimeDep) -> list[RunSummary]:
     """Every stored run, newest first, with its sample count and end metrics."""
-    return runtime.store.runs()
+    return [RunSummary.model_validate(row) for row in runtime.store.runs()]
 
 
 @router.get(
@@ -113,7 +114,7 @@ def run(run_id: RunId, runtime: RuntimeDep, format: Literal["json", "csv", "mcap
     if found is None:
         raise NoRun(f"no run {run_id}")
     if format == "json":
-        return found
+        return JSONResponse(found)  # the store's row as it is: no copy through a model
     out = io.StringIO()
     writer = csv.DictWriter(out, fieldnames=list(SAMPLE_COLUMNS))
     writer.writeheader()

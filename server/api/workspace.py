@@ -5,13 +5,14 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 from fastapi import APIRouter, Request, Response
-from pydantic import BaseModel, Field
 
 from server.api.arrows import field_arrows
 from server.api.deps import RuntimeDep
 from server.api.errors import error_responses
 from server.errors import NoWorkspace, UnsupportedMediaType, UploadTooLarge
 from server.planning.interfaces import FieldPlan
+from server.status import UploadSummary, WorkspaceInfo
+from server.vision.obstacles import ObstacleMap
 from shared.errors import BadImage
 
 # Under /api: the token dependency is the parent router's (server.app).
@@ -33,24 +34,6 @@ IMAGE_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 
 
-class UploadSummary(BaseModel):
-    width_px: int
-    height_px: int
-    resolution_m: float = Field(description="the side of a pixel, in meters")
-    obstacle_fraction: float
-    free_fraction: float = Field(description="free after growing obstacles by the robot")
-
-
-class WorkspaceInfo(BaseModel):
-    version: int = Field(description="changes whenever a new workspace is uploaded")
-    width_px: int
-    height_px: int
-    resolution_m: float
-    size_m: list[float] = Field(description="[width, height] in meters")
-    uploaded: bool = Field(description="obstacles from an upload, not the camera's frame")
-    has_map: bool
-
-
 @router.put(
     "",
     response_model=UploadSummary,
@@ -65,7 +48,7 @@ class WorkspaceInfo(BaseModel):
         }
     },
 )
-async def upload(request: Request, runtime: RuntimeDep) -> dict[str, Any]:
+async def upload(request: Request, runtime: RuntimeDep) -> UploadSummary:
     """Upload an empty-workspace image (PNG or JPEG): edges, obstacles and the field's
     factorization are computed from it. A bad upload leaves the previous one in place."""
     kind = (request.headers.get("content-type") or "").split(";")[0].strip().lower()
@@ -93,7 +76,7 @@ def _png(image: np.ndarray) -> PNGResponse:
 
 
 @router.get("", response_model=WorkspaceInfo, responses=error_responses(404))
-def info(runtime: RuntimeDep) -> dict[str, Any]:
+def info(runtime: RuntimeDep) -> WorkspaceInfo:
     """The workspace's geometry (to map pixels to meters) and its version, which changes
     whenever a new workspace is uploaded."""
     found = runtime.workspace_info()
@@ -138,10 +121,10 @@ def field(runtime: RuntimeDep) -> PNGResponse:
     obstacles = _obstacles(runtime)
     scale = 3
     h, w = obstacles.free.shape
-    image = np.full((h, w, 3), 235, np.uint8)
-    image[~obstacles.free] = (170, 170, 170)
-    image[obstacles.obstacles] = (60, 60, 60)
-    image = cv2.resize(image, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
+    small = np.full((h, w, 3), 235, np.uint8)
+    small[~obstacles.free] = (170, 170, 170)
+    small[obstacles.obstacles] = (60, 60, 60)
+    image = cv2.resize(small, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
     link = next(iter(runtime.ugvs.values()), None)
     plan = link.navigator.plan if link is not None else None
     if link is not None and isinstance(plan, FieldPlan):
@@ -150,17 +133,15 @@ def field(runtime: RuntimeDep) -> PNGResponse:
             p1 = (int((c + 8 * dc) * scale), int((r + 8 * dr) * scale))
             cv2.arrowedLine(image, p0, p1, (200, 80, 20), 1, tipLength=0.3)
         geo, path = runtime.geometry, link.reference_path()
-        assert geo is not None and path is not None
-        for x, y in path:
+        assert geo is not None
+        for x, y in path if path is not None else ():
             row, col = geo.world_to_pixel(x, y)
             cv2.circle(image, (int(col * scale), int(row * scale)), 1, (255, 255, 255), -1)
     return _png(image)
 
 
-def _obstacles(runtime: RuntimeDep) -> Any:
-    if runtime.obstacles is not None:
-        return runtime.obstacles
-    for link in runtime.ugvs.values():
-        if link.navigator.obstacles is not None:
-            return link.navigator.obstacles
-    raise NoWorkspace("no workspace yet: upload one or connect the camera")
+def _obstacles(runtime: RuntimeDep) -> ObstacleMap:
+    found = runtime.current_map()
+    if found is None:
+        raise NoWorkspace("no workspace yet: upload one or connect the camera")
+    return found

@@ -31,14 +31,13 @@ from foxglove.messages import (
 )
 from foxglove.websocket import ServerListener
 
-from server.navigator import NavState
 from server.planning.hpf import HarmonicPlan
 from server.viz import messages as fm
 from server.viz.channels import Topics
 from shared.errors import InvalidParameter
 
 if TYPE_CHECKING:
-    from server.runtime import ServerRuntime, UGVLink
+    from server.status import UGVView, View
 
 log = logging.getLogger("ispace.foxglove")
 GRID_PERIOD_S = 0.5  # a grid is ~1 MB at 320 x 240: at most twice a second
@@ -110,36 +109,39 @@ class FoxglovePublisher:
         self.topics.close()
 
     # -- publishing -------------------------------------------------------------------
-    def publish(self, runtime: ServerRuntime, jpeg: bytes | None = None) -> None:
-        """Offer the runtime's newest state (after a frame's commands are out); a
+    def publish(self, view: View, jpeg: bytes | None = None) -> None:
+        """Offer the server's newest state (after a frame's commands are out); a
         failure is logged (once per ``ERROR_LOG_PERIOD_S``), never raised into the loop."""
         try:
-            self._publish(runtime, jpeg)
+            self._publish(view, jpeg)
         except Exception:
             now = time.monotonic()
             if now - self._error_at >= ERROR_LOG_PERIOD_S:
                 self._error_at = now
                 log.exception("the Foxglove publisher failed (the control loop goes on)")
 
-    def _publish(self, runtime: ServerRuntime, jpeg: bytes | None) -> None:
-        now = runtime.clock()
+    def _publish(self, view: View, jpeg: bytes | None) -> None:
+        now = view.status.t
         fresh = self._listener.take()
         topics = self.topics
         if jpeg is not None and topics.wanted(fm.CAMERA_TOPIC, CompressedImage):
             topics.log(fm.CAMERA_TOPIC, fm.compressed_image(jpeg, now), now)
-        self._map(runtime, now, fresh)
-        for link in list(runtime.ugvs.values()):
-            self._ugv(link, now, fresh)
+        self._map(view, now, fresh)
+        for ugv in view.ugvs:
+            self._ugv(ugv, now, fresh)
         due = now - self._status_at >= self.status_period_s or fm.STATUS_TOPIC in fresh
         if due and topics.wanted(fm.STATUS_TOPIC, fm.STATUS_SCHEMA):
             self._status_at = now
-            topics.log_json(fm.STATUS_TOPIC, fm.STATUS_SCHEMA, status_of(runtime, now), now)
+            status = view.status.model_dump(exclude={"type"})
+            topics.log_json(fm.STATUS_TOPIC, fm.STATUS_SCHEMA, status, now)
 
-    def _changed(self, topic: str, shows: object, fresh: set[str]) -> bool:
+    def _changed(self, topic: str, shows: object, fresh: set[str], by_value: bool = False) -> bool:
         """Whether ``topic`` should be sent what ``shows`` now: it changed since the
-        last message (compared by identity: the runtime makes new objects), or a client
-        just subscribed. Marks it sent."""
-        if topic not in fresh and self._last.get(topic, _NOTHING) is shows:
+        last message (compared by identity: the server makes new objects; ``by_value``
+        for small values rebuilt with each snapshot), or a client just subscribed.
+        Marks it sent."""
+        last = self._last.get(topic, _NOTHING)
+        if topic not in fresh and (last == shows if by_value else last is shows):
             return False
         self._last[topic] = shows
         return True
@@ -154,11 +156,8 @@ class FoxglovePublisher:
         self._grid_at[topic] = now
         return True
 
-    def _map(self, runtime: ServerRuntime, now: float, fresh: set[str]) -> None:
-        obstacles = runtime.obstacles or next(
-            (lk.navigator.obstacles for lk in runtime.ugvs.values() if lk.navigator.obstacles),
-            None,
-        )
+    def _map(self, view: View, now: float, fresh: set[str]) -> None:
+        obstacles = view.obstacles
         if obstacles is not None and self._grid_due(fm.MAP_TOPIC, obstacles, now, fresh):
             arrays = (obstacles.obstacles, obstacles.free, obstacles.geometry.resolution_m)
             self._off_loop(fm.MAP_TOPIC, fm.map_grid, arrays, now)
@@ -169,10 +168,11 @@ class FoxglovePublisher:
         for name, kind in UGV_CHANNELS:
             self.topics.channel(fm.ugv_topic(ugv, name), kind)
 
-    def _ugv(self, link: UGVLink, now: float, fresh: set[str]) -> None:
-        topics, ugv, nav = self.topics, link.ugv_id, link.navigator
+    def _ugv(self, view: UGVView, now: float, fresh: set[str]) -> None:
+        topics, status = self.topics, view.status
+        ugv = status.id
         self._advertise(ugv)
-        pose = nav.pose
+        pose = view.pose
         if pose is not None:
             self._pose(
                 fm.ugv_topic(ugv, fm.POSE),
@@ -184,34 +184,36 @@ class FoxglovePublisher:
                 now,
                 fresh,
             )
-        if link.true_pose is not None:
+        truth = status.true_pose
+        if truth is not None:
             self._pose(
                 fm.ugv_topic(ugv, fm.TRUE_POSE),
                 fm.truth_frame(ugv),
-                link.true_pose,
-                *link.true_pose,
+                truth,
+                truth.x,
+                truth.y,
+                truth.theta,
                 now,
                 fresh,
+                by_value=True,
             )
-        self._command(link, now, fresh)
-        reference = (
-            nav.last_output.reference_xy
-            if nav.last_output is not None and nav.state == NavState.NAVIGATING
-            else None
-        )
+        self._command(view, now, fresh)
+        ref, g = status.reference, status.goal
+        reference = None if ref is None else (ref.x, ref.y)
+        goal = None if g is None else (g.x, g.y)
         topic = fm.ugv_topic(ugv, fm.REFERENCE)
-        shows = (reference, nav.goal_xy)
+        shows = (reference, goal)
         if topics.wanted(topic, SceneUpdate) and (
             topic in fresh or self._last.get(topic, _NOTHING) != shows
         ):
             self._last[topic] = shows
-            topics.log(topic, fm.reference_scene(ugv, reference, nav.goal_xy, now), now)
-        path = link.cached_reference()
+            topics.log(topic, fm.reference_scene(ugv, reference, goal, now), now)
+        path = view.path
         topic = fm.ugv_topic(ugv, fm.IDEAL_PATH)
         wanted = path is not None and topics.wanted(topic, PosesInFrame)
         if wanted and path is not None and self._changed(topic, path, fresh):
             topics.log(topic, fm.ideal_path(path, now), now)
-        plan = nav.plan
+        plan = view.plan
         topic = fm.ugv_topic(ugv, fm.FIELD)
         if isinstance(plan, HarmonicPlan) and self._grid_due(topic, plan, now, fresh):
             field = plan.field  # frozen arrays: safe to read on another thread
@@ -240,21 +242,23 @@ class FoxglovePublisher:
         theta: float,
         now: float,
         fresh: set[str],
+        by_value: bool = False,
     ) -> None:
         """A pose that changed, as a PoseInFrame on ``topic`` and as the transform of
         ``frame`` in the tree."""
         wanted = self.topics.wanted(topic, PoseInFrame)
         wanted = self.topics.wanted(fm.TF_TOPIC, FrameTransform) or wanted
-        if wanted and self._changed(topic, shows, fresh):
+        if wanted and self._changed(topic, shows, fresh, by_value):
             self.topics.log(topic, fm.pose_in_frame(x, y, theta, now), now)
             self.topics.log(fm.TF_TOPIC, fm.frame_transform(frame, x, y, theta, now), now)
 
-    def _command(self, link: UGVLink, now: float, fresh: set[str]) -> None:
+    def _command(self, view: UGVView, now: float, fresh: set[str]) -> None:
         """The newest command and the delays the session knows at the time."""
-        cmd = link.last_command
+        status = view.status
+        cmd = status.last_command
         if cmd is None:
             return
-        topics, ugv = self.topics, link.ugv_id
+        topics, ugv = self.topics, status.id
         topic = fm.ugv_topic(ugv, fm.COMMAND)
         if topics.wanted(topic, fm.COMMAND_SCHEMA) and self._changed(topic, cmd, fresh):
             message = fm.command_json(
@@ -263,54 +267,14 @@ class FoxglovePublisher:
             topics.log_json(topic, fm.COMMAND_SCHEMA, message, cmd.t_sent)
         topic = fm.ugv_topic(ugv, fm.DELAYS)
         if topics.wanted(topic, fm.DELAYS_SCHEMA) and self._changed(topic, cmd, fresh):
-            sample = link.unacked.get(cmd.seq)
             message = fm.delays_json(
-                link.loop_delay_s,
-                link.rtt_s,
-                link.camera_latency_s,
-                None if sample is None else sample.processing_s,
-                link.navigator.state.value,
+                status.loop_delay_s,
+                status.rtt_s,
+                status.camera_latency_s,
+                view.processing_s,
+                status.state,
             )
             topics.log_json(topic, fm.DELAYS_SCHEMA, message, now)
-
-
-def status_of(runtime: ServerRuntime, now: float) -> dict[str, Any]:
-    """The status for ``/status``: the dashboard's keys that cost nothing to read.
-    (Not ``telemetry_status``: a UGV's full status traces the ideal path of a new plan,
-    tens of ms on the event loop, and the live world makes a new plan on nearly every
-    frame; at the status rate that would hold the frames up.)"""
-    from server.runtime import FRAME_TIMEOUT_S
-
-    return {
-        "t": now,
-        "workspace": runtime.workspace_info(),
-        "camera_connected": time.monotonic() - runtime.last_frame < FRAME_TIMEOUT_S,
-        "ugvs": [_ugv_status(link) for link in list(runtime.ugvs.values())],
-    }
-
-
-def _ugv_status(link: UGVLink) -> dict[str, Any]:
-    nav, cmd = link.navigator, link.last_command
-    pose, goal, truth = nav.pose, nav.goal_xy, link.true_pose
-    return {
-        "id": link.ugv_id,
-        "marker": link.marker,
-        "connected": link.sender is not None,
-        "state": nav.state.value,
-        "pose": None if pose is None else {"x": pose.x, "y": pose.y, "theta": pose.theta},
-        "goal": None if goal is None else {"x": goal[0], "y": goal[1]},
-        "last_command": None if cmd is None else cmd.model_dump(),
-        "rtt_s": link.rtt_s,
-        "loop_delay_s": link.loop_delay_s,
-        "camera_latency_s": link.camera_latency_s,
-        "gain": link.gain,
-        "commands_rejected": link.rejected,
-        "speed_mps": link.speed_mps,
-        "run_id": link.run_id,
-        "error": None if nav.last_error is None else str(nav.last_error),
-        "true_pose": None if truth is None else dict(zip(("x", "y", "theta"), truth, strict=True)),
-        "live": nav.live_status(),
-    }
 
 
 _NOTHING = object()

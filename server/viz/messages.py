@@ -262,8 +262,8 @@ DELAYS_SCHEMA: dict[str, Any] = {
 
 STATUS_SCHEMA: dict[str, Any] = {
     "title": "ispace.Status",
-    "description": "The server's status: each UGV's state, pose, goal, command, delays "
-    "and live world (the keys of GET /api/ugvs that cost nothing to read)",
+    "description": "The server's status: each UGV's status as GET /api/ugvs/{id} gives it "
+    "(state, pose, goal, command, delays, live world, ...)",
     "type": "object",
     "properties": {
         "t": {"type": "number"},

@@ -168,7 +168,7 @@ def test_a_ugv_whose_plan_drives_into_a_peer_is_held_until_a_re_solve_catches_up
     rig.nav.see_peers((Peer("ugv2", *ahead, theta + math.pi, 0.2, 0.0, 0.10, True),))
     held = rig.frame(start)
     assert held.state == NavState.NAVIGATING and (held.linear_x, held.angular_z) == (0.0, 0.0)
-    assert rig.nav.held_by == ("ugv2",) and rig.nav.live_status()["held_by"] == ["ugv2"]
+    assert rig.nav.held_by == ("ugv2",) and rig.nav.live_status().held_by == ["ugv2"]
     assert rig.nav.gsm.preprocessor.sent[-1].linear_x == 0.0
     rig.nav.see_peers(())  # it has gone
     assert rig.frame(start).linear_x > 0 and rig.nav.held_by == ()

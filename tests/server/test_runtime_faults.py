@@ -31,7 +31,7 @@ async def navigating(live: LiveRuntime):
     link = await live.start()
     await live.runtime.set_goal("ugv1", GOAL)
     await live.frame_at(*live.scene.start[:2])
-    assert link.status()["state"] == "navigating"
+    assert link.snapshot().model_dump()["state"] == "navigating"
     return link
 
 
@@ -74,7 +74,7 @@ def test_a_link_the_ugv_finds_too_slow_pauses_the_run_and_says_why(make_live):
         for k in range(3):  # the UGV refuses three commands in a row as too old
             await live.frame_at(x + 0.01 * k, y)
             live.runtime.on_ack(link, ack(last_command(live)["seq"], "stale", age_s=1.6))
-        status = link.status()
+        status = link.snapshot().model_dump()
         assert status["state"] == "link_too_slow" and status["run_id"] is not None
         assert "ISPACE_UGV_MAX_AGE_S" in status["error"] and status["command_age_s"] == 1.6
         await live.frame_at(x + 0.05, y)
@@ -83,7 +83,7 @@ def test_a_link_the_ugv_finds_too_slow_pauses_the_run_and_says_why(make_live):
             await live.frame_at(x + 0.05, y)
             live.runtime.on_ack(link, ack(last_command(live)["seq"]))
         await live.frame_at(x + 0.05, y)
-        status = link.status()
+        status = link.snapshot().model_dump()
         assert status["state"] == "navigating" and status["error"] is None
         assert last_command(live)["linear_x"] > 0.0
 
@@ -96,7 +96,7 @@ def test_one_stale_acknowledgement_is_not_a_slow_link(make_live):
         link = await navigating(live)
         live.runtime.on_ack(link, ack(last_command(live)["seq"], "stale"))
         await live.frame_at(*live.scene.start[:2])
-        assert link.status()["state"] == "navigating"
+        assert link.snapshot().model_dump()["state"] == "navigating"
 
     asyncio.run(main())
 
@@ -129,7 +129,7 @@ def test_when_the_last_camera_leaves_every_ugv_is_stopped_at_once(make_live):
         assert len(live.outbox.sent) == sent + 1  # a stop, without waiting for a timeout
         stop = last_command(live)
         assert stop["linear_x"] == 0.0 and stop["angular_z"] == 0.0
-        assert link.status()["state"] == "ugv_lost"
+        assert link.snapshot().model_dump()["state"] == "ugv_lost"
 
     asyncio.run(main())
 

@@ -28,7 +28,7 @@ async def navigating(make_live, **settings):
     link = await live.start()
     await live.runtime.set_goal("ugv1", GOAL)
     await live.frame_at(*live.scene.start[:2])
-    assert link.status()["state"] == "navigating"
+    assert link.snapshot().model_dump()["state"] == "navigating"
     return live, link
 
 
@@ -43,7 +43,7 @@ def test_a_reconnected_camera_numbering_from_one_is_followed(make_live):
         for k in range(3):
             await live.frame_at(x + 0.01 * k, y)
         assert len(live.outbox.sent) == before + 3  # a command for every new frame
-        assert link.status()["state"] == "navigating"
+        assert link.snapshot().model_dump()["state"] == "navigating"
         # The UGV refuses a command numbered at or below one it had: the numbers the
         # server gives its commands keep rising whatever the camera's do.
         seqs = [json.loads(m)["seq"] for m in live.outbox.sent]
@@ -89,7 +89,7 @@ def test_a_refused_goal_leaves_the_current_run_alone(make_live):
         with pytest.raises(GoalOutOfBounds):
             await live.runtime.set_goal("ugv1", (0.0, 0.0))  # the map's edge rule, as planned
         assert link.run_id == run_id and link.navigator.goal_xy == GOAL
-        assert link.status()["state"] == "navigating"
+        assert link.snapshot().model_dump()["state"] == "navigating"
 
     run(main())
 
@@ -116,7 +116,7 @@ def test_a_new_workspace_mid_run_ends_the_run_and_says_why(make_live):
         await live.runtime.upload_workspace(live.workspace_png())
         live.runtime.finish_runs(force=True)
         assert live.runtime.store.run(run_id)["end_state"] == "workspace_replaced"
-        status = link.status()
+        status = link.snapshot().model_dump()
         assert status["state"] == "idle" and "set the goal again" in status["error"]
 
     run(main())
@@ -133,9 +133,9 @@ def test_a_new_workspace_leaves_a_ugv_that_acts_on_no_command_yet_held_still(mak
         live = make_live()
         link = live.runtime.ugv_connected("ugv1", live.outbox)
         await live.frame_at(*live.scene.start[:2])  # before the upload: the first frame
-        assert link.status()["synced"] is False
+        assert link.snapshot().model_dump()["synced"] is False
         await live.runtime.upload_workspace(live.workspace_png())
-        assert link.status()["synced"] is False  # a new map, the same link
+        assert link.snapshot().model_dump()["synced"] is False  # a new map, the same link
         await live.runtime.set_goal("ugv1", GOAL)
         for _ in range(3):
             await live.frame_at(*live.scene.start[:2])
@@ -144,7 +144,7 @@ def test_a_new_workspace_leaves_a_ugv_that_acts_on_no_command_yet_held_still(mak
         t = time.time()
         ack = AckMsg(seq=command["seq"], t_recv=t, t_apply=t, accepted=True, verdict="accepted")
         live.runtime.on_ack(link, ack)
-        assert link.status()["synced"] is True
+        assert link.snapshot().model_dump()["synced"] is True
         await live.frame_at(*live.scene.start[:2])
         assert json.loads(live.outbox.sent[-1])["linear_x"] > 0  # now it drives
 
@@ -187,13 +187,13 @@ def test_a_dropped_ugv_link_pauses_the_run_until_it_is_back(make_live):
         live, link = await navigating(make_live)
         x, y, _ = live.scene.start
         live.runtime.ugv_disconnected(link, live.outbox)
-        status = link.status()
+        status = link.snapshot().model_dump()
         assert status["state"] == "ugv_lost" and "link dropped" in status["error"]
         await live.frame_at(x, y)  # seen, but not commandable: still lost
-        assert link.status()["state"] == "ugv_lost"
+        assert link.snapshot().model_dump()["state"] == "ugv_lost"
         live.runtime.ugv_connected("ugv1", live.outbox)
         await live.frame_at(x, y)
-        status = link.status()
+        status = link.snapshot().model_dump()
         assert status["state"] == "navigating" and link.run_id is not None
         assert status["error"] is None  # the link's trouble is over
 
@@ -233,7 +233,7 @@ def test_a_goal_the_store_cannot_record_is_not_driven(make_live):
         live.runtime.store.start_run = refuse  # type: ignore[method-assign]
         with pytest.raises(StoreUnavailable):
             await live.runtime.set_goal("ugv1", GOAL)
-        assert link.status()["state"] == "idle" and link.run_id is None
+        assert link.snapshot().model_dump()["state"] == "idle" and link.run_id is None
         await live.frame_at(*live.scene.start[:2])
         sent = json.loads(live.outbox.sent[-1])
         assert sent["linear_x"] == 0.0 and sent["angular_z"] == 0.0

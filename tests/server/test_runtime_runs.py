@@ -15,10 +15,10 @@ async def arrive(tmp_path):
     live = LiveRuntime(tmp_path)
     link = await live.start()
     x, y, _ = live.scene.start
-    run_id = (await live.runtime.set_goal("ugv1", (x + 0.3, y)))["run_id"]
+    run_id = (await live.runtime.set_goal("ugv1", (x + 0.3, y))).run_id
     for k in range(1, 7):  # the UGV "drives" straight to the goal
         await live.frame_at(x + 0.05 * k, y)
-    assert link.status()["state"] == "arrived"
+    assert link.snapshot().model_dump()["state"] == "arrived"
     return live.runtime, link, run_id
 
 

@@ -331,7 +331,7 @@ def test_upload_then_read_the_workspace_and_its_images(server: Server) -> None:
         "uploaded": True,
         "has_map": True,
     }
-    assert canonical(info) == canonical(server.runtime.workspace_info())
+    assert canonical(info) == canonical(server.runtime.workspace_info().model_dump())
     for path, shape in [
         ("edges.png", (240, 320)),
         ("overlay/edges.png", (240, 320, 4)),
@@ -504,7 +504,7 @@ def test_a_goal_is_accepted_and_the_ugv_drives(server: Server) -> None:
     r = server.client.get("/api/ugvs/ugv1", headers=AUTH)
     assert r.status_code == 200
     status = r.json()
-    assert canonical(status) == canonical(server.runtime.link("ugv1").status())
+    assert canonical(status) == canonical(server.runtime.ugv_status("ugv1").model_dump())
     assert status["id"] == "ugv1" and status["state"] == "navigating" and status["run_id"] == 1
     assert status["pose"] is not None and status["goal"] == {"x": 3.7, "y": 2.0}
 
@@ -563,7 +563,7 @@ def test_stop_cancels_the_goal(server: Server) -> None:
     assert r.status_code == 200, r.text
     status = r.json()
     assert status["state"] == "idle" and status["run_id"] is None
-    assert canonical(status) == canonical(server.runtime.link("ugv1").status())
+    assert canonical(status) == canonical(server.runtime.ugv_status("ugv1").model_dump())
     # stopping a UGV that has no goal is no error
     assert server.client.delete("/api/ugvs/ugv1/goal", headers=AUTH).json()["state"] == "idle"
 
