@@ -661,14 +661,13 @@ class ServerRuntime:
         tell_peers(links)
         if len(sent) == 1:
             await self._see(sent[0], image, t_capture)
-        else:
-            # A fleet's re-solves would add up to more than a frame: each goes on by
-            # itself, and the next frame is read meanwhile (a UGV whose job is still
+        elif sent:
+            # A fleet's re-solves would add up to more than a frame: they go on by
+            # themselves, and the next frame is read meanwhile (a UGV whose job is still
             # out skips the live world of that frame: newest wins).
-            for link in sent:
-                task = asyncio.create_task(self._see(link, image, t_capture))
-                self._world_tasks.add(task)
-                task.add_done_callback(self._world_done)
+            task = asyncio.create_task(self._see_fleet(sent, image, t_capture))
+            self._world_tasks.add(task)
+            task.add_done_callback(self._world_done)
         self.publish_telemetry(jpeg)  # after the command went out: never delays it
         self._record_frame(t_capture, jpeg)
 
@@ -730,6 +729,24 @@ class ServerRuntime:
         if nav.replans > replans:
             self.metrics.replans.inc(nav.replans - replans)
             self.metrics.replan.observe(nav.replan_log[-1][1] / 1000)
+
+    async def _see_fleet(
+        self, links: list[UGVLink], image: npt.NDArray[np.uint8], t_capture: float
+    ) -> None:
+        """:meth:`_see` for each UGV of a frame, one after the other in the fleet's
+        order, as the simulation takes them: the world's one worker thread would run
+        them in turn anyway, and each UGV's job then sees the results before it."""
+        for link in links:
+            try:
+                await self._see(link, image, t_capture)
+            except Exception:
+                log.exception("the live-world job of UGV %r failed", link.ugv_id)
+
+    async def world_settled(self) -> None:
+        """Wait until the live-world jobs handed out so far have landed (a test that
+        steps the runtime frame by frame; a shutdown)."""
+        while self._world_tasks:
+            await asyncio.gather(*list(self._world_tasks), return_exceptions=True)
 
     def _world_done(self, task: asyncio.Task[None]) -> None:
         self._world_tasks.discard(task)
