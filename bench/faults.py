@@ -28,8 +28,8 @@ import cv2
 import numpy as np
 from websockets.sync.client import connect
 
-from tests.integration.system import System, wait_until
-from tests.integration.test_faults import StalledPeer
+from experiments.launcher import wait_for
+from experiments.rig import StalledPeer, System
 
 
 def peak_rss_mb(pid: int) -> float:
@@ -59,7 +59,7 @@ def started(tmp: Path) -> System:
 def time_to_goal(system: System) -> float:
     system.set_goal()
     t0 = time.monotonic()
-    wait_until(lambda: system.status()["state"] == "arrived", 90, "the arrival", 0.1)
+    wait_for(lambda: system.status()["state"] == "arrived", 90, "the arrival", 0.1)
     return time.monotonic() - t0
 
 
@@ -116,7 +116,7 @@ def kill(tmp: Path) -> dict[str, Any]:
     system = started(tmp)
     try:
         run_id = system.set_goal()["run_id"]
-        wait_until(lambda: abs(system.truth()["linear_x"]) > 0.1, 30, "the UGV to move")
+        wait_for(lambda: abs(system.truth()["linear_x"]) > 0.1, 30, "the UGV to move")
         time.sleep(1.0)
         url = f"ws://127.0.0.1:{system.truth_port}"
         with connect(url, open_timeout=2, proxy=None) as truth:

@@ -42,7 +42,8 @@ from typing import Any
 import numpy as np
 
 from camera_sim.scenes import SCENARIO_DIR
-from tests.integration.system import System, free_port
+from experiments.launcher import free_port
+from experiments.rig import System
 
 
 class Subscriber(threading.Thread):

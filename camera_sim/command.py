@@ -18,7 +18,7 @@ HELP = "run the simulated overhead camera, or save its view of the empty workspa
 
 
 def register(sub: Any) -> None:
-    from camera_sim.scenes import DEFAULT_SCENE, SCENES
+    from camera_sim.scene_files import DEFAULT_SCENE, SCENES
 
     c = sub.add_parser(
         "camera",

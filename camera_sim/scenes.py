@@ -10,12 +10,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import cv2
 import numpy as np
 import numpy.typing as npt
 
+from camera_sim.scene_files import DEFAULT_SCENE as DEFAULT_SCENE
+from camera_sim.scene_files import FLEET_DIR as FLEET_DIR
+from camera_sim.scene_files import FLEET_SCENES as FLEET_SCENES
+from camera_sim.scene_files import SCENARIO_DIR as SCENARIO_DIR
+from camera_sim.scene_files import SCENES as SCENES
+from camera_sim.scene_files import STILL_SCENES as STILL_SCENES
 from shared import scenario
 from shared.errors import InvalidParameter
 from shared.geometry import GridGeometry
@@ -195,24 +200,7 @@ def clearance_map(scene: Scene, scale: int = 4) -> tuple[npt.NDArray[np.float32]
 
 # ------------------------------------------------------------------ built-in scenes
 
-SCENARIO_DIR = Path(__file__).parent / "scenarios"
-"""The built-in scenes, as scenario files (package data): one per ``<name>.json``."""
-
-SCENES: tuple[str, ...] = tuple(sorted(p.stem for p in SCENARIO_DIR.glob("*.json")))
-# The paper's workspaces (Fig. 10 and section III): still worlds, no movers. The
-# experiments about the paper iterate these; the moving ones have their own.
-STILL_SCENES: tuple[str, ...] = (
-    "several-boxes",
-    "mixed-shapes",
-    "few-large",
-    "cluttered-room",
-    "corridor",
-    "barrier",
-)
-DEFAULT_SCENE = "several-boxes"
-FLEET_DIR = SCENARIO_DIR / "fleet"
-"""Built-in scenarios with several UGVs (seen at 640 x 480, for their markers)."""
-FLEET_SCENES: tuple[str, ...] = tuple(sorted(p.stem for p in FLEET_DIR.glob("*.json")))
+# The names and files of the built-in scenes are camera_sim.scene_files' (no cv2 there).
 
 
 def builtin_scenario(name: str) -> Scenario:

@@ -87,7 +87,10 @@ class Children:
                 proc.wait()
 
 
-def wait_for(check: Any, timeout: float, what: str) -> Any:
+def wait_for(check: Any, timeout: float, what: str, interval: float = 0.1) -> Any:
+    """Poll ``check`` until it returns something true (its value), every ``interval``
+    seconds; ProcessNotReady after ``timeout``. A check that raises because the process
+    is not up yet (refused, not answering, half a reply) is tried again."""
     deadline = time.monotonic() + timeout
     last: Exception | None = None
     while time.monotonic() < deadline:
@@ -95,9 +98,9 @@ def wait_for(check: Any, timeout: float, what: str) -> Any:
             value = check()
             if value:
                 return value
-        except (httpx.HTTPError, KeyError) as exc:
+        except (httpx.HTTPError, OSError, KeyError, ValueError) as exc:
             last = exc
-        time.sleep(0.1)
+        time.sleep(interval)
     raise ProcessNotReady(f"timed out waiting for {what}" + (f" ({last})" if last else ""))
 
 

@@ -14,7 +14,6 @@ from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
-from scipy.special import ndtri
 
 Distribution = Literal["uniform", "normal", "pareto", "paretonormal"]
 
@@ -42,6 +41,10 @@ def standard_variate(distribution: Distribution, u: float, u2: float) -> float:
     """
     if distribution == "uniform":
         return 2.0 * u - 1.0
+    # Here, not at the top: a tool that only parses its options (netem --help) should
+    # not load SciPy.
+    from scipy.special import ndtri
+
     if distribution == "normal":
         return float(ndtri(u))
     tail = 1.0 - u2 if distribution == "paretonormal" else 1.0 - u

@@ -11,7 +11,11 @@ files: every module of every package is parsed (``ast``, imports inside function
   names, or a ``command.py`` or ``*_command.py``) or declared a shell below. A new
   module is a core by default.
 - ``ispace ugv``, ``camera`` and ``netem`` load neither the server, the experiments,
-  matplotlib nor numba.
+  matplotlib, numba, SciPy nor OpenCV.
+- No module imports another that imports it back, directly or round a longer circle.
+- No package imports the tests; nothing writes another object's private attributes,
+  nor a Navigator's from outside it; the API shell raises only typed errors and
+  returns models.
 """
 
 from __future__ import annotations
@@ -72,6 +76,7 @@ SHELLS: dict[str, set[str]] = {
         "plots.py",
         "networked.py",
         "launcher.py",  # child processes, HTTP
+        "rig.py",  # real processes on loopback for the tests and the benchmarks
         "executors.py",  # process pools and Dask clusters
     },
     "bench": {"."},  # benchmark scripts: they time and print
@@ -80,7 +85,7 @@ SHELLS: dict[str, set[str]] = {
 
 # Subcommands that must start light: (command, modules that must not be loaded).
 LIGHT_COMMANDS = ("ugv", "camera", "netem")
-HEAVY = ("server", "experiments", "matplotlib", "numba")
+HEAVY = ("server", "experiments", "matplotlib", "numba", "scipy", "cv2")
 
 
 def packages() -> list[str]:
@@ -221,7 +226,9 @@ def test_every_command_is_registered_by_the_module_the_dispatcher_names():
 
 
 @pytest.mark.parametrize("command", LIGHT_COMMANDS)
-def test_light_commands_load_neither_server_experiments_matplotlib_nor_numba(command):
+def test_light_commands_load_nothing_heavy(command):
+    """Not the server, the experiments, matplotlib, numba, SciPy or OpenCV: a UGV, a
+    camera or a netem proxy on a small machine answers --help at once."""
     proc = subprocess.run(
         [sys.executable, "-X", "importtime", "-m", "ispace_cli", command, "--help"],
         cwd=REPO,
@@ -238,3 +245,150 @@ def test_light_commands_load_neither_server_experiments_matplotlib_nor_numba(com
     assert loaded, "no -X importtime output"
     heavy = sorted(m for m in loaded if m.split(".")[0] in HEAVY)
     assert not heavy, f"ispace {command} --help loaded {heavy}"
+
+
+def module_name(path: Path) -> str:
+    name = ".".join(path.relative_to(REPO).with_suffix("").parts)
+    return name.removesuffix(".__init__")
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Module to the modules of the tree it imports (``from a import b`` counts as an
+    import of ``a.b`` when that is a module), wherever the import stands."""
+    names = {module_name(path): path for path in all_modules()}
+    graph: dict[str, set[str]] = {name: set() for name in names}
+    for name, path in names.items():
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.Import):
+                targets = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                targets = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+            else:
+                continue
+            for target in targets:
+                while target and target not in names:
+                    target = target.rpartition(".")[0]
+                if target and target != name:
+                    graph[name].add(target)
+    return graph
+
+
+def circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan's)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_no_import_circles():
+    """Each circle is a pair of modules that cannot be read, tested or changed apart."""
+    left = [c for c in circles(import_graph()) if c not in PENDING_CIRCLES]
+    assert left == []
+
+
+# Being taken apart in this change (server.planning.live); the list is emptied with it.
+PENDING_CIRCLES = [["server.planning.hpf", "server.planning.replan"]]
+
+
+def test_the_circle_finder_finds_a_circle():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
+    assert circles(graph) == [["a", "b", "c"]]
+
+
+def test_no_package_imports_the_tests():
+    found = [
+        f"{rel(path)}:{line}"
+        for path in all_modules()
+        for name, line in imports(path)
+        if name == "tests"
+    ]
+    assert not found, found
+
+
+def attribute_writes(path: Path) -> Iterator[tuple[ast.Attribute, int]]:
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Assign | ast.AugAssign | ast.AnnAssign):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            for target in targets:
+                parts = target.elts if isinstance(target, ast.Tuple) else [target]
+                for part in parts:
+                    if isinstance(part, ast.Attribute):
+                        yield part, node.lineno
+
+
+def test_nothing_writes_another_objects_private_attributes():
+    found = [
+        f"{rel(path)}:{line}: {ast.unparse(target)}"
+        for path in all_modules()
+        for target, line in attribute_writes(path)
+        if target.attr.startswith("_")
+        and not target.attr.startswith("__")
+        and not (isinstance(target.value, ast.Name) and target.value.id in ("self", "cls"))
+    ]
+    assert not found, "\n".join(found)
+
+
+def test_only_the_navigator_writes_a_navigators_attributes():
+    """Its Session passes it what it needs (the link, the planner, the peers) through
+    its constructor and its methods (a new map: a new Navigator)."""
+
+    def names_a_navigator(node: ast.expr) -> bool:
+        if isinstance(node, ast.Name):
+            return node.id in ("nav", "navigator")
+        return isinstance(node, ast.Attribute) and node.attr == "navigator"
+
+    found = [
+        f"{rel(path)}:{line}: {ast.unparse(target)}"
+        for path in all_modules()
+        if rel(path) != "server/navigator.py"
+        for target, line in attribute_writes(path)
+        if names_a_navigator(target.value)
+    ]
+    assert not found, "\n".join(found)
+
+
+def test_the_api_raises_typed_errors_and_returns_models():
+    """Every failure is an IspaceError (server.api.errors maps it to its status), and
+    every route says what it returns."""
+    found = []
+    for path in (REPO / "server" / "api").rglob("*.py"):
+        tree = ast.parse(path.read_text(), filename=str(path))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Raise) and node.exc is not None:
+                call = node.exc.func if isinstance(node.exc, ast.Call) else node.exc
+                if ast.unparse(call).endswith("HTTPException"):
+                    found.append(f"{rel(path)}:{node.lineno}: raises a raw HTTPException")
+            route = isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and any(
+                ast.unparse(d).startswith(("router.", "app.")) for d in node.decorator_list
+            )
+            if route and "dict[str, Any]" in ast.unparse(node.returns or ast.Constant(None)):
+                found.append(f"{rel(path)}:{node.lineno}: {node.name} returns a dict")
+    assert not found, "\n".join(found)

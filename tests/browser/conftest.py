@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.integration.system import REPO, System
+from experiments.rig import REPO, System
 
 CHROMIUM = Path(os.environ.get("ISPACE_CHROMIUM", "/usr/bin/chromium"))
 ARTIFACTS = Path(os.environ.get("ISPACE_ARTIFACTS", REPO / "test-artifacts")) / "browser"

@@ -11,8 +11,8 @@ from typing import Any
 import pytest
 
 from camera_sim.scenes import builtin_scenario, scene_from_scenario
-from experiments.launcher import LocalSystem, fleet_of
-from tests.integration.system import System, wait_until
+from experiments.launcher import LocalSystem, fleet_of, wait_for
+from experiments.rig import System
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 # Chromium logs every 4xx response as a console error; these are the refusals the
@@ -62,9 +62,9 @@ def tab(browser, live) -> Iterator[Page]:
 def test_page_loads_without_errors_and_the_live_frame_updates(tab, live, shots):
     page = tab.page
     page.locator("#connection", has_text="live").wait_for(timeout=15_000)
-    wait_until(lambda: tab.frames() >= 2, 15, "a camera frame on the page")
+    wait_for(lambda: tab.frames() >= 2, 15, "a camera frame on the page")
     first = tab.frames()
-    wait_until(lambda: tab.frames() >= first + 5, 15, "the live frame to update")
+    wait_for(lambda: tab.frames() >= first + 5, 15, "the live frame to update")
     assert page.locator("#state").inner_text() == "idle"
     shown = re.match(r"x (-?\d+\.\d+) m, y (-?\d+\.\d+) m", tab.field("pose"))
     assert shown, tab.field("pose")
@@ -82,7 +82,7 @@ def test_page_loads_without_errors_and_the_live_frame_updates(tab, live, shots):
 
 def test_a_click_in_an_obstacle_shows_the_servers_reason(tab, live, shots):
     tab.page.locator("#connection", has_text="live").wait_for(timeout=15_000)
-    wait_until(lambda: tab.frames() >= 1, 15, "a camera frame")
+    wait_for(lambda: tab.frames() >= 1, 15, "a camera frame")
     tab.click_world(live, 0.78, 2.38)  # inside the top-left box
     message = tab.page.locator("#message")
     message.filter(has_text="Goal refused").wait_for(timeout=10_000)
@@ -96,7 +96,7 @@ def test_a_click_in_an_obstacle_shows_the_servers_reason(tab, live, shots):
 def test_a_click_sets_a_goal_the_ugv_moves_and_the_run_is_listed(tab, live, shots):
     page = tab.page
     page.locator("#connection", has_text="live").wait_for(timeout=15_000)
-    wait_until(lambda: tab.frames() >= 1, 15, "a camera frame")
+    wait_for(lambda: tab.frames() >= 1, 15, "a camera frame")
     tab.click_world(live, *live.scene.goal_xy)
     page.locator("#state", has_text="navigating").wait_for(timeout=15_000)
     canvas = page.locator("#workspace")
@@ -104,9 +104,9 @@ def test_a_click_sets_a_goal_the_ugv_moves_and_the_run_is_listed(tab, live, shot
     def drawn() -> int:
         return int(canvas.get_attribute("data-estimate-points") or 0)
 
-    wait_until(lambda: drawn() >= 5, 20, "the red trajectory to start")
+    wait_for(lambda: drawn() >= 5, 20, "the red trajectory to start")
     first = drawn()
-    wait_until(lambda: drawn() >= first + 20, 20, "the red trajectory to grow")
+    wait_for(lambda: drawn() >= first + 20, 20, "the red trajectory to grow")
     assert abs(live.truth()["linear_x"]) > 0.01  # the real UGV is moving
     assert "m/s" in tab.field("speed") and "cm" in tab.field("error")
     page.screenshot(path=shots / "navigating.png")
@@ -149,14 +149,14 @@ def test_the_page_fits_a_narrow_screen(browser, live, shots):
     try:
         page = tab.page
         page.locator("#connection", has_text="live").wait_for(timeout=15_000)
-        wait_until(lambda: tab.frames() >= 1, 15, "a camera frame")
+        wait_for(lambda: tab.frames() >= 1, 15, "a camera frame")
         width = page.evaluate("document.documentElement.scrollWidth")
         assert width <= 390, f"the page is {width} px wide on a 390 px screen"
         box = page.locator("#workspace").bounding_box()
         assert box["width"] <= 390 and box["width"] > 300
         # Opened after the run ended, it shows that run's trajectory rather than nothing.
         canvas = page.locator("#workspace")
-        wait_until(
+        wait_for(
             lambda: int(canvas.get_attribute("data-estimate-points") or 0) > 20,
             10,
             "the last run's trajectory",
@@ -216,11 +216,11 @@ def test_a_fleet_is_drawn_in_its_colours_and_a_click_sends_the_selected_ugv(brow
     try:
         page = tab.page
         page.locator("#connection", has_text="live").wait_for(timeout=15_000)
-        wait_until(lambda: tab.frames() >= 1, 15, "a camera frame")
+        wait_for(lambda: tab.frames() >= 1, 15, "a camera frame")
         entries = page.locator("#fleet li")
-        wait_until(lambda: entries.count() == 2, 10, "both UGVs in the list")
+        wait_for(lambda: entries.count() == 2, 10, "both UGVs in the list")
         canvas = page.locator("#workspace")
-        wait_until(lambda: canvas.get_attribute("data-ugvs") == "2", 10, "both UGVs drawn")
+        wait_for(lambda: canvas.get_attribute("data-ugvs") == "2", 10, "both UGVs drawn")
         ids = [entries.nth(i).get_attribute("data-ugv") for i in range(2)]
         assert ids == ["ugv1", "ugv2"]  # by priority, as GET /api/ugvs
         # A colour each: the list's swatch is the colour drawn.
@@ -239,7 +239,7 @@ def test_a_fleet_is_drawn_in_its_colours_and_a_click_sends_the_selected_ugv(brow
             listed = {u["id"]: u for u in http.get("/api/ugvs").json()["ugvs"]}
         for ugv_id, u in listed.items():
             want = hex_rgb(colours[ugv_id])
-            wait_until(
+            wait_for(
                 lambda u=u, want=want: near(
                     canvas_pixel(page, system, u["pose"]["x"], u["pose"]["y"]), want
                 ),
@@ -249,7 +249,7 @@ def test_a_fleet_is_drawn_in_its_colours_and_a_click_sends_the_selected_ugv(brow
 
         # Chosen in the list, ugv2 is selected (the <select> follows) ...
         page.locator('#fleet li[data-ugv="ugv2"] button').click()
-        wait_until(lambda: canvas.get_attribute("data-selected") == "ugv2", 5, "ugv2 selected")
+        wait_for(lambda: canvas.get_attribute("data-selected") == "ugv2", 5, "ugv2 selected")
         assert page.locator("#ugv").input_value() == "ugv2"
         assert "ugv2" in page.locator("#status-ugv").inner_text()
         # ... and a click on the workspace sends ugv2, not ugv1.
@@ -264,14 +264,14 @@ def test_a_fleet_is_drawn_in_its_colours_and_a_click_sends_the_selected_ugv(brow
         assert math.dist((ugv2["goal"]["x"], ugv2["goal"]["y"]), goal) < 0.03
         assert ugv1["goal"] is None and ugv1["state"] == "idle"
         entry2 = page.locator('#fleet li[data-ugv="ugv2"]')
-        wait_until(
+        wait_for(
             lambda: entry2.get_attribute("data-state") in ("navigating", "arrived"),
             15,
             "ugv2 to navigate",
         )
         assert re.search(r"\d+\.\d\d m", entry2.inner_text())  # its distance to the goal
         # Its goal is marked in its colour; ugv1 is still drawn, in its own.
-        wait_until(
+        wait_for(
             lambda: near(canvas_pixel(page, system, *goal), hex_rgb(colours["ugv2"])),
             5,
             "ugv2's goal marked in its colour",
@@ -284,10 +284,10 @@ def test_a_fleet_is_drawn_in_its_colours_and_a_click_sends_the_selected_ugv(brow
         # The <select> still selects, and the list follows; ugv2's path is then drawn as
         # one of the others' (fetched from its plan).
         page.select_option("#ugv", "ugv1")
-        wait_until(lambda: canvas.get_attribute("data-selected") == "ugv1", 5, "ugv1 selected")
+        wait_for(lambda: canvas.get_attribute("data-selected") == "ugv1", 5, "ugv1 selected")
         assert "selected" in (entries.nth(0).get_attribute("class") or "")
         assert "selected" not in (entries.nth(1).get_attribute("class") or "")
-        wait_until(lambda: canvas.get_attribute("data-paths") == "1", 10, "ugv2's path")
+        wait_for(lambda: canvas.get_attribute("data-paths") == "1", 10, "ugv2's path")
         assert tab.unexpected_errors() == []
     finally:
         tab.context.close()
@@ -341,9 +341,9 @@ def _stage_a_yield(browser, shots) -> None:
             page = tab.page
             page.locator("#connection", has_text="live").wait_for(timeout=15_000)
             canvas = page.locator("#workspace")
-            wait_until(lambda: canvas.get_attribute("data-ugvs") == "2", 10, "both UGVs drawn")
+            wait_for(lambda: canvas.get_attribute("data-ugvs") == "2", 10, "both UGVs drawn")
             page.locator('#fleet li[data-ugv="ugv2"] button').click()  # drawn thicker
-            wait_until(lambda: canvas.get_attribute("data-selected") == "ugv2", 5, "ugv2 selected")
+            wait_for(lambda: canvas.get_attribute("data-selected") == "ugv2", 5, "ugv2 selected")
             for entry in spec.ugvs:
                 r = http.post(
                     f"/api/ugvs/{entry.id}/goal", json={"x": entry.goal[0], "y": entry.goal[1]}
@@ -359,11 +359,11 @@ def _stage_a_yield(browser, shots) -> None:
                 return entry2.get_attribute("data-state") == "yielding"
 
             try:
-                wait_until(yielding_shown, 40, "ugv2 to yield")
+                wait_for(yielding_shown, 40, "ugv2 to yield")
             except AssertionError as err:
                 raise YieldMissed(f"{err}; ugv2 went {seen}; {fleet_brief(http)}") from err
             assert "yielding to ugv1" in (entry2.get_attribute("title") or "")
-            wait_until(lambda: canvas.get_attribute("data-yield-points") == "1", 5, "a yield point")
+            wait_for(lambda: canvas.get_attribute("data-yield-points") == "1", 5, "a yield point")
             colour = hex_rgb(entry2.get_attribute("data-colour"))
 
             def ring_drawn() -> bool:
@@ -385,7 +385,7 @@ def _stage_a_yield(browser, shots) -> None:
                 ]
                 return sum(near(p, colour, 40) for p in ring) >= 5
 
-            wait_until(ring_drawn, 5, "the yield point's ring in ugv2's colour")
+            wait_for(ring_drawn, 5, "the yield point's ring in ugv2's colour")
             page.screenshot(path=shots / "yielding.png")
             assert tab.unexpected_errors() == []
     finally:

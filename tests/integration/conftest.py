@@ -1,6 +1,6 @@
 import pytest
 
-from tests.integration.system import System
+from experiments.rig import System
 
 
 @pytest.fixture

@@ -5,10 +5,10 @@ import time
 
 import pytest
 
-from experiments.launcher import completed_run
+from experiments.launcher import completed_run, wait_for
+from experiments.rig import System
 from experiments.scoring import Clearance
 from server.control.gsm import GainSchedule
-from tests.integration.system import System, wait_until
 
 pytestmark = pytest.mark.integration
 UGV_RADIUS_M = 0.10
@@ -36,7 +36,7 @@ def start_delayed(system: System, loop_delay_s: float, jitter_s: float = 0.0):
 def test_goal_reached_without_collision_under_injected_delay(system, loop_delay_s):
     start_delayed(system, loop_delay_s, jitter_s=0.05 * loop_delay_s)
     run_id = system.set_goal()["run_id"]
-    wait_until(
+    wait_for(
         lambda: system.status()["state"] not in ("planning", "navigating"),
         150,
         "the run to end",
@@ -85,7 +85,7 @@ def test_commands_older_than_the_ugvs_limit_are_refused_for_as_long_as_the_delay
     system.wait_seen()
     assert system.upload().status_code == 200
     system.set_goal()
-    wait_until(lambda: abs(system.truth()["linear_x"]) > 0.05, 30, "the UGV to move")
+    wait_for(lambda: abs(system.truth()["linear_x"]) > 0.05, 30, "the UGV to move")
     assert system.status()["commands_rejected"] == 0
 
     def server_to_ugv(delay_s):
@@ -94,10 +94,10 @@ def test_commands_older_than_the_ugvs_limit_are_refused_for_as_long_as_the_delay
         assert system.http.post(ugv_ctl, json=body).status_code == 200
 
     server_to_ugv(1.55)  # +1.5 s, all of it on the command link, raised mid-run
-    wait_until(lambda: system.status()["state"] == "link_too_slow", 15, "the server to say why")
+    wait_for(lambda: system.status()["state"] == "link_too_slow", 15, "the server to say why")
     status = system.status()
     assert "ISPACE_UGV_MAX_AGE_S" in status["error"] and status["command_age_s"] >= 1.5
-    wait_until(lambda: abs(system.truth()["linear_x"]) < 0.005, 5, "the UGV to stop")
+    wait_for(lambda: abs(system.truth()["linear_x"]) < 0.005, 5, "the UGV to stop")
     # Watch for 8 s, past the 5.9 s at which the old filter slid back to executing.
     rejected = system.status()["commands_rejected"]
     t0 = time.monotonic()
@@ -108,8 +108,8 @@ def test_commands_older_than_the_ugvs_limit_are_refused_for_as_long_as_the_delay
         time.sleep(0.25)
     assert system.status()["commands_rejected"] > rejected + 8 * 15 * 0.7
     server_to_ugv(0.05)
-    wait_until(lambda: system.status()["state"] == "navigating", 20, "the run to go on")
-    wait_until(lambda: abs(system.truth()["linear_x"]) > 0.05, 20, "the UGV to go on")
+    wait_for(lambda: system.status()["state"] == "navigating", 20, "the run to go on")
+    wait_for(lambda: abs(system.truth()["linear_x"]) > 0.05, 20, "the UGV to go on")
 
 
 @pytest.mark.slow
@@ -136,7 +136,7 @@ def test_injected_delay_is_measured_and_the_gain_follows_it(system):
         return values
 
     # 0.2 s each way on the UGV link: the round trip is 0.4 s, within 10 %.
-    wait_until(lambda: system.status()["rtt_s"] is not None, 20, "a round trip")
+    wait_for(lambda: system.status()["rtt_s"] is not None, 20, "a round trip")
     assert statistics.median(rtts()) == pytest.approx(0.4, rel=0.1)
     low_gain = system.status()["gain"]
     # Raise every link to 0.5 s each way mid-run, without reconnecting.
@@ -148,7 +148,7 @@ def test_injected_delay_is_measured_and_the_gain_follows_it(system):
         assert system.http.post(url, json=body).status_code == 200
     t0 = time.monotonic()
     table = GainSchedule.packaged()
-    wait_until(lambda: system.status()["gain"] <= table.gain(1.0) + 0.05, 5, "the gain to drop")
+    wait_for(lambda: system.status()["gain"] <= table.gain(1.0) + 0.05, 5, "the gain to drop")
     # Within 2.5 s of the change: the first acknowledgement over the slower link comes
     # back after its 1 s round trip, and the estimate follows within a few more (15 a
     # second). The time is the network's, which a busy CPU does not stretch; the margin
@@ -175,7 +175,7 @@ def test_delay_spike_stops_the_ugv_safely_and_it_recovers(system):
         ).status_code
         == 202
     )
-    wait_until(lambda: abs(system.truth()["linear_x"]) > 0.05, 30, "the UGV to move")
+    wait_for(lambda: abs(system.truth()["linear_x"]) > 0.05, 30, "the UGV to move")
     clearance = Clearance(system.scene, 0.10)
     before = []
     for _ in range(10):
@@ -202,4 +202,4 @@ def test_delay_spike_stops_the_ugv_safely_and_it_recovers(system):
     assert statistics.median(speeds[-10:]) < 0.5 * statistics.median(before)
     assert min(margins) > 0
     set_delay(0.05)
-    wait_until(lambda: abs(system.truth()["linear_x"]) > 0.05, 20, "the UGV to recover")
+    wait_for(lambda: abs(system.truth()["linear_x"]) > 0.05, 20, "the UGV to recover")

@@ -4,75 +4,17 @@ server and a camera killed mid-run, and a run a crash left open."""
 from __future__ import annotations
 
 import json
-import socket
 import sqlite3
-import threading
 import time
 
 import pytest
-from websockets.client import ClientProtocol
 from websockets.sync.client import connect
-from websockets.uri import parse_uri
 
-from experiments.launcher import completed_run
-from tests.integration.system import System, wait_until
+from experiments.launcher import completed_run, wait_for
+from experiments.rig import StalledPeer, System
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 STOPPED_MPS = 0.005
-
-
-class StalledPeer:
-    """A token holder that opens a WebSocket with a 4 KB receive buffer and then never
-    reads, while it sends ``rate`` messages a second: every other one bad (each draws
-    an error reply), the others harmless, so that it is never "too many bad messages
-    in a row" and the server must live with it."""
-
-    def __init__(self, url: str, token: str, rate: float = 90.0) -> None:
-        self.protocol = ClientProtocol(parse_uri(url))
-        self.sock = socket.socket()
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
-        uri = parse_uri(url)
-        self.sock.connect((uri.host, uri.port))
-        request = self.protocol.connect()
-        request.headers["Authorization"] = f"Bearer {token}"
-        self.protocol.send_request(request)
-        self._flush()
-        response = b""
-        while b"\r\n\r\n" not in response:  # the handshake is the last thing it reads
-            response += self.sock.recv(1)
-        self.protocol.receive_data(response)
-        assert b" 101 " in response.split(b"\r\n")[0], response
-        self.rate = rate
-        self.sent = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spam, daemon=True)
-        if rate > 0:
-            self._thread.start()
-
-    def _flush(self) -> None:
-        for chunk in self.protocol.data_to_send():
-            self.sock.sendall(chunk)
-
-    def _spam(self) -> None:
-        harmless = b'{"type": "error", "code": "x", "message": "' + b"x" * 900 + b'"}'
-        # An unknown key of 990 four-byte characters: the reply names it, so each
-        # message draws a ~4 kB reply, as in the review.
-        bad = (
-            '{"type": "ack", "seq": 1, "t_recv": 1, "t_apply": 1, "' + "\U0001f600" * 990 + '": 1}'
-        ).encode()
-        while not self._stop.wait(1.0 / self.rate):
-            self.protocol.send_text(bad if self.sent % 2 else harmless)
-            try:
-                self._flush()
-            except OSError:  # the server closed us
-                return
-            self.sent += 1
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2)
-        self.sock.close()
 
 
 # Control steps a second with the stalled peers attached, over the frames a second the
@@ -100,7 +42,7 @@ def test_a_stalled_peer_costs_the_fleet_nothing(system: System) -> None:
     ]
     try:
         run_id = system.set_goal()["run_id"]
-        wait_until(lambda: system.status()["state"] == "arrived", 90, "the arrival", interval=0.2)
+        wait_for(lambda: system.status()["state"] == "arrived", 90, "the arrival", interval=0.2)
         metrics = completed_run(system.http, run_id, headers=system.auth)["metrics"]
         # The run is longer than the ~10 s after which the loop froze, peers attached.
         assert metrics["duration_s"] > 10.0
@@ -110,7 +52,7 @@ def test_a_stalled_peer_costs_the_fleet_nothing(system: System) -> None:
         # acknowledged no command, the dashboard's socket filled with frames.
         for peer, reason in (("ugv", "no_ack"), ("telemetry", "too_slow")):
             name = f'ispace_peers_closed_total{{peer="{peer}",reason="{reason}"}}'
-            wait_until(lambda n=name: system.metric(n) >= 1, 30, f"the {peer} close")
+            wait_for(lambda n=name: system.metric(n) >= 1, 30, f"the {peer} close")
         assert system.status()["state"] == "arrived"
     finally:
         for p in peers:
@@ -147,7 +89,7 @@ def test_server_killed_mid_run_stops_the_ugv_the_run_ends_interrupted_and_it_rec
     system.start_all()
     system.upload()
     run_id = system.set_goal()["run_id"]
-    wait_until(lambda: abs(system.truth()["linear_x"]) > 0.1, 30, "the UGV to move")
+    wait_for(lambda: abs(system.truth()["linear_x"]) > 0.1, 30, "the UGV to move")
     time.sleep(1.0)  # under way, with samples stored
     stop_s, speed = speed_after(system, "server")
     # Before: still at 0.17-0.20 m/s 0.5 s after the kill, still ~0.95 s to stand
@@ -167,19 +109,19 @@ def test_server_killed_mid_run_stops_the_ugv_the_run_ends_interrupted_and_it_rec
     system.wait_seen()
     assert system.upload().status_code == 200
     system.set_goal()
-    wait_until(lambda: abs(system.truth()["linear_x"]) > 0.05, 30, "the UGV to move again")
+    wait_for(lambda: abs(system.truth()["linear_x"]) > 0.05, 30, "the UGV to move again")
 
 
 def test_camera_killed_mid_run_stops_the_ugv_at_once_and_a_new_camera_resumes_it(system):
     system.start_all()
     system.upload()
     system.set_goal()
-    wait_until(lambda: abs(system.truth()["linear_x"]) > 0.1, 30, "the UGV to move")
+    wait_for(lambda: abs(system.truth()["linear_x"]) > 0.1, 30, "the UGV to move")
     stop_s, speed = speed_after(system, "camera")
     # Before: ~1 s to a standstill (the frame timeout, then the watchdog).
     assert speed < STOPPED_MPS and stop_s < STOP_BOUND_S
     assert system.status()["state"] == "ugv_lost"
     # A new camera numbers its frames from 1 again: the run goes on all the same.
     system.start_camera()
-    wait_until(lambda: system.status()["state"] == "navigating", 10, "the run to go on")
-    wait_until(lambda: abs(system.truth()["linear_x"]) > 0.05, 10, "the UGV to move again")
+    wait_for(lambda: system.status()["state"] == "navigating", 10, "the run to go on")
+    wait_for(lambda: abs(system.truth()["linear_x"]) > 0.05, 10, "the UGV to move again")

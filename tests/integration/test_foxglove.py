@@ -15,8 +15,8 @@ import pytest
 from websockets.sync.client import ClientConnection, connect
 from websockets.typing import Subprotocol
 
+from experiments.launcher import free_port, wait_for
 from tests.foxglove_decode import decode, grid_cells, yaw
-from tests.integration.system import free_port, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -145,7 +145,7 @@ def test_foxglove_client_sees_channels_pose_map_and_field_as_the_server_does(sys
         # The field of a goal: ln u is 0 (u = 1) at the goal's cell and below elsewhere.
         client.subscribe("/ugv/ugv1/field")
         goal = system.set_goal()
-        wait_until(lambda: system.status()["state"] != "planning", 30, "the plan")
+        wait_for(lambda: system.status()["state"] != "planning", 30, "the plan")
         field = grid_cells(client.newest("/ugv/ugv1/field"))
         res = grid.cell_size.x
         gx, gy = goal["goal"]["x"], goal["goal"]["y"]

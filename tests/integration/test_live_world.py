@@ -5,9 +5,9 @@ import warnings
 import pytest
 
 from camera_sim.scenes import SCENARIO_DIR
-from experiments.launcher import completed_run
+from experiments.launcher import completed_run, wait_for
+from experiments.rig import System
 from experiments.scoring import Contacts
-from tests.integration.system import System, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -31,7 +31,7 @@ def test_a_crossing_mover_is_seen_and_the_ugv_arrives_without_touching_it(live_s
     system.start_all()
     assert system.upload().status_code == 200  # the empty workspace: no UGV, no person
     run_id = system.set_goal()["run_id"]
-    wait_until(lambda: system.status()["state"] == "arrived", 120, "arrival")
+    wait_for(lambda: system.status()["state"] == "arrived", 120, "arrival")
     live = system.status()["live"]
     assert live["replans"] > 0 and live["replan_ms"] is not None
     assert system.metric("ispace_replans_total") > 0

@@ -12,8 +12,8 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
 
-from experiments.launcher import completed_run
-from tests.integration.system import System, wait_until
+from experiments.launcher import completed_run, wait_for
+from experiments.rig import System
 
 pytestmark = pytest.mark.integration
 WINDOW_S = 2.0  # how long the telemetry client reads
@@ -63,7 +63,7 @@ def running(shared_system: System) -> Iterator[System]:
         assert shared_system.upload().status_code == 200
         r = shared_system.http.delete("/api/ugvs/ugv1/goal", headers=shared_system.auth)
         assert r.status_code in (200, 202, 204, 404), r.text
-        wait_until(lambda: stopped(shared_system), 10, "the UGV to stand")
+        wait_for(lambda: stopped(shared_system), 10, "the UGV to stand")
 
     reset()
     yield shared_system
@@ -77,7 +77,7 @@ def test_upload_goal_arrive_and_estimate_matches_truth(running):
     r = system.http.post("/api/ugvs/ugv1/goal", json={"x": 0.9, "y": 0.28}, headers=system.auth)
     assert r.status_code == 202, r.text
     run_id = r.json()["run_id"]
-    wait_until(lambda: system.status()["state"] == "arrived", 60, "arrival")
+    wait_for(lambda: system.status()["state"] == "arrived", 60, "arrival")
     run = completed_run(system.http, run_id, headers=system.auth)
     assert run["end_state"] == "arrived"
     samples = [s for s in run["samples"] if s["true_x"] is not None and s["est_x"] is not None]
@@ -252,7 +252,7 @@ def test_hostile_websocket_messages_leave_others_unaffected(running):
     assert system.http.get("/healthz").status_code == 200
     r = system.http.post("/api/ugvs/ugv1/goal", json={"x": 0.9, "y": 0.28}, headers=system.auth)
     assert r.status_code == 202
-    wait_until(
+    wait_for(
         lambda: moving(system, 0.02) or system.status()["state"] == "arrived", 30, "the UGV to move"
     )
 

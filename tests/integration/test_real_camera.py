@@ -30,9 +30,9 @@ from camera_sim.perspective import Perspective
 from camera_sim.scenes import scene_by_name
 from camera_sim.source import open_source
 from camera_sim.video import CIRCLE_RADIUS_M, record, sidecar
+from experiments.launcher import wait_for
 from server.vision.localize import localize
 from shared.wire import AckMsg, CommandMsg, decode_json, encode_json
-from tests.integration.system import wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -108,7 +108,7 @@ def test_the_server_sees_the_ugv_through_a_calibrated_webcam(system, webcam):
                 poses.append(pose)
             return len(poses) >= 10
 
-        wait_until(estimates, 60, "the server's estimates of the UGV", interval=0.1)
+        wait_for(estimates, 60, "the server's estimates of the UGV", interval=0.1)
         for pose in poses:
             dx, dy = pose["x"] - 2.0, pose["y"] - 1.5
             assert math.hypot(dx, dy) == pytest.approx(CIRCLE_RADIUS_M, abs=0.02), pose
