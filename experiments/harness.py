@@ -611,10 +611,12 @@ class Simulation:
             self._score_frame(a, t, command)
 
     def _see(self, a: Agent, image: npt.NDArray[np.uint8], t_capture: float, t: float) -> None:
-        job = a.navigator.world_job(image, t_capture, t)
-        if job is None:
+        work = a.navigator.world_job(image, t_capture, t)
+        if work.offer is not None:
+            work.offer.run()
+        if work.job is None:
             return
-        result = job.run()
+        result = work.job.run()
         if self.config.world_lag_s > 0:
             self.push(t + self.config.world_lag_s, Kind.WORLD, (a, result))
         else:

@@ -211,12 +211,34 @@ class PlanResult:
 
 
 @dataclass(frozen=True)
+class FrameOffer:
+    """A frame for the live model (:meth:`LiveObstacles.offer`), with the UGV discs to
+    mask in it: run before the frame's :class:`WorldJob`, on the same thread."""
+
+    live: LiveObstacles
+    image: npt.NDArray[np.uint8]
+    t_capture: float
+    discs: tuple[Disc, ...]
+
+    def run(self) -> None:
+        self.live.offer(self.image, self.t_capture, self.discs)
+
+
+@dataclass(frozen=True)
+class WorldWork:
+    """A frame's live-world work (:meth:`Navigator.world_job`): run ``offer``, then
+    ``job``, in that order, on the thread that owns the live model."""
+
+    offer: FrameOffer | None
+    job: WorldJob | None
+
+
+@dataclass(frozen=True)
 class WorldJob:
     """One frame's live-world work (:meth:`Navigator.world_job`): the newest frame
     offered to the live model, and a re-solved field if the live map calls for one.
-    Pure but for the live model (which locks itself: a fleet's Navigators share it) and
-    the planner's warm start, which no one else touches while it is out; so it may run
-    on another thread."""
+    Pure but for the live model (a fleet's Navigators share it) and the planner's warm
+    start: it runs on the thread that owns them (see :meth:`Navigator.world_job`)."""
 
     live: LiveObstacles
     t_capture: float
@@ -724,16 +746,19 @@ class Navigator:
         """What the frame :meth:`on_frame` just took shows beyond the empty workspace,
         and what follows from it: :meth:`world_job`, run at once, then
         :meth:`world_finished`. The server runs the job on a worker thread instead."""
-        job = self.world_job(image, t_capture, now)
-        if job is not None:
-            self.world_finished(job.run(), now)
+        work = self.world_job(image, t_capture, now)
+        if work.offer is not None:
+            work.offer.run()
+        if work.job is not None:
+            self.world_finished(work.job.run(), now)
 
-    def world_job(
-        self, image: npt.NDArray[np.uint8], t_capture: float, now: float
-    ) -> WorldJob | None:
-        """The live world's work for this frame: pure, safe on another thread while
-        frames and acknowledgements go on; None with the live world off, or while the
-        previous frame's job is still out.
+    def world_job(self, image: npt.NDArray[np.uint8], t_capture: float, now: float) -> WorldWork:
+        """The live world's work for this frame, to run in order on the one thread that
+        owns the live model (the shell's world worker; the simulation runs it at once):
+        the frame's offer to the live model, always, and a :class:`WorldJob` (None with
+        the live world off, or while the previous frame's job is still out). Both are
+        pure but for the live model and the planner's warm start, which they change,
+        so they must never run on two threads at once.
 
         Call it once the frame's command is sent: the command is steered by the field
         already made, so this work costs the command nothing, and the next frame's
@@ -743,7 +768,7 @@ class Navigator:
         the next frame comes a frame later, and the UGV needs ``reaction_s`` to react.
         """
         if self.live is None:
-            return None
+            return WorldWork(None, None)
         disc = self._ugv_disc()  # where it was last seen, if not found now: still not new
         assert self.params.live is not None
         res = self.geometry.resolution_m
@@ -753,9 +778,9 @@ class Navigator:
             discs.append(Disc(row, col, p.radius_m / res + self.params.live.ugv_mask_margin_px))
         # Every frame goes to the model, so that it sees frames in a row even while a
         # re-solve is out: the next job's view then observes those that waited.
-        self.live.offer(image, t_capture, discs)
+        offer = FrameOffer(self.live, image, t_capture, tuple(discs))
         if self._world_busy:
-            return None
+            return WorldWork(offer, None)
         # Its re-solve steers commands until the next one lands: movers are swept that
         # much further too (nothing, when re-solves keep up with the frames).
         horizon = self._reaction_horizon(t_capture, now) + self.world_lag_s
@@ -763,7 +788,7 @@ class Navigator:
         self._job_out_at = now
         follow = self._found and self.state in _LIVE_STATES
         self._world_busy = True
-        return WorldJob(
+        job = WorldJob(
             live=self.live,
             t_capture=t_capture,
             horizon_s=horizon,
@@ -789,6 +814,7 @@ class Navigator:
             held=bool(self.held_by),
             previous_free=None if self.live_view is None else self.live_view.free,
         )
+        return WorldWork(offer, job)
 
     def _reaction_horizon(self, t_capture: float, now: float) -> float:
         """How far ahead of ``t_capture`` what moves must be foreseen (see

@@ -16,7 +16,7 @@ import os
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
@@ -415,7 +415,10 @@ class ServerRuntime:
             result = job.run()
             return result, None if result.plan is None else result.plan.reference_path()
 
-        result, ideal = await asyncio.to_thread(plan)
+        # On the world worker, which owns the planner's caches (the live world's
+        # re-solves use them too): never two threads in one planner.
+        loop = asyncio.get_running_loop()
+        result, ideal = await loop.run_in_executor(self._world_pool, plan)
         if link.navigator is not nav:
             raise WorkspaceReplaced(
                 "a new workspace image replaced the map while this goal was being planned; "
@@ -716,7 +719,12 @@ class ServerRuntime:
         find the previous one still out is only offered to the live model, which
         observes it with the next job."""
         nav = link.navigator
-        job = nav.world_job(image, t_capture, self.clock())
+        work = nav.world_job(image, t_capture, self.clock())
+        if work.offer is not None:
+            # Not awaited: the world worker takes it before the job (its queue is FIFO),
+            # and a frame whose job would find the last one out only waits for nothing.
+            self._world_pool.submit(work.offer.run).add_done_callback(_log_failure)
+        job = work.job
         if job is None:
             return
         try:
@@ -818,6 +826,11 @@ class ServerRuntime:
 
 
 WORLD_NICE = 10
+
+
+def _log_failure(future: Future[None]) -> None:
+    if not future.cancelled() and future.exception() is not None:
+        log.error("a live-world offer failed", exc_info=future.exception())
 
 
 def _lower_priority() -> None:

@@ -45,7 +45,6 @@ uncovered.
 from __future__ import annotations
 
 import math
-import threading
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -270,8 +269,6 @@ class LiveObstacles:
             maxlen=PENDING_FRAMES
         )
         self._offered_t: float | None = None
-        # The model is shared by a fleet's world jobs, on several threads.
-        self._lock = threading.RLock()
         k = self.params.opening_px
         self._open = np.ones((k, k), np.uint8) if k > 1 else None
         self._near = np.ones((7, 7), np.uint8)  # "far from foreground": 3 px
@@ -319,9 +316,8 @@ class LiveObstacles:
         """
         if horizon_s < 0:
             raise ValueError(f"horizon_s must be >= 0, got {horizon_s}")
-        with self._lock:
-            self._observe(image, t_capture, ugvs)
-            return self._view(horizon_s)
+        self._observe(image, t_capture, ugvs)
+        return self._view(horizon_s)
 
     # -- one model for a fleet's Navigators: one camera, one frame, one observation ---
     def offer(self, image: npt.NDArray[np.uint8], t_capture: float, ugvs: Sequence[Disc]) -> None:
@@ -329,29 +325,28 @@ class LiveObstacles:
         fleet offers every frame; the first offer of a capture time counts. The newest
         :data:`PENDING_FRAMES` wait, so that a model whose views lag (its re-solves are
         slow) still observes frames in a row."""
-        with self._lock:
-            if self._offered_t is not None and t_capture <= self._offered_t:
-                return
-            self._offered_t = t_capture
-            self._pending.append((image, t_capture, tuple(ugvs)))
+        if self._offered_t is not None and t_capture <= self._offered_t:
+            return
+        self._offered_t = t_capture
+        self._pending.append((image, t_capture, tuple(ugvs)))
 
     def newest_view(self, horizon_s: float) -> LiveView | None:
         """The view of the newest frame offered, swept ``horizon_s`` ahead, once every
-        frame offered before it is observed, in order (None: none offered yet). Safe
-        from several threads: a fleet's re-solves, each with its own horizon, share the
-        work of observing (each frame once) instead of each repeating it."""
+        frame offered before it is observed, in order (None: none offered yet). A
+        fleet's re-solves, each with its own horizon, share the work of observing (each
+        frame once) instead of each repeating it. Not thread-safe, and holds no lock:
+        the shell runs every offer and view on its one world worker."""
         if horizon_s < 0:
             raise ValueError(f"horizon_s must be >= 0, got {horizon_s}")
-        with self._lock:
-            if self._pending:
-                *older, newest = self._pending
-                self._pending.clear()
-                for frame in older:
-                    self._observe(*frame)
-                self._observe(*newest)
-            if self._seen_t is None:
-                return None
-            return self._view(horizon_s)
+        if self._pending:
+            *older, newest = self._pending
+            self._pending.clear()
+            for frame in older:
+                self._observe(*frame)
+            self._observe(*newest)
+        if self._seen_t is None:
+            return None
+        return self._view(horizon_s)
 
     def _view(self, horizon_s: float) -> LiveView:
         """4. Sweep and grow, for the frame observed last."""

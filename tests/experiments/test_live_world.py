@@ -125,10 +125,14 @@ def test_a_world_job_is_one_at_a_time_and_a_stale_one_changes_no_plan():
         t += 1 / 15
     assert nav.replans > 0 and nav.plan is not static_plan
     image = frame(t)
-    job = nav.world_job(image, t, t)
-    assert job is not None and nav.world_job(image, t, t) is None  # one at a time
+    work = nav.world_job(image, t, t)
+    job = work.job
+    assert job is not None and work.offer is not None
+    again = nav.world_job(image, t, t)
+    assert again.job is None and again.offer is not None  # one job at a time; every offer
     nav.set_goal(scene.goal_xy)  # meanwhile a new goal: the job's field is for the old one
     before = nav.plan
+    work.offer.run()
     nav.world_finished(job.run(), t)
     assert nav.plan is before and nav.state.value == "planning"
-    assert nav.world_job(image, t, t) is not None  # free again
+    assert nav.world_job(image, t, t).job is not None  # free again
