@@ -180,7 +180,7 @@ def run_fleet_demo(args: argparse.Namespace, spec: Scenario, path: Path | None) 
 
 def drive_fleet(system: LocalSystem, spec: Scenario, timeout_s: float, stay: bool) -> int:
     from experiments.launcher import completed_run
-    from server.navigator import ACTIVE_STATES
+    from server.nav_states import ACTIVE_STATES
 
     base = system.base
     with system.client() as http:
@@ -276,7 +276,7 @@ def closest_approach(a: list[dict[str, Any]], b: list[dict[str, Any]]) -> float:
 
 def drive(system: LocalSystem, goal: tuple[float, float], timeout_s: float, stay: bool) -> int:
     from experiments.launcher import completed_run, wait_for
-    from server.navigator import ACTIVE_STATES
+    from server.nav_states import ACTIVE_STATES
 
     scene, base = system.scene, system.base
     with system.client() as http:

@@ -23,7 +23,7 @@ from experiments.harness import RunConfig, run
 from experiments.launcher import LocalSystem, completed_run
 from server.control.gsm import GsmOptions
 from server.maps import image_map
-from server.navigator import ACTIVE_STATES
+from server.nav_states import ACTIVE_STATES
 from server.planning.hpf import HarmonicPlanner
 from server.planning.path_error import distances_to_path
 

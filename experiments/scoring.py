@@ -14,7 +14,8 @@ import numpy as np
 import numpy.typing as npt
 
 from camera_sim.scenes import Pose, Scene, clearance_map, distance_to
-from server.navigator import Navigator, NavState
+from server.nav_states import NavState
+from server.navigator import Navigator
 from server.planning.path_error import distance_to_path
 from shared.wire import CommandMsg
 from ugv_client.kinematics import DiffDrive

@@ -11,7 +11,7 @@ import numpy as np
 import numpy.typing as npt
 
 from server.fleet import Peer, Seen, locate, remaining
-from server.navigator import MOVING_STATES, NavState
+from server.nav_states import MOVING_STATES, NavState
 from server.session import Session
 from server.vision.localize import PoseEstimate
 from shared.geometry import GridGeometry

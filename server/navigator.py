@@ -1,33 +1,31 @@
-"""The Navigator: a sans-I/O state machine from camera frames to velocity commands.
+"""The Navigator: steering for one UGV on one map, a sans-I/O state machine from
+camera frames to velocity commands.
 
-Everything that changes the navigation state lives in this module, in the transition
-table below, the way h11 keeps its whole state machine in one place: a reader who wants
-to know when the UGV moves, stops or gives up reads this table and nothing else.
+Every change of its state is a transition of the one table in :mod:`server.nav_states`
+(fired by :meth:`Navigator._fire`, nowhere else); what the live world calls for is
+decided by the pure policy of :mod:`server.world`, which returns the event to fire.
 
-Calling contract (the I/O shell or the virtual-time harness drives it):
+Calling contract (its Session drives it, in the server and in the simulation alike):
 
 * ``set_goal(xy)``: the state becomes PLANNING. Then call :meth:`next_job`; when it
   returns a :class:`PlanJob`, run ``job.run()`` wherever suits (the server runs it off
   its event loop) and hand the result to :meth:`plan_finished`.
 * ``on_frame(image, seq, t_capture)``: returns the :class:`Command` to send for that
   frame. The UGV is held still (zero command) in every state but NAVIGATING. Once
-  the command is sent, ``see(image, t_capture, now)`` takes what else the frame shows.
+  the command is sent, :meth:`world_job` hands out what else the frame calls for, and
+  :meth:`world_finished` takes its result.
 
 The world is live: each frame is compared with the empty workspace
 (:mod:`server.vision.live`), and when what it shows changes the field is re-solved
-within the frame (:meth:`HarmonicPlanner.replan`). When nothing leaves a way to the goal
-the UGV stops and waits, BLOCKED, until a way opens or ``blocked_wait_s`` runs out.
+(:meth:`HarmonicPlanner.replan`). When nothing leaves a way to the goal the UGV stops
+and waits, BLOCKED, until a way opens or ``blocked_wait_s`` runs out.
 """
 
 from __future__ import annotations
 
 import math
-import time
 from collections import deque
-from collections.abc import Callable
-from dataclasses import dataclass, replace
-from enum import StrEnum
-from typing import Protocol, runtime_checkable
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
@@ -41,125 +39,31 @@ from server.control.quadratic import (
     QuadraticCurveController,
     Twist,
 )
-from server.errors import InvalidTransition, LinkTooSlow, UGVLinkDown
-from server.fleet import (
-    Peer,
-    Priority,
-    closing_in,
-    keep_out,
-    peer_block,
-    reachable,
-    yield_point,
-)
+from server.errors import LinkTooSlow, UGVLinkDown
+from server.fleet import Peer, Priority, closing_in
 from server.link import LinkState
+from server.nav_states import LIVE_STATES, Event, NavState, step
 from server.planning.hpf import HarmonicPlanner
 from server.planning.interfaces import Plan, Planner
 from server.status import LiveStatus, Mover, ReplanTimes
 from server.vision.live import LiveObstacles, LiveParams, LiveView
 from server.vision.localize import PoseEstimate, UGVNotFound, localize
 from server.vision.obstacles import Disc, ObstacleMap, obstacle_map_from_frame
-from shared.errors import GoalOccupied, GoalUnreachable, IspaceError
+from server.world import (
+    NO_PLAN,
+    STATIC_MAP,
+    BoolGrid,
+    FrameOffer,
+    PlannerFactory,
+    WorldJob,
+    WorldResult,
+    WorldWork,
+)
+from shared.errors import GoalUnreachable, IspaceError
 from shared.geometry import GridGeometry
 
-PlannerFactory = Callable[[npt.NDArray[np.bool_], GridGeometry], Planner]
-BoolGrid = npt.NDArray[np.bool_]
 REPLAN_LOG = 512  # re-solve times kept for the status's percentiles
 RATE_WINDOW_S = 5.0  # replans per second are counted over this
-PEER_REPLAN_S = 0.2  # a plan is kept this long while only other UGVs move (see WorldJob)
-STATIC_MAP = -1  # the live-map version of a plan made on the static map
-NO_PLAN = -2  # ... of a plan that no longer holds (the last replan found no way)
-
-
-@runtime_checkable
-class LivePlanner(Protocol):
-    """A planner that re-solves on a changed map fast (the HPF's); any other planner is
-    rebuilt on the live map instead."""
-
-    def replan(
-        self, free: BoolGrid, start_xy: tuple[float, float], goal_xy: tuple[float, float]
-    ) -> Plan: ...
-
-
-class NavState(StrEnum):
-    IDLE = "idle"
-    PLANNING = "planning"
-    NAVIGATING = "navigating"
-    ARRIVED = "arrived"
-    UNREACHABLE = "unreachable"
-    UGV_LOST = "ugv_lost"
-    LINK_TOO_SLOW = "link_too_slow"
-    BLOCKED = "blocked"  # no way to the goal now: stopped, waiting for one to open
-    YIELDING = "yielding"  # out of a higher-priority UGV's way (server.fleet), then waits
-
-
-# A run is under way in these states (a lost UGV's run resumes when it is seen again,
-# one whose link is too slow when the link is fast enough again, a blocked one when a
-# way opens).
-ACTIVE_STATES = frozenset(
-    {
-        NavState.PLANNING,
-        NavState.NAVIGATING,
-        NavState.UGV_LOST,
-        NavState.LINK_TOO_SLOW,
-        NavState.BLOCKED,
-        NavState.YIELDING,
-    }
-)
-# What the fleet's other UGVs treat as under way: it will move, and it may yield.
-MOVING_STATES = frozenset(
-    {NavState.NAVIGATING, NavState.BLOCKED, NavState.YIELDING, NavState.LINK_TOO_SLOW}
-)
-# A run is steered by the live world in these states.
-_LIVE_STATES = (NavState.NAVIGATING, NavState.BLOCKED, NavState.YIELDING)
-
-
-class Event(StrEnum):
-    GOAL_SET = "goal_set"
-    PLAN_READY = "plan_ready"
-    PLAN_UNREACHABLE = "plan_unreachable"
-    ARRIVED = "arrived"
-    UGV_LOST = "ugv_lost"
-    UGV_FOUND = "ugv_found"
-    LINK_TOO_SLOW = "link_too_slow"
-    LINK_FAST = "link_fast"
-    PATH_BLOCKED = "path_blocked"
-    PATH_CLEAR = "path_clear"
-    WAIT_EXPIRED = "wait_expired"
-    YIELD = "yield"
-    CANCEL = "cancel"
-
-
-S, E = NavState, Event
-TRANSITIONS: dict[tuple[NavState, Event], NavState] = {
-    (S.IDLE, E.GOAL_SET): S.PLANNING,
-    (S.PLANNING, E.GOAL_SET): S.PLANNING,
-    (S.PLANNING, E.PLAN_READY): S.NAVIGATING,
-    (S.PLANNING, E.PLAN_UNREACHABLE): S.UNREACHABLE,
-    (S.NAVIGATING, E.ARRIVED): S.ARRIVED,
-    (S.NAVIGATING, E.UGV_LOST): S.UGV_LOST,
-    (S.UGV_LOST, E.UGV_FOUND): S.NAVIGATING,
-    (S.NAVIGATING, E.LINK_TOO_SLOW): S.LINK_TOO_SLOW,
-    (S.LINK_TOO_SLOW, E.LINK_FAST): S.NAVIGATING,
-    (S.LINK_TOO_SLOW, E.UGV_LOST): S.UGV_LOST,
-    (S.LINK_TOO_SLOW, E.GOAL_SET): S.PLANNING,
-    (S.NAVIGATING, E.GOAL_SET): S.PLANNING,
-    (S.UGV_LOST, E.GOAL_SET): S.PLANNING,
-    (S.ARRIVED, E.GOAL_SET): S.PLANNING,
-    (S.UNREACHABLE, E.GOAL_SET): S.PLANNING,
-    (S.NAVIGATING, E.PATH_BLOCKED): S.BLOCKED,
-    (S.BLOCKED, E.PATH_CLEAR): S.NAVIGATING,
-    (S.BLOCKED, E.WAIT_EXPIRED): S.UNREACHABLE,
-    (S.BLOCKED, E.UGV_LOST): S.UGV_LOST,
-    (S.BLOCKED, E.GOAL_SET): S.PLANNING,
-    (S.NAVIGATING, E.YIELD): S.YIELDING,
-    (S.BLOCKED, E.YIELD): S.YIELDING,
-    (S.YIELDING, E.PATH_CLEAR): S.NAVIGATING,
-    (S.YIELDING, E.UGV_LOST): S.UGV_LOST,
-    (S.YIELDING, E.LINK_TOO_SLOW): S.LINK_TOO_SLOW,
-    (S.YIELDING, E.GOAL_SET): S.PLANNING,
-    (S.YIELDING, E.PATH_BLOCKED): S.BLOCKED,
-    **{(state, E.CANCEL): S.IDLE for state in NavState},
-}
 
 
 @dataclass(frozen=True, slots=True)
@@ -208,210 +112,6 @@ class PlanResult:
     planner: Planner
     plan: Plan | None
     error: IspaceError | None
-
-
-@dataclass(frozen=True)
-class FrameOffer:
-    """A frame for the live model (:meth:`LiveObstacles.offer`), with the UGV discs to
-    mask in it: run before the frame's :class:`WorldJob`, on the same thread."""
-
-    live: LiveObstacles
-    image: npt.NDArray[np.uint8]
-    t_capture: float
-    discs: tuple[Disc, ...]
-
-    def run(self) -> None:
-        self.live.offer(self.image, self.t_capture, self.discs)
-
-
-@dataclass(frozen=True)
-class WorldWork:
-    """A frame's live-world work (:meth:`Navigator.world_job`): run ``offer``, then
-    ``job``, in that order, on the thread that owns the live model."""
-
-    offer: FrameOffer | None
-    job: WorldJob | None
-
-
-@dataclass(frozen=True)
-class WorldJob:
-    """One frame's live-world work (:meth:`Navigator.world_job`): the newest frame
-    offered to the live model, and a re-solved field if the live map calls for one.
-    Pure but for the live model (a fleet's Navigators share it) and the planner's warm
-    start: it runs on the thread that owns them (see :meth:`Navigator.world_job`)."""
-
-    live: LiveObstacles
-    t_capture: float
-    horizon_s: float
-    follow: bool  # whether a run is under way that the live map steers
-    blocked: bool
-    start_xy: tuple[float, float] | None
-    goal_xy: tuple[float, float] | None
-    planner: Planner | None
-    make_planner: PlannerFactory
-    geometry: GridGeometry
-    live_version: int
-    plan_version: int
-    tried_version: int
-    generation: int
-    # The fleet (server.fleet): the other UGVs, this UGV's priority, its radius plus
-    # margin, whether it is yielding, and the cells the others blocked last time.
-    peers: tuple[Peer, ...] = ()
-    priority: Priority = ()
-    grow_m: float = 0.13
-    yielding: bool = False
-    peer_cells: BoolGrid | None = None
-    yield_xy: tuple[float, float] | None = None  # where it waits now, kept while clear
-    plan_age_s: float = math.inf  # since the plan being followed was made
-    # (id, under way, waiting) of the peers last time
-    peer_states: tuple[tuple[str, bool, bool], ...] = ()
-    held: bool = False  # the guard held this frame's command: the plan drives into a peer
-    previous_free: BoolGrid | None = None  # the free space of this UGV's last view
-
-    def run(self) -> WorldResult:
-        view = self.live.newest_view(self.horizon_s)
-        assert view is not None  # the job's own frame was offered
-        # Changed since this UGV's last view (the model's own flag is since anyone's).
-        last = self.live.static.free if self.previous_free is None else self.previous_free
-        view = replace(view, changed=not np.array_equal(view.free, last))
-        cells = None
-        if self.peers:
-            # Swept further by the time a plan may be kept while only the peers move.
-            horizon = self.horizon_s + PEER_REPLAN_S
-            cells = peer_block(
-                self.peers, self.geometry, horizon, self.grow_m, self.start_xy, self.goal_xy
-            )
-        before = self.peer_cells
-        states = tuple((p.ugv_id, p.active, p.waiting) for p in self.peers)
-        # A peer that stops being under way (it arrived) or starts waiting changes what
-        # yields to what, even where its cells stay the same: the others look again.
-        moved = (
-            (cells is None) != (before is None)
-            or (cells is not None and before is not None and not np.array_equal(cells, before))
-            or states != self.peer_states
-        )
-        version = self.live_version + 1 if view.changed or moved else self.live_version
-        free = view.free if cells is None else view.free & ~cells
-        higher = tuple(p for p in self.peers if p.active and p.priority < self.priority)
-        waited_for = tuple(p for p in higher if p.waiting)
-        if self.blocked or self.yielding:
-            retry = self.tried_version != version  # something moved: perhaps a way opened
-        else:
-            # A plan on the static map holds while nothing live is in view, and no
-            # higher-priority UGV waits for a way that it may cut.
-            retry = self.plan_version != version and (
-                self.plan_version != STATIC_MAP
-                or bool(view.blocked.any())
-                or (cells is not None and bool(cells.any()))
-                or bool(waited_for)
-            )
-            if retry and not view.changed and self.plan_age_s < PEER_REPLAN_S and not self.held:
-                # Only the other UGVs moved, and they are swept ahead by this much more:
-                # the plan holds that long (a fleet's re-solves would otherwise fill the
-                # world's thread many times over).
-                retry = self.plan_version == NO_PLAN
-        if not (self.follow and retry):
-            return WorldResult(self, view, version, peer_cells=cells, peer_states=states)
-        assert self.start_xy is not None and self.goal_xy is not None
-        t0 = time.perf_counter()
-        avoid = keep_out(higher, self.geometry, self.grow_m) if higher else None
-        if self.yielding and avoid is not None:
-            # Back on the way only along a way that keeps clear of those yielded to.
-            plan, error = self._plan(free & ~avoid, self.goal_xy)
-        elif waited_for:
-            # A higher-priority UGV waits for a way: its way is reserved (server.fleet).
-            plan, error = self._plan(
-                free & ~keep_out(waited_for, self.geometry, self.grow_m), self.goal_xy
-            )
-        else:
-            plan, error = self._plan(free, self.goal_xy)
-        stuck_by_peers = plan is None and (
-            self.yielding
-            or bool(waited_for)
-            or reachable(view.free, self.geometry, self.start_xy, self.goal_xy)
-        )
-        if stuck_by_peers and avoid is not None:
-            target = self.yield_xy
-            if target is None or not _clear(free & ~avoid, self.geometry, target):
-                target = yield_point(free, self.geometry, self.start_xy, avoid)
-            if target is not None:
-                near = math.dist(target, self.start_xy) <= 2 * self.geometry.resolution_m
-                way = None if near else self._plan(free, target)[0]
-                ms = 1000 * (time.perf_counter() - t0)
-                if near or way is not None:
-                    return WorldResult(
-                        self,
-                        view,
-                        version,
-                        True,
-                        way,
-                        error,
-                        ms,
-                        cells,
-                        target,
-                        tuple(p.ugv_id for p in higher),
-                        states,
-                        _ideal(way),
-                    )
-        ms = 1000 * (time.perf_counter() - t0)
-        return WorldResult(
-            self,
-            view,
-            version,
-            True,
-            plan,
-            error,
-            ms,
-            cells,
-            peer_states=states,
-            reference=_ideal(plan),
-        )
-
-    def _plan(
-        self, free: BoolGrid, goal_xy: tuple[float, float]
-    ) -> tuple[Plan | None, IspaceError | None]:
-        assert self.start_xy is not None
-        try:
-            if isinstance(self.planner, LivePlanner):
-                plan = self.planner.replan(free, self.start_xy, goal_xy)
-            else:
-                plan = self.make_planner(free, self.geometry).plan(self.start_xy, goal_xy)
-        except (GoalUnreachable, GoalOccupied) as err:
-            return None, err
-        prepare = getattr(plan, "prepare", None)
-        if prepare is not None:
-            prepare()  # here, on the world's thread, not in the next frame's command
-        return plan, None
-
-
-def _ideal(plan: Plan | None) -> npt.NDArray[np.float64] | None:
-    """A new plan's ideal path, traced here (off the event loop) when the plan is made,
-    so that no reader of the status ever traces one."""
-    return None if plan is None else plan.reference_path()
-
-
-def _clear(free: BoolGrid, geometry: GridGeometry, xy: tuple[float, float]) -> bool:
-    row, col = geometry.world_to_pixel(*xy)
-    r, c = int(round(row)), int(round(col))
-    return 0 <= r < free.shape[0] and 0 <= c < free.shape[1] and bool(free[r, c])
-
-
-@dataclass(frozen=True)
-class WorldResult:
-    job: WorldJob
-    view: LiveView
-    live_version: int
-    replanned: bool = False
-    plan: Plan | None = None
-    error: IspaceError | None = None  # why there is no way now (with replanned and no plan)
-    replan_ms: float = 0.0
-    peer_cells: BoolGrid | None = None  # the cells the other UGVs blocked
-    # Set when the UGV is to yield: where to wait (``plan`` leads there; None: it is
-    # there already), and to whom.
-    yield_xy: tuple[float, float] | None = None
-    yielding_to: tuple[str, ...] = ()
-    peer_states: tuple[tuple[str, bool, bool], ...] = ()
-    reference: npt.NDArray[np.float64] | None = None  # the ideal path of ``plan``
 
 
 class NavigatorParams(BaseModel):
@@ -530,11 +230,15 @@ class Navigator:
         return self.link.command_delay_s
 
     # -- the one place where state changes -----------------------------------------
-    def _fire(self, event: Event) -> None:
-        try:
-            self.state = TRANSITIONS[(self.state, event)]
-        except KeyError:
-            raise InvalidTransition(f"event {event} in state {self.state}") from None
+    def _fire(self, event: Event) -> bool:
+        """Take ``event`` by the table: True if it moved the state (a self-transition
+        too), False if the state ignores it. A pair the table does not name raises
+        InvalidTransition: a bug in the caller."""
+        new = step(self.state, event)
+        if new is None:
+            return False
+        self.state = new
+        return True
 
     # -- inputs ---------------------------------------------------------------------
     def set_obstacle_map(
@@ -620,9 +324,8 @@ class Navigator:
         """The UGV's command link dropped (the Session's record says so already). Its
         own watchdog stops it; here a run pauses as lost, and goes on once the link is
         back and the UGV is seen again."""
-        if self.state in MOVING_STATES:
+        if self._fire(Event.UGV_LOST):
             self.last_error = UGVLinkDown("the UGV's command link dropped; waiting for it")
-            self._fire(Event.UGV_LOST)
 
     def on_link_up(self) -> None:
         if isinstance(self.last_error, UGVLinkDown):
@@ -631,22 +334,19 @@ class Navigator:
     def on_link_too_slow(self, err: LinkTooSlow) -> None:
         """The UGV refuses our commands as too old. It stands still (it executes
         nothing it refuses); here a run pauses, saying why, until :meth:`on_link_fast`."""
-        if self.state in (NavState.NAVIGATING, NavState.LINK_TOO_SLOW, NavState.YIELDING):
+        if self._fire(Event.LINK_TOO_SLOW):
             self.last_error = err
-            if self.state != NavState.LINK_TOO_SLOW:
-                self._fire(Event.LINK_TOO_SLOW)
 
     def on_link_fast(self) -> None:
         """The UGV accepts our commands again: a paused run goes on."""
         if isinstance(self.last_error, LinkTooSlow):
             self.last_error = None
-        if self.state == NavState.LINK_TOO_SLOW:
-            self._fire(Event.LINK_FAST)
+        if self._fire(Event.LINK_FAST):
             self._resumed()
 
     def _resumed(self) -> None:
         """A run that paused while yielding goes back to yielding, not to its goal."""
-        if self.state == NavState.NAVIGATING and self.yield_xy is not None:
+        if self.yield_xy is not None:
             self._fire(Event.YIELD)
 
     def interrupted(self, err: IspaceError) -> None:
@@ -659,8 +359,7 @@ class Navigator:
 
     def on_frames_stopped(self) -> None:
         """The camera has gone quiet: a UGV we cannot see is a UGV we must not drive."""
-        if self.state in MOVING_STATES:
-            self._fire(Event.UGV_LOST)
+        self._fire(Event.UGV_LOST)
 
     def on_frame(
         self,
@@ -712,21 +411,19 @@ class Navigator:
                     background_ugvs=() if disc is None else (disc,),
                 )
         twist = STOP
-        if self.state == NavState.UGV_LOST and found and self.link_up:
-            self._fire(Event.UGV_FOUND)
+        if found and self.link_up and self._fire(Event.UGV_FOUND):
             self._resumed()
-        if self.state == NavState.NAVIGATING and self.link_too_slow is not None:
-            self.last_error = self.link_too_slow
-            self._fire(Event.LINK_TOO_SLOW)
+        too_slow = self.link_too_slow
+        if too_slow is not None and self._fire(Event.LINK_TOO_SLOW):
+            self.last_error = too_slow
         self._found = found
         self.held_by = ()
-        if self.state in MOVING_STATES:
-            if not found or not self.link_up:
-                self._fire(Event.UGV_LOST)
-            elif self.state == NavState.NAVIGATING:
-                twist = self._drive(t_capture, now)
-            elif self.state == NavState.YIELDING:
-                twist = self._yield(t_capture, now)
+        if not found or not self.link_up:
+            self._fire(Event.UGV_LOST)
+        elif self.state == NavState.NAVIGATING:
+            twist = self._drive(t_capture, now)
+        elif self.state == NavState.YIELDING:
+            twist = self._yield(t_capture, now)
         gain = 1.0
         if self.gsm is not None:
             if twist is STOP:
@@ -786,7 +483,7 @@ class Navigator:
         horizon = self._reaction_horizon(t_capture, now) + self.world_lag_s
         self._last_capture = t_capture
         self._job_out_at = now
-        follow = self._found and self.state in _LIVE_STATES
+        follow = self._found and self.state in LIVE_STATES
         self._world_busy = True
         job = WorldJob(
             live=self.live,
@@ -848,47 +545,49 @@ class Navigator:
         if result.replanned:
             self.replans += 1
             self.replan_log.append((now, result.replan_ms))
-        current = job.generation == self._generation and self.state in _LIVE_STATES
-        if result.replanned and current:
+        event = result.event
+        if event is not None and job.generation == self._generation and self.state in LIVE_STATES:
             self._tried_version = result.live_version
-            if result.yield_xy is not None:
-                self._plan_version = NO_PLAN  # no way to the goal: retried as things move
-                self.yield_xy = result.yield_xy
-                self.yielding_to = result.yielding_to
-                if result.plan is not None:
-                    self.plan = result.plan
-                    self._yield_plan = result.plan
-                    self._generation += 1
-                if self.state != NavState.YIELDING:
-                    self.blocked_since = None
-                    self.last_error = None
-                    self._fire(Event.YIELD)
-            elif result.plan is not None:
-                self._plan_version = result.live_version
+            self._take_world_event(event, result, now)
+        wait = self.params.blocked_wait_s
+        expired = self.blocked_since is not None and now - self.blocked_since >= wait
+        if expired and self._fire(Event.WAIT_EXPIRED):
+            self.last_error = GoalUnreachable(
+                f"no way to the goal has opened for {wait:g} s "
+                "(blocked_wait_s); set the goal again to retry"
+            )
+
+    def _take_world_event(self, event: Event, result: WorldResult, now: float) -> None:
+        """What a re-solve's event changes: the plan followed and where it leads (always),
+        then the state, by the table (which ignores a way that is still clear, a block
+        that goes on, and a yield under way)."""
+        if event == Event.YIELD:
+            self._plan_version = NO_PLAN  # no way to the goal: retried as things move
+            self.yield_xy = result.yield_xy
+            self.yielding_to = result.yielding_to
+            if result.plan is not None:
                 self.plan = result.plan
-                self._planned_at = now
+                self._yield_plan = result.plan
+                self._generation += 1
+            if self._fire(Event.YIELD):
+                self.blocked_since = None
+                self.last_error = None
+        elif event == Event.PATH_CLEAR:
+            self._plan_version = result.live_version
+            self.plan = result.plan
+            self._planned_at = now
+            self.yield_xy = None
+            self.yielding_to = ()
+            if self._fire(Event.PATH_CLEAR):
+                self.blocked_since = None
+                self.last_error = None
+        else:
+            self._plan_version = NO_PLAN
+            if self._fire(Event.PATH_BLOCKED):
                 self.yield_xy = None
                 self.yielding_to = ()
-                if self.state in (NavState.BLOCKED, NavState.YIELDING):
-                    self.blocked_since = None
-                    self.last_error = None
-                    self._fire(Event.PATH_CLEAR)
-            else:
-                self._plan_version = NO_PLAN
-                if self.state in (NavState.NAVIGATING, NavState.YIELDING):
-                    self.yield_xy = None
-                    self.yielding_to = ()
-                    self.last_error = result.error
-                    self.blocked_since = now
-                    self._fire(Event.PATH_BLOCKED)
-        if self.state == NavState.BLOCKED:
-            assert self.blocked_since is not None
-            if now - self.blocked_since >= self.params.blocked_wait_s:
-                self.last_error = GoalUnreachable(
-                    f"no way to the goal has opened for {self.params.blocked_wait_s:g} s "
-                    "(blocked_wait_s); set the goal again to retry"
-                )
-                self._fire(Event.WAIT_EXPIRED)
+                self.last_error = result.error
+                self.blocked_since = now
 
     def live_status(self) -> LiveStatus | None:
         """The live world as the status shows it (None: a frozen world)."""

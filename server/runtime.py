@@ -37,7 +37,8 @@ from server.errors import (
 )
 from server.fleet import Seen, priority_key
 from server.fleet_loop import locate_fleet, tell_peers
-from server.navigator import ACTIVE_STATES, NavigatorParams, NavState, PlanResult
+from server.nav_states import ACTIVE_STATES, NavState
+from server.navigator import NavigatorParams, PlanResult
 from server.navigator_factory import NavigatorSpec, Workspace
 from server.planning.goal_check import goal_cell, map_cell
 from server.planning.hpf import HarmonicPlanner

@@ -38,12 +38,14 @@ import numpy.typing as npt
 from server.errors import LinkTooSlow, WorkspaceReplaced
 from server.fleet import Peer, priority_key
 from server.link import LinkState
-from server.navigator import Command, Navigator, NavState, PlanJob, PlanResult, WorldResult
+from server.nav_states import NavState
+from server.navigator import Command, Navigator, PlanJob, PlanResult
 from server.navigator_factory import NavigatorSpec, Workspace
 from server.planning.interfaces import Plan
 from server.planning.path_error import distance_to_path
 from server.status import Point, Pose, Reference, UGVStatus
 from server.vision.localize import PoseEstimate, UGVNotFound
+from server.world import WorldResult
 from shared.clock import ClockSync
 from shared.wire import AckMsg, CommandMsg, Verdict
 

@@ -5,7 +5,8 @@ import pytest
 from camera_sim.camera import Camera
 from camera_sim.scenes import scene_by_name
 from server.link import LinkState
-from server.navigator import TRANSITIONS, Event, InvalidTransition, Navigator, NavState
+from server.nav_states import TRANSITIONS, Event, InvalidTransition, NavState
+from server.navigator import Navigator
 from shared.errors import GoalOccupied
 from shared.images import decode_image
 
@@ -172,3 +173,22 @@ def test_a_ugv_whose_plan_drives_into_a_peer_is_held_until_a_re_solve_catches_up
     assert rig.nav.gsm.preprocessor.sent[-1].linear_x == 0.0
     rig.nav.see_peers(())  # it has gone
     assert rig.frame(start).linear_x > 0 and rig.nav.held_by == ()
+
+
+def test_every_pair_is_a_transition_ignored_or_a_bug():
+    """The table is the whole state machine: no state decides for itself in code."""
+    from server.nav_states import IGNORED, step
+
+    assert not set(TRANSITIONS) & IGNORED
+    for state in NavState:
+        for event in Event:
+            if (state, event) in TRANSITIONS:
+                assert step(state, event) == TRANSITIONS[(state, event)]
+            elif (state, event) in IGNORED:
+                assert step(state, event) is None
+            else:
+                with pytest.raises(InvalidTransition):
+                    step(state, event)
+    # A UGV lost while it plans, or told a way is clear while on its way, is unmoved.
+    assert step(NavState.PLANNING, Event.UGV_LOST) is None
+    assert step(NavState.NAVIGATING, Event.PATH_CLEAR) is None
