@@ -46,7 +46,7 @@ from server.nav_states import NavState
 from server.navigator import Navigator, NavigatorParams
 from server.navigator_factory import NavigatorSpec, Workspace
 from server.planning.hpf import HarmonicPlanner
-from server.session import SampleRecord, Session
+from server.session import Action, SampleRecord, Send, Session, StoreSample
 from server.vision.live import LiveObstacles
 from server.world import PlannerFactory, WorldResult
 from shared.delay import DelayModel, DelaySpec, Distribution, OrderedLink
@@ -599,10 +599,9 @@ class Simulation:
         tell_peers(self.sessions, seen)  # for each one's guard, as the server does
         sent: list[tuple[Agent, CommandMsg]] = []
         for a in self.agents:
-            command = a.session.on_frame(image, seq, t_capture, t, seen=seen[a.ugv_id])
-            if command is not None:  # None: the GSM dropped a stale frame
-                self.push(a.command_link.arrival(t), Kind.COMMAND, (a, command))
-                sent.append((a, command))
+            actions = a.session.on_frame(image, seq, t_capture, t, seen=seen[a.ugv_id])
+            self._carry_out(a, t, actions)  # nothing: the GSM dropped a stale frame
+            sent.extend((a, action.msg) for action in actions if isinstance(action, Send))
         tell_peers(self.sessions)  # once the commands are out, as the server does
         for a, command in sent:
             self._see(a, image, t_capture, t)
@@ -662,18 +661,24 @@ class Simulation:
 
     def on_ack(self, t: float, payload: tuple[Agent, AckMsg]) -> None:
         a, ack = payload
-        record = a.session.on_ack(ack, t)
-        if record is not None:
-            a.records.append(record)
+        self._carry_out(a, t, a.session.on_ack(ack, t))
 
     # -- what is kept ---------------------------------------------------------------
+    def _carry_out(self, a: Agent, t: float, actions: list[Action]) -> None:
+        """Do what the UGV's session called for, as the server's runtime does: a
+        command goes down the UGV's link, a sample or a closed run is kept."""
+        for action in actions:
+            if isinstance(action, Send):
+                self.push(a.command_link.arrival(t), Kind.COMMAND, (a, action.msg))
+            elif isinstance(action, StoreSample):
+                a.records.append(action.sample)
+            else:
+                a.records.extend(action.samples)
+                a.session.run_closed(action.run)
+
     def _store_ready(self, now: float, force: bool = False) -> None:
         for a in self.agents:
-            for sample in a.session.overdue(now):
-                a.records.append(sample)
-            for run, samples in a.session.ready_runs(now, force):
-                a.records.extend(samples)
-                a.session.run_closed(run)
+            self._carry_out(a, now, a.session.tick(now, force))
 
     def _finish(self, a: Agent) -> None:
         """The UGV's outcome, as of now: what happens after (the last

@@ -43,7 +43,7 @@ from server.navigator_factory import NavigatorSpec, Workspace
 from server.planning.goal_check import goal_cell, map_cell
 from server.planning.hpf import HarmonicPlanner
 from server.run_summary import summarize
-from server.session import Session
+from server.session import Action, CloseRun, Send, Session, StoreSample
 from server.settings import ServerSettings
 from server.status import (
     GoalAccepted,
@@ -483,27 +483,38 @@ class ServerRuntime:
         link.cancel()
         return link.snapshot()
 
-    def _store_overdue(self, link: UGVLink, now: float) -> None:
-        """Store samples whose acknowledgement has not come in time, without truth."""
-        for sample in link.overdue(now):
+    def _carry_out(self, link: UGVLink, actions: list[Action]) -> None:
+        """Do what a session's input called for (:data:`server.session.Action`)."""
+        for action in actions:
+            if isinstance(action, Send):
+                self._offer(link, action.msg)
+            elif isinstance(action, StoreSample):
+                self.store.add_sample(action.sample)
+            else:
+                self._close_run(link, action)
+
+    def _close_run(self, link: UGVLink, close: CloseRun) -> None:
+        """Store an ended run's last samples, then its end state and metrics; a store
+        that cannot take them now gets the run again shortly."""
+        run, now = close.run, self.clock()
+        for sample in close.samples:
             self.store.add_sample(sample)
+        try:
+            metrics = summarize(self.store.samples(run.run_id), run.reference)
+            self.store.end_run(run.run_id, run.state, {**metrics, "final": run.final})
+        except StoreUnavailable as err:
+            log.warning("run %d not completed yet: %s", run.run_id, err)
+            link.retry_later(run, now)
+            return
+        link.run_closed(run)
 
     def finish_runs(self, force: bool = False) -> None:
-        """Store what ended runs still wait for, then their end state and metrics: when
-        every sample is acknowledged, at the deadline, or now with ``force``."""
+        """Store what time alone calls for (:meth:`Session.tick`): the samples whose
+        acknowledgement never came, and the ended runs ready (every sample in, or
+        waited long enough; all now with ``force``)."""
         now = self.clock()
         for link in list(self.ugvs.values()):
-            for run, samples in link.ready_runs(now, force):
-                for sample in samples:
-                    self.store.add_sample(sample)
-                try:
-                    metrics = summarize(self.store.samples(run.run_id), run.reference)
-                    self.store.end_run(run.run_id, run.state, {**metrics, "final": run.final})
-                except StoreUnavailable as err:
-                    log.warning("run %d not completed yet: %s", run.run_id, err)
-                    link.retry_later(run, now)
-                    continue
-                link.run_closed(run)
+            self._carry_out(link, link.tick(now, force))
 
     # -- telemetry ------------------------------------------------------------------
     def current_map(self) -> ObstacleMap | None:
@@ -598,7 +609,7 @@ class ServerRuntime:
             return
         for link in list(self.ugvs.values()):
             link.frames_stopped()
-            self._offer(link, link.stop_command(self.clock()))
+            self._carry_out(link, [link.stop_command(self.clock())])
         self.publish_telemetry()
 
     async def on_frame(
@@ -703,16 +714,16 @@ class ServerRuntime:
         seen: Seen = None,
     ) -> bool:
         """The command for this frame, sent; False when the GSM dropped the frame."""
-        msg = link.on_frame(image, frame_seq, t_capture, self.clock(), source, seen)
+        actions = link.on_frame(image, frame_seq, t_capture, self.clock(), source, seen)
         if link.camera_latency_s is not None:
             self.metrics.camera_latency.set(link.camera_latency_s)
-        if msg is None:
-            return False  # the GSM dropped a stale or out-of-order frame
-        self.metrics.gain.set(msg.gain)
-        self._offer(link, msg)
-        link.record_processing(msg.seq, time.perf_counter() - t_recv)
-        self._store_overdue(link, self.clock())
-        return True
+        self._carry_out(link, actions)
+        sent = [a.msg for a in actions if isinstance(a, Send)]
+        for msg in sent:
+            self.metrics.gain.set(msg.gain)
+            link.record_processing(msg.seq, time.perf_counter() - t_recv)
+        self._carry_out(link, link.tick(self.clock()))
+        return bool(sent)  # nothing: the GSM dropped a stale or out-of-order frame
 
     async def _see(self, link: UGVLink, image: npt.NDArray[np.uint8], t_capture: float) -> None:
         """The live world in a frame whose command is out: the Navigator's world job,
@@ -790,10 +801,9 @@ class ServerRuntime:
         while True:
             await asyncio.sleep(timeout_s / 4)
             now = self.clock()
-            for link in self.ugvs.values():
-                self._store_overdue(link, now)
+            for link in list(self.ugvs.values()):
+                self._carry_out(link, link.tick(now))
                 self._drop_if_silent(link, now)
-            self.finish_runs()
             self._prune_links()
             if time.monotonic() - self.last_frame > timeout_s:
                 for link in self.ugvs.values():
@@ -815,15 +825,12 @@ class ServerRuntime:
     def on_ack(self, link: UGVLink, ack: AckMsg) -> None:
         if not ack.accepted and ack.verdict != Verdict.UNSYNCED:
             self.metrics.rejected.inc()
-        sample = link.on_ack(ack, self.clock())
+        actions = link.on_ack(ack, self.clock())
         if link.rtt_s is not None:
             self.metrics.rtt.set(link.rtt_s)
         if link.loop_delay_s is not None:
             self.metrics.loop_delay.set(link.loop_delay_s)
-        if sample is not None:
-            self.store.add_sample(sample)
-            if any(lk.closing for lk in self.ugvs.values()):
-                self.finish_runs()
+        self._carry_out(link, actions)
 
 
 WORLD_NICE = 10

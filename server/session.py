@@ -6,23 +6,26 @@ every method that needs the time takes ``now`` (seconds on the server's clock).
 
 Calling contract:
 
-* :meth:`Session.on_frame` for each camera frame returns the numbered
-  :class:`CommandMsg` to send (None: the GSM dropped the frame, send nothing); once it
-  is sent, the Navigator's ``world_job`` looks at the live world the frame shows
-  (on a worker thread) and :meth:`Session.world_finished` takes its result. Each
-  command echoes the newest acknowledgement, so that the UGV can put the server's
-  clock on its own (``ugv_client.intake``).
-* :meth:`Session.on_ack` for each acknowledgement returns the run's
-  :class:`SampleRecord` it completes, to store (None if none).
-* :meth:`Session.overdue` returns samples whose acknowledgement did not come in time:
-  store them without truth.
+Events in, actions out, as h11 and websockets' protocol objects do: each input returns
+the :data:`Action` list the shell is to carry out, and the shells (the runtime, the
+simulation) only carry them out:
+
+* :meth:`Session.on_frame` for each camera frame: :class:`Send` the numbered command
+  (nothing when the GSM dropped the frame). Once it is sent, the Navigator's
+  ``world_job`` looks at the live world the frame shows (on the world worker) and
+  :meth:`Session.world_finished` takes its result. Each command echoes the newest
+  acknowledgement, so that the UGV can put the server's clock on its own
+  (``ugv_client.intake``).
+* :meth:`Session.on_ack` for each acknowledgement: :class:`StoreSample` the run's
+  sample it completes, and :class:`CloseRun` a run that waited for it.
+* :meth:`Session.tick` now and then: :class:`StoreSample` each sample whose
+  acknowledgement did not come in time (without truth), and :class:`CloseRun` each
+  ended run whose samples are all in or waited long enough.
 * Runs: :meth:`start_run` once a goal's run is recorded; the session ends the run by
   itself when the Navigator arrives or gives up (the end-of-run rule, in
   :meth:`_after_frame`), and :meth:`end_run` ends it for outside reasons (a new goal,
-  a cancel, a new map). An ended run waits for its last acknowledgements;
-  :meth:`ready_runs` hands over each run whose samples are all in (or waited long
-  enough), with those samples; call :meth:`run_closed` once it is stored, or
-  :meth:`retry_later` if the store could not take it.
+  a cancel, a new map). After a :class:`CloseRun`, call :meth:`run_closed` once the
+  run is stored, or :meth:`retry_later` if the store could not take it.
 """
 
 from __future__ import annotations
@@ -103,6 +106,32 @@ class ClosingRun:
     final: dict[str, Any]
     deadline: float
     retry_at: float = -math.inf  # after the store failed to take it
+
+
+@dataclass(frozen=True)
+class Send:
+    """Send this command to the UGV."""
+
+    msg: CommandMsg
+
+
+@dataclass(frozen=True)
+class StoreSample:
+    """Store this control step of a run."""
+
+    sample: SampleRecord
+
+
+@dataclass(frozen=True)
+class CloseRun:
+    """Store these last samples of an ended run, then its end state and metrics; then
+    say :meth:`Session.run_closed` (or :meth:`Session.retry_later`)."""
+
+    run: ClosingRun
+    samples: list[SampleRecord]
+
+
+Action = Send | StoreSample | CloseRun
 
 
 @dataclass
@@ -220,17 +249,17 @@ class Session:
         now: float,
         source: int = 0,
         seen: PoseEstimate | UGVNotFound | None = None,
-    ) -> CommandMsg | None:
-        """The command for this frame, numbered; None when the GSM dropped the frame.
-        ``seen``: where the fleet's one pass over the frame found this UGV (see
-        :meth:`Navigator.on_frame`)."""
+    ) -> list[Action]:
+        """The command for this frame, numbered, to send; nothing when the GSM dropped
+        the frame. ``seen``: where the fleet's one pass over the frame found this UGV
+        (see :meth:`Navigator.on_frame`)."""
         self._changed()
         nav = self.navigator
         before = nav.state
         self.camera_latency_s = now - t_capture
         command = nav.on_frame(image, frame_seq, t_capture, now=now, source=source, seen=seen)
         if command is None:
-            return None
+            return []
         self._observe_pose(t_capture)
         self.gain = command.gain
         msg = self._number(command, t_capture, now)
@@ -257,7 +286,7 @@ class Session:
                 ref_y=None if out is None else out.reference_xy[1],
             )
         self._after_frame(before, now)
-        return msg
+        return [Send(msg)]
 
     def world_finished(self, result: WorldResult, now: float) -> None:
         """Take a :class:`WorldJob`'s result (:meth:`Navigator.world_finished`), and end
@@ -286,10 +315,10 @@ class Session:
                 plan, reference if reference is not None else plan.reference_path()
             )
 
-    def stop_command(self, now: float) -> CommandMsg:
+    def stop_command(self, now: float) -> Send:
         """A numbered zero command: to stop the UGV at once (its camera is gone)."""
         self._changed()
-        return self._number(None, now, now)
+        return Send(self._number(None, now, now))
 
     def record_processing(self, seq: int, processing_s: float) -> None:
         """The shell's measure of frame received to command sent, for the sample."""
@@ -327,8 +356,9 @@ class Session:
             self.end_run(state.value, now)
 
     # -- acknowledgements in, samples out ---------------------------------------------
-    def on_ack(self, ack: AckMsg, now: float) -> SampleRecord | None:
-        """Take the UGV's acknowledgement; the sample it completes, if any."""
+    def on_ack(self, ack: AckMsg, now: float) -> list[Action]:
+        """Take the UGV's acknowledgement: store the sample it completes, if any, and
+        close a run that waited for it."""
         self._changed()
         sent = self.sent.pop(ack.seq, None)
         if sent is not None:
@@ -354,11 +384,11 @@ class Session:
             self.true_pose = (ack.true_x, ack.true_y, ack.true_theta)
         sample = self.unacked.pop(ack.seq, None)
         if sample is None:
-            return None
+            return []
         sample.rtt_s = None if sent is None else now - sent
         sample.loop_delay_s = self.clock.to_local(ack.t_apply) - sample.t_capture
         sample.true_x, sample.true_y, sample.true_theta = ack.true_x, ack.true_y, ack.true_theta
-        return sample
+        return [StoreSample(sample), *self._ready_runs(now)]
 
     def _judge_link(self, ack: AckMsg) -> None:
         """A link whose commands the UGV keeps refusing as too old is too slow to drive
@@ -389,17 +419,19 @@ class Session:
         that a kill loses much."""
         return min(ACK_WAIT_MAX_S, max(ACK_WAIT_S, 1.5 * (self.rtt_s or 0.0)))
 
-    def overdue(self, now: float) -> list[SampleRecord]:
-        """Samples whose acknowledgement has not come in time: to store without truth."""
+    def tick(self, now: float, force: bool = False) -> list[Action]:
+        """What time alone calls for: store each sample whose acknowledgement has not
+        come in time (without truth), and close each ended run whose samples are all
+        in, whose wait is up, or (``force``: the server stops) any ended run now."""
         older_than = now - self.ack_wait_s()
-        out = []
+        out: list[Action] = []
         while self.unacked:
             seq, sample = next(iter(self.unacked.items()))
             if sample.t > older_than:
                 break
             del self.unacked[seq]
-            out.append(sample)
-        return out
+            out.append(StoreSample(sample))
+        return out + self._ready_runs(now, force)
 
     # -- runs -------------------------------------------------------------------------
     def start_run(self, run_id: int) -> None:
@@ -430,18 +462,16 @@ class Session:
         self._run_reference = None
         self._changed()  # the final status above was built with the run
 
-    def ready_runs(
-        self, now: float, force: bool = False
-    ) -> list[tuple[ClosingRun, list[SampleRecord]]]:
+    def _ready_runs(self, now: float, force: bool = False) -> list[Action]:
         """Ended runs ready to be stored, each with its last samples (removed from
         those waiting): when every sample is acknowledged, at the deadline, or now
         with ``force``."""
-        out = []
+        out: list[Action] = []
         for run in self.closing:
             waiting = [seq for seq, s in self.unacked.items() if s.run_id == run.run_id]
             if not force and (now < run.retry_at or (waiting and now < run.deadline)):
                 continue
-            out.append((run, [self.unacked.pop(seq) for seq in waiting]))
+            out.append(CloseRun(run, [self.unacked.pop(seq) for seq in waiting]))
         return out
 
     def run_closed(self, run: ClosingRun) -> None:
