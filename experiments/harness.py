@@ -42,13 +42,13 @@ from server.control.quadratic import Controller, QuadraticParams
 from server.fleet_loop import locate_fleet, tell_peers
 from server.link import LinkState
 from server.maps import image_map
-from server.nav_states import NavState
-from server.navigator import Navigator, NavigatorParams
+from server.nav_states import NavigatorParams, NavState, PlannerFactory
+from server.navigator import Navigator
 from server.navigator_factory import NavigatorSpec, Workspace
 from server.planning.hpf import HarmonicPlanner
 from server.session import Action, SampleRecord, Send, Session, StoreSample
 from server.vision.live import LiveObstacles
-from server.world import PlannerFactory, WorldResult
+from server.world import WorldResult
 from shared.delay import DelayModel, DelaySpec, Distribution, OrderedLink
 from shared.images import decode_image
 from shared.scenario import Scenario

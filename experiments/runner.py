@@ -22,10 +22,10 @@ from camera_sim.scenes import Pose, Scene, scene_by_name, scene_from_scenario
 from experiments.harness import LinkCase, RunConfig, RunResult, run
 from server.control.gsm import GainSchedule, GsmOptions
 from server.control.quadratic import Controller, ControlOutput, QuadraticParams
+from server.nav_states import PlannerFactory
 from server.planning.fast_marching import FastMarchingPlanner
 from server.planning.hpf import HarmonicPlanner
 from server.planning.interfaces import Plan
-from server.world import PlannerFactory
 from shared.scenario import parse_scenario
 from ugv_client.kinematics import UGVParams
 

@@ -1,14 +1,28 @@
-"""The Navigator's states and the one table of its transitions, the way h11 keeps its
-whole state machine in one place: a reader who wants to know when the UGV moves,
-stops or gives up reads this module and nothing else. Every (state, event) pair is a
-transition (:data:`TRANSITIONS`), ignored (:data:`IGNORED`), or a bug.
+"""The Navigator's vocabulary: its states and the one table of its transitions, the way
+h11 keeps its whole state machine in one place (a reader who wants to know when the UGV
+moves, stops or gives up reads this table and nothing else; every (state, event) pair
+is a transition, :data:`TRANSITIONS`, ignored, :data:`IGNORED`, or a bug), its
+parameters, and the command it gives for each frame.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from enum import StrEnum
 
+import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.control.quadratic import Twist
 from server.errors import InvalidTransition
+from server.planning.hpf import HarmonicPlanner
+from server.planning.interfaces import Planner
+from server.vision.live import LiveParams
+from shared.geometry import GridGeometry
+
+PlannerFactory = Callable[[npt.NDArray[np.bool_], GridGeometry], Planner]
 
 
 class NavState(StrEnum):
@@ -118,3 +132,51 @@ def step(state: NavState, event: Event) -> NavState | None:
     if (state, event) in IGNORED:
         return None
     raise InvalidTransition(f"event {event} in state {state}")
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """A velocity command for one frame; seq and t_capture let the loop measure delay."""
+
+    seq: int
+    t_capture: float
+    linear_x: float
+    angular_z: float
+    state: NavState
+    gain: float = 1.0
+
+    @property
+    def twist(self) -> Twist:
+        return Twist(self.linear_x, self.angular_z)
+
+
+class NavigatorParams(BaseModel):
+    """The Navigator's own parameters (the controller and the GSM have theirs)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=True)
+
+    goal_tolerance_m: float = Field(0.05, gt=0.0, description="goal reached within this")
+    make_planner: PlannerFactory = HarmonicPlanner
+    live: LiveParams | None = Field(
+        default_factory=LiveParams,
+        description="obstacles from every frame; None: the map of the upload or the "
+        "first frame only (the paper's frozen world)",
+    )
+    reaction_s: float = Field(
+        0.5,
+        ge=0.0,
+        le=10.0,
+        description="what the UGV needs to react to a mover and stop: each mover is "
+        "inflated by where it can be this much after its command acts, too",
+    )
+    peer_guard: bool = Field(
+        True,
+        description="hold a command that would drive into another UGV sooner than "
+        "stopping would (server.fleet.closing_in), whatever the plan, which may lag",
+    )
+    blocked_wait_s: float = Field(
+        30.0,
+        gt=0.0,
+        description="how long a UGV with no way to its goal waits for one to open before "
+        "the goal is given up as unreachable",
+    )

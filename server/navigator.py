@@ -25,11 +25,9 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from pydantic import BaseModel, ConfigDict, Field
 
 from server.control.gsm import GainScheduler
 from server.control.quadratic import (
@@ -42,108 +40,24 @@ from server.control.quadratic import (
 from server.errors import LinkTooSlow, UGVLinkDown
 from server.fleet import Peer, Priority, closing_in
 from server.link import LinkState
-from server.nav_states import LIVE_STATES, Event, NavState, step
-from server.planning.hpf import HarmonicPlanner
+from server.nav_states import (
+    LIVE_STATES,
+    Command,
+    Event,
+    NavigatorParams,
+    NavState,
+    step,
+)
+from server.nav_states import PlannerFactory as PlannerFactory
+from server.plan_job import PlanJob, PlanResult
 from server.planning.interfaces import Plan, Planner
-from server.status import LiveStatus, Mover, ReplanTimes
-from server.vision.live import LiveObstacles, LiveParams, LiveView
+from server.status import LiveStatus
+from server.vision.live import LiveObstacles, LiveView
 from server.vision.localize import PoseEstimate, UGVNotFound, localize
 from server.vision.obstacles import Disc, ObstacleMap, obstacle_map_from_frame
-from server.world import (
-    NO_PLAN,
-    STATIC_MAP,
-    BoolGrid,
-    FrameOffer,
-    PlannerFactory,
-    WorldJob,
-    WorldResult,
-    WorldWork,
-)
+from server.world import FrameOffer, LiveWorld, WorldResult, WorldWork
 from shared.errors import GoalUnreachable, IspaceError
 from shared.geometry import GridGeometry
-
-REPLAN_LOG = 512  # re-solve times kept for the status's percentiles
-RATE_WINDOW_S = 5.0  # replans per second are counted over this
-
-
-@dataclass(frozen=True, slots=True)
-class Command:
-    """A velocity command for one frame; seq and t_capture let the loop measure delay."""
-
-    seq: int
-    t_capture: float
-    linear_x: float
-    angular_z: float
-    state: NavState
-    gain: float = 1.0
-
-    @property
-    def twist(self) -> Twist:
-        return Twist(self.linear_x, self.angular_z)
-
-
-@dataclass(frozen=True)
-class PlanJob:
-    """One planning request: pure, and safe to run on another thread."""
-
-    goal_xy: tuple[float, float]
-    start_xy: tuple[float, float]
-    free: npt.NDArray[np.bool_]
-    geometry: GridGeometry
-    planner: Planner | None
-    make_planner: PlannerFactory
-
-    def run(self) -> PlanResult:
-        """Plan; a GoalUnreachable (or other typed error) comes back as the result."""
-        planner = self.planner or self.make_planner(self.free, self.geometry)
-        try:
-            plan = planner.plan(self.start_xy, self.goal_xy)
-        except IspaceError as err:
-            return PlanResult(self, planner, None, err)
-        prepare = getattr(plan, "prepare", None)
-        if prepare is not None:
-            prepare()  # off the frame path (the server runs this job on a thread)
-        return PlanResult(self, planner, plan, None)
-
-
-@dataclass(frozen=True)
-class PlanResult:
-    job: PlanJob
-    planner: Planner
-    plan: Plan | None
-    error: IspaceError | None
-
-
-class NavigatorParams(BaseModel):
-    """The Navigator's own parameters (the controller and the GSM have theirs)."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=True)
-
-    goal_tolerance_m: float = Field(0.05, gt=0.0, description="goal reached within this")
-    make_planner: PlannerFactory = HarmonicPlanner
-    live: LiveParams | None = Field(
-        default_factory=LiveParams,
-        description="obstacles from every frame; None: the map of the upload or the "
-        "first frame only (the paper's frozen world)",
-    )
-    reaction_s: float = Field(
-        0.5,
-        ge=0.0,
-        le=10.0,
-        description="what the UGV needs to react to a mover and stop: each mover is "
-        "inflated by where it can be this much after its command acts, too",
-    )
-    peer_guard: bool = Field(
-        True,
-        description="hold a command that would drive into another UGV sooner than "
-        "stopping would (server.fleet.closing_in), whatever the plan, which may lag",
-    )
-    blocked_wait_s: float = Field(
-        30.0,
-        gt=0.0,
-        description="how long a UGV with no way to its goal waits for one to open before "
-        "the goal is given up as unreachable",
-    )
 
 
 class Navigator:
@@ -180,21 +94,9 @@ class Navigator:
         self._planner: Planner | None = planner
         self._job_issued = False
         # The live world: what each frame shows beyond the empty workspace.
-        self.live: LiveObstacles | None = None
-        self.live_view: LiveView | None = None
-        self.replans = 0
-        self.replan_log: deque[tuple[float, float]] = deque(maxlen=REPLAN_LOG)  # (now, ms)
+        self.world = LiveWorld()
         self.blocked_since: float | None = None
-        # Which live map the plan was made on: each change of the live map is a new
-        # version; STATIC_MAP is the map of the upload or the first frame alone.
-        self._live_version = 0
-        self._plan_version = STATIC_MAP
-        self._tried_version = STATIC_MAP  # the live map the last replan was tried on
-        self._last_capture: float | None = None
         self._found = False  # whether the last frame showed the UGV
-        self._world_busy = False  # a WorldJob is out (see world_job)
-        self._job_out_at: float | None = None  # when it was handed out
-        self.world_lag_s = 0.0  # how late re-solves land, smoothed (see world_finished)
         # Bumped whenever a WorldJob's re-solve would no longer apply: a new map, goal
         # or plan, a cancel.
         self._generation = 0
@@ -208,9 +110,23 @@ class Navigator:
         # would have driven into them, which a re-solve has not caught up with yet.
         self.held_by: tuple[str, ...] = ()
         self._yield_plan: Plan | None = None  # the plan that leads to yield_xy
-        self._planned_at = -math.inf  # when the live world last made the plan
-        self._peer_cells: BoolGrid | None = None
-        self._peer_states: tuple[tuple[str, bool, bool], ...] = ()
+
+    # What the live world shows (read-only here; the record is ``world``'s).
+    @property
+    def live(self) -> LiveObstacles | None:
+        return self.world.live
+
+    @property
+    def live_view(self) -> LiveView | None:
+        return self.world.view
+
+    @property
+    def replans(self) -> int:
+        return self.world.replans
+
+    @property
+    def replan_log(self) -> deque[tuple[float, float]]:
+        return self.world.replan_log
 
     # The link as the Session records it (read-only here).
     @property
@@ -259,15 +175,9 @@ class Navigator:
         self.obstacles = obstacles
         self._planner = planner
         self._generation += 1
-        self.live = None
-        self.live_view = None
-        self._plan_version = STATIC_MAP
-        if self.params.live is None:
-            return
-        if live is not None:
-            self.live = live
-        elif background is not None:
-            self.live = LiveObstacles(background, obstacles, self.params.live)
+        if self.params.live is not None and live is None and background is not None:
+            live = LiveObstacles(background, obstacles, self.params.live)
+        self.world = LiveWorld(live if self.params.live is not None else None)
 
     def set_goal(self, goal_xy: tuple[float, float]) -> None:
         self.goal_xy = goal_xy
@@ -308,7 +218,7 @@ class Navigator:
         self._planner = result.planner
         if result.plan is not None:
             self.plan = result.plan
-            self._plan_version = STATIC_MAP  # so the next frame replans if need be
+            self.world.plan_made_on_static()  # so the next frame replans if need be
             self._generation += 1
             self._fire(Event.PLAN_READY)
         elif isinstance(result.error, GoalUnreachable):
@@ -404,11 +314,13 @@ class Navigator:
                 # The frame is the empty workspace but for the UGV: what it hides is
                 # learned once the UGV drives off.
                 disc = self._ugv_disc() if found else None
-                self.live = LiveObstacles(
-                    image,
-                    self.obstacles,
-                    self.params.live,
-                    background_ugvs=() if disc is None else (disc,),
+                self.world = LiveWorld(
+                    LiveObstacles(
+                        image,
+                        self.obstacles,
+                        self.params.live,
+                        background_ugvs=() if disc is None else (disc,),
+                    )
                 )
         twist = STOP
         if found and self.link_up and self._fire(Event.UGV_FOUND):
@@ -464,7 +376,8 @@ class Navigator:
         ``now - t_capture`` old, a command acts ``command_delay_s`` after it is sent,
         the next frame comes a frame later, and the UGV needs ``reaction_s`` to react.
         """
-        if self.live is None:
+        live = self.world.live
+        if live is None:
             return WorldWork(None, None)
         disc = self._ugv_disc()  # where it was last seen, if not found now: still not new
         assert self.params.live is not None
@@ -475,20 +388,12 @@ class Navigator:
             discs.append(Disc(row, col, p.radius_m / res + self.params.live.ugv_mask_margin_px))
         # Every frame goes to the model, so that it sees frames in a row even while a
         # re-solve is out: the next job's view then observes those that waited.
-        offer = FrameOffer(self.live, image, t_capture, tuple(discs))
-        if self._world_busy:
-            return WorldWork(offer, None)
-        # Its re-solve steers commands until the next one lands: movers are swept that
-        # much further too (nothing, when re-solves keep up with the frames).
-        horizon = self._reaction_horizon(t_capture, now) + self.world_lag_s
-        self._last_capture = t_capture
-        self._job_out_at = now
+        offer = FrameOffer(live, image, t_capture, tuple(discs))
         follow = self._found and self.state in LIVE_STATES
-        self._world_busy = True
-        job = WorldJob(
-            live=self.live,
-            t_capture=t_capture,
-            horizon_s=horizon,
+        job = self.world.job(
+            t_capture,
+            now,
+            self._reaction_horizon(t_capture, now),
             follow=follow and self.goal_xy is not None and self.pose is not None,
             blocked=self.state == NavState.BLOCKED,
             start_xy=None if self.pose is None else (self.pose.x, self.pose.y),
@@ -496,58 +401,38 @@ class Navigator:
             planner=self._planner,
             make_planner=self.params.make_planner,
             geometry=self.geometry,
-            live_version=self._live_version,
-            plan_version=self._plan_version,
-            tried_version=self._tried_version,
             generation=self._generation,
             peers=self.peers,
             priority=self.priority,
             grow_m=self.params.live.robot_radius_m + self.params.live.margin_m,
             yielding=self.state == NavState.YIELDING,
-            peer_cells=self._peer_cells,
             yield_xy=self.yield_xy if self.state == NavState.YIELDING else None,
-            plan_age_s=now - self._planned_at,
-            peer_states=self._peer_states,
             held=bool(self.held_by),
-            previous_free=None if self.live_view is None else self.live_view.free,
         )
         return WorldWork(offer, job)
 
     def _reaction_horizon(self, t_capture: float, now: float) -> float:
         """How far ahead of ``t_capture`` what moves must be foreseen (see
         :meth:`world_job`): the frame's age, the command's delay, a frame, a reaction."""
-        frame_s = 0.0 if self._last_capture is None else max(0.0, t_capture - self._last_capture)
+        last = self.world.last_capture
+        frame_s = 0.0 if last is None else max(0.0, t_capture - last)
         horizon = (now - t_capture) + self.command_delay_s + min(frame_s, 0.5)
         return horizon + self.params.reaction_s
 
     def world_abandoned(self) -> None:
         """The job :meth:`world_job` handed out will not finish (it raised)."""
-        self._world_busy = False
-        self._job_out_at = None
+        self.world.abandoned()
 
     def world_finished(self, result: WorldResult, now: float) -> None:
         """Take a :class:`WorldJob`'s result: the live view, and the re-solved field or
         its absence (BLOCKED; a way again: NAVIGATING). A result for a map, goal or plan
         since replaced is dropped; the wait limit is checked either way."""
-        self._world_busy = False
-        if self._job_out_at is not None:
-            # How late a job's result lands: at once to a longer lag, slowly to a shorter.
-            lag = max(0.0, now - self._job_out_at)
-            self.world_lag_s = lag if lag > self.world_lag_s else 0.9 * self.world_lag_s + 0.1 * lag
-            self._job_out_at = None
-        job = result.job
-        if job.live is not self.live:
+        if not self.world.landed(result, now):
             return  # a new map replaced the live world meanwhile
-        self.live_view = result.view
-        self._live_version = result.live_version
-        self._peer_cells = result.peer_cells
-        self._peer_states = result.peer_states
-        if result.replanned:
-            self.replans += 1
-            self.replan_log.append((now, result.replan_ms))
         event = result.event
-        if event is not None and job.generation == self._generation and self.state in LIVE_STATES:
-            self._tried_version = result.live_version
+        current = result.job.generation == self._generation and self.state in LIVE_STATES
+        if event is not None and current:
+            self.world.tried(result.live_version)
             self._take_world_event(event, result, now)
         wait = self.params.blocked_wait_s
         expired = self.blocked_since is not None and now - self.blocked_since >= wait
@@ -562,7 +447,7 @@ class Navigator:
         then the state, by the table (which ignores a way that is still clear, a block
         that goes on, and a yield under way)."""
         if event == Event.YIELD:
-            self._plan_version = NO_PLAN  # no way to the goal: retried as things move
+            self.world.way_lost()  # no way to the goal: retried as things move
             self.yield_xy = result.yield_xy
             self.yielding_to = result.yielding_to
             if result.plan is not None:
@@ -573,16 +458,15 @@ class Navigator:
                 self.blocked_since = None
                 self.last_error = None
         elif event == Event.PATH_CLEAR:
-            self._plan_version = result.live_version
+            self.world.way_found(result.live_version, now)
             self.plan = result.plan
-            self._planned_at = now
             self.yield_xy = None
             self.yielding_to = ()
             if self._fire(Event.PATH_CLEAR):
                 self.blocked_since = None
                 self.last_error = None
         else:
-            self._plan_version = NO_PLAN
+            self.world.way_lost()
             if self._fire(Event.PATH_BLOCKED):
                 self.yield_xy = None
                 self.yielding_to = ()
@@ -591,38 +475,10 @@ class Navigator:
 
     def live_status(self) -> LiveStatus | None:
         """The live world as the status shows it (None: a frozen world)."""
-        view = self.live_view
         if self.params.live is None:
             return None
-        ms = sorted(m for _t, m in self.replan_log)
-        recent = (
-            [t for t, _m in self.replan_log if t > self.replan_log[-1][0] - RATE_WINDOW_S]
-            if ms
-            else []
-        )
-        method = getattr(self._planner, "replan_method", None)
-        return LiveStatus(
-            replans=self.replans,
-            replans_per_s=len(recent) / RATE_WINDOW_S,
-            replan_ms=None
-            if not ms
-            else ReplanTimes(
-                p50=ms[len(ms) // 2], p95=ms[min(len(ms) - 1, int(0.95 * len(ms)))], max=ms[-1]
-            ),
-            replan_method=method,
-            world_lag_s=self.world_lag_s,
-            blocked_since=self.blocked_since,
-            yield_point=None if self.yield_xy is None else list(self.yield_xy),
-            yielding_to=list(self.yielding_to),
-            held_by=list(self.held_by),
-            obstacle_cells=0 if view is None else int(view.obstacles.sum()),
-            blocked_cells=0 if view is None else int(view.blocked.sum()),
-            movers=[]
-            if view is None
-            else [
-                Mover(id=t.id, x=t.x, y=t.y, vx=t.vx, vy=t.vy, radius_m=t.radius_m)
-                for t in view.tracks
-            ],
+        return self.world.status(
+            self._planner, self.blocked_since, self.yield_xy, self.yielding_to, self.held_by
         )
 
     def _yield(self, t_capture: float, now: float) -> Twist:

@@ -18,7 +18,8 @@ from server.control.gsm import DriveModel, GainScheduler, GsmOptions, Schedule
 from server.control.quadratic import Controller, QuadraticCurveController, QuadraticParams
 from server.fleet import Priority
 from server.link import LinkState
-from server.navigator import Navigator, NavigatorParams
+from server.nav_states import NavigatorParams
+from server.navigator import Navigator
 from server.planning.interfaces import Planner
 from server.vision.live import LiveObstacles
 from server.vision.localize import PoseEstimate

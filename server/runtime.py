@@ -37,9 +37,9 @@ from server.errors import (
 )
 from server.fleet import Seen, priority_key
 from server.fleet_loop import locate_fleet, tell_peers
-from server.nav_states import ACTIVE_STATES, NavState
-from server.navigator import NavigatorParams, PlanResult
+from server.nav_states import ACTIVE_STATES, NavigatorParams, NavState
 from server.navigator_factory import NavigatorSpec, Workspace
+from server.plan_job import PlanResult
 from server.planning.goal_check import goal_cell, map_cell
 from server.planning.hpf import HarmonicPlanner
 from server.run_summary import summarize

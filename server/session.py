@@ -41,9 +41,10 @@ import numpy.typing as npt
 from server.errors import LinkTooSlow, WorkspaceReplaced
 from server.fleet import Peer, priority_key
 from server.link import LinkState
-from server.nav_states import NavState
-from server.navigator import Command, Navigator, PlanJob, PlanResult
+from server.nav_states import Command, NavState
+from server.navigator import Navigator
 from server.navigator_factory import NavigatorSpec, Workspace
+from server.plan_job import PlanJob, PlanResult
 from server.planning.interfaces import Plan
 from server.planning.path_error import distance_to_path
 from server.status import Point, Pose, Reference, UGVStatus

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections import deque
 from dataclasses import dataclass, replace
 from typing import Protocol, runtime_checkable
 
@@ -20,14 +20,14 @@ import numpy as np
 import numpy.typing as npt
 
 from server.fleet import Peer, Priority, keep_out, peer_block, reachable, yield_point
-from server.nav_states import Event
+from server.nav_states import Event, PlannerFactory
 from server.planning.interfaces import Plan, Planner
+from server.status import LiveStatus, Mover, ReplanTimes
 from server.vision.live import LiveObstacles, LiveView
 from server.vision.obstacles import Disc
 from shared.errors import GoalOccupied, GoalUnreachable, IspaceError
 from shared.geometry import GridGeometry
 
-PlannerFactory = Callable[[npt.NDArray[np.bool_], GridGeometry], Planner]
 BoolGrid = npt.NDArray[np.bool_]
 PEER_REPLAN_S = 0.2  # a plan is kept this long while only other UGVs move (see WorldJob)
 STATIC_MAP = -1  # the live-map version of a plan made on the static map
@@ -256,3 +256,168 @@ class WorldResult:
         if self.yield_xy is not None:
             return Event.YIELD
         return Event.PATH_CLEAR if self.plan is not None else Event.PATH_BLOCKED
+
+
+REPLAN_LOG = 512  # re-solve times kept for the status's percentiles
+RATE_WINDOW_S = 5.0  # replans per second are counted over this
+
+
+class LiveWorld:
+    """One Navigator's record of its live world: the model it shares with the fleet,
+    the newest view, which live map its plan was made on, the job out, and the log of
+    re-solves. The Navigator owns it, and it decides nothing: the policy is the job's
+    (:meth:`WorldJob.run`), the state the Navigator's table."""
+
+    def __init__(self, live: LiveObstacles | None = None) -> None:
+        self.live = live
+        self.view: LiveView | None = None
+        self.replans = 0
+        self.replan_log: deque[tuple[float, float]] = deque(maxlen=REPLAN_LOG)  # (now, ms)
+        # Which live map the plan was made on: each change of the live map is a new
+        # version; STATIC_MAP is the map of the upload or the first frame alone.
+        self.live_version = 0
+        self.plan_version = STATIC_MAP
+        self.tried_version = STATIC_MAP  # the live map the last replan was tried on
+        self.busy = False  # a WorldJob is out
+        self.job_out_at: float | None = None  # when it was handed out
+        self.lag_s = 0.0  # how late re-solves land, smoothed (see landed)
+        self.last_capture: float | None = None  # of the frame of the last job
+        self.planned_at = -math.inf  # when the live world last made the plan
+        self.peer_cells: BoolGrid | None = None
+        self.peer_states: tuple[tuple[str, bool, bool], ...] = ()
+
+    def job(
+        self,
+        t_capture: float,
+        now: float,
+        horizon_s: float,
+        *,
+        follow: bool,
+        blocked: bool,
+        start_xy: tuple[float, float] | None,
+        goal_xy: tuple[float, float] | None,
+        planner: Planner | None,
+        make_planner: PlannerFactory,
+        geometry: GridGeometry,
+        generation: int,
+        peers: tuple[Peer, ...],
+        priority: Priority,
+        grow_m: float,
+        yielding: bool,
+        yield_xy: tuple[float, float] | None,
+        held: bool,
+    ) -> WorldJob | None:
+        """The frame's job, from the Navigator's part (the keywords) and this record's;
+        None while the previous job is out (newest wins). Its re-solve steers commands
+        until the next one lands, so movers are swept that much further too (nothing,
+        when re-solves keep up with the frames)."""
+        if self.busy or self.live is None:
+            return None
+        self.busy = True
+        self.last_capture = t_capture
+        self.job_out_at = now
+        return WorldJob(
+            live=self.live,
+            t_capture=t_capture,
+            horizon_s=horizon_s + self.lag_s,
+            follow=follow,
+            blocked=blocked,
+            start_xy=start_xy,
+            goal_xy=goal_xy,
+            planner=planner,
+            make_planner=make_planner,
+            geometry=geometry,
+            live_version=self.live_version,
+            plan_version=self.plan_version,
+            tried_version=self.tried_version,
+            generation=generation,
+            peers=peers,
+            priority=priority,
+            grow_m=grow_m,
+            yielding=yielding,
+            peer_cells=self.peer_cells,
+            yield_xy=yield_xy,
+            plan_age_s=now - self.planned_at,
+            peer_states=self.peer_states,
+            held=held,
+            previous_free=None if self.view is None else self.view.free,
+        )
+
+    # Which live map the plan followed was made on, as the Navigator takes events.
+    def plan_made_on_static(self) -> None:
+        self.plan_version = STATIC_MAP
+
+    def way_found(self, live_version: int, now: float) -> None:
+        self.plan_version = live_version
+        self.planned_at = now
+
+    def way_lost(self) -> None:
+        self.plan_version = NO_PLAN
+
+    def tried(self, live_version: int) -> None:
+        self.tried_version = live_version
+
+    def abandoned(self) -> None:
+        """The job handed out will not finish (it raised)."""
+        self.busy = False
+        self.job_out_at = None
+
+    def landed(self, result: WorldResult, now: float) -> bool:
+        """Take what a job saw; False for a job of a live model since replaced (a new
+        map), whose result is dropped."""
+        self.busy = False
+        if self.job_out_at is not None:
+            # How late a job's result lands: at once to a longer lag, slowly to a shorter.
+            lag = max(0.0, now - self.job_out_at)
+            self.lag_s = lag if lag > self.lag_s else 0.9 * self.lag_s + 0.1 * lag
+            self.job_out_at = None
+        if result.job.live is not self.live:
+            return False
+        self.view = result.view
+        self.live_version = result.live_version
+        self.peer_cells = result.peer_cells
+        self.peer_states = result.peer_states
+        if result.replanned:
+            self.replans += 1
+            self.replan_log.append((now, result.replan_ms))
+        return True
+
+    def status(
+        self,
+        planner: Planner | None,
+        blocked_since: float | None,
+        yield_xy: tuple[float, float] | None,
+        yielding_to: tuple[str, ...],
+        held_by: tuple[str, ...],
+    ) -> LiveStatus:
+        """The live world as the status shows it."""
+        view = self.view
+        ms = sorted(m for _t, m in self.replan_log)
+        recent = (
+            [t for t, _m in self.replan_log if t > self.replan_log[-1][0] - RATE_WINDOW_S]
+            if ms
+            else []
+        )
+        return LiveStatus(
+            replans=self.replans,
+            replans_per_s=len(recent) / RATE_WINDOW_S,
+            replan_ms=None
+            if not ms
+            else ReplanTimes(
+                p50=ms[len(ms) // 2], p95=ms[min(len(ms) - 1, int(0.95 * len(ms)))], max=ms[-1]
+            ),
+            replan_method=getattr(planner, "replan_method", None),
+            world_lag_s=self.lag_s,
+            blocked_since=blocked_since,
+            yield_point=None if yield_xy is None else list(yield_xy),
+            yielding_to=list(yielding_to),
+            held_by=list(held_by),
+            obstacle_cells=0 if view is None else int(view.obstacles.sum()),
+            blocked_cells=0 if view is None else int(view.blocked.sum()),
+            movers=[]
+            if view is None
+            else [
+                Mover(id=t.id, x=t.x, y=t.y, vx=t.vx, vy=t.vy, radius_m=t.radius_m)
+                for t in view.tracks
+            ],
+        )

@@ -116,7 +116,7 @@ def test_navigator_params_are_frozen_and_validated():
     import pydantic
     import pytest
 
-    from server.navigator import NavigatorParams
+    from server.nav_states import NavigatorParams
 
     with pytest.raises(pydantic.ValidationError):
         NavigatorParams(goal_tolerance_m=0.0)

@@ -19,7 +19,7 @@ from fastapi.testclient import TestClient
 from camera_sim.camera import Camera
 from camera_sim.scenes import scene_by_name
 from server.app import create_app
-from server.navigator import NavigatorParams
+from server.nav_states import NavigatorParams
 from server.runtime import ServerRuntime
 from server.settings import ServerSettings
 from shared.wire import encode_frame
