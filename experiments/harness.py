@@ -37,6 +37,7 @@ from experiments.scoring import (
     prediction_stats,
     step_sample,
 )
+from server.actions import Action, SampleRecord, Send, StoreSample
 from server.control.gsm import DriveModel, GainSchedule, GsmOptions
 from server.control.quadratic import Controller, QuadraticParams
 from server.fleet_loop import locate_fleet, tell_peers
@@ -46,7 +47,7 @@ from server.nav_states import NavigatorParams, NavState, PlannerFactory
 from server.navigator import Navigator
 from server.navigator_factory import NavigatorSpec, Workspace
 from server.planning.hpf import HarmonicPlanner
-from server.session import Action, SampleRecord, Send, Session, StoreSample
+from server.session import Session
 from server.vision.live import LiveObstacles
 from server.world import WorldResult
 from shared.delay import DelayModel, DelaySpec, Distribution, OrderedLink

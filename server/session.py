@@ -32,12 +32,12 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
-from dataclasses import dataclass, field, fields
-from typing import Any
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
 
+from server.actions import Action, CloseRun, ClosingRun, SampleRecord, Send, StoreSample
 from server.errors import LinkTooSlow, WorkspaceReplaced
 from server.fleet import Peer, priority_key
 from server.link import LinkState
@@ -63,76 +63,6 @@ SPEED_SMOOTHING_S = 0.3
 LINK_VERDICTS = 3  # acknowledgements in a row that make a link too slow, or fast again
 # The states in which a run ends by itself: the Navigator arrived or gave up.
 ENDING_STATES = frozenset({NavState.ARRIVED, NavState.UNREACHABLE})
-
-
-@dataclass(slots=True)
-class SampleRecord:
-    """One control step of a run: what the server estimated and sent, and (from the
-    command's acknowledgement) what truly happened. The run store's row."""
-
-    run_id: int
-    t: float  # when the command was sent
-    seq: int
-    t_capture: float  # of the frame it answers (for the loop delay, not stored)
-    est_x: float | None
-    est_y: float | None
-    est_theta: float | None
-    linear_x: float
-    angular_z: float
-    gain: float
-    state: str
-    camera_latency_s: float | None
-    processing_s: float | None = None  # frame received to command sent (the shell's)
-    loop_delay_s: float | None = None
-    rtt_s: float | None = None
-    true_x: float | None = None
-    true_y: float | None = None
-    true_theta: float | None = None
-    # Where the controller steered for this step (None unless it was navigating).
-    ref_x: float | None = None
-    ref_y: float | None = None
-
-    def as_dict(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
-
-
-@dataclass
-class ClosingRun:
-    """A run that has ended but whose last commands are still in flight: their samples
-    wait for their acknowledgements (the true pose) until ``deadline``."""
-
-    run_id: int
-    state: str
-    reference: npt.NDArray[np.float64] | None
-    final: dict[str, Any]
-    deadline: float
-    retry_at: float = -math.inf  # after the store failed to take it
-
-
-@dataclass(frozen=True)
-class Send:
-    """Send this command to the UGV."""
-
-    msg: CommandMsg
-
-
-@dataclass(frozen=True)
-class StoreSample:
-    """Store this control step of a run."""
-
-    sample: SampleRecord
-
-
-@dataclass(frozen=True)
-class CloseRun:
-    """Store these last samples of an ended run, then its end state and metrics; then
-    say :meth:`Session.run_closed` (or :meth:`Session.retry_later`)."""
-
-    run: ClosingRun
-    samples: list[SampleRecord]
-
-
-Action = Send | StoreSample | CloseRun
 
 
 @dataclass

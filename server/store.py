@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from server.actions import SampleRecord
 from server.errors import StoreUnavailable
-from server.session import SampleRecord
 
 log = logging.getLogger("ispace.store")
 # How long a write waits for another process's lock on the file before it gives up (the

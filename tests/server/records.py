@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from server.session import SampleRecord
+from server.actions import SampleRecord
 
 
 def record(run_id: int, t: float, **values: Any) -> SampleRecord:

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from server.session import SampleRecord
+from server.actions import SampleRecord
 from server.store import MAP, PLAN, RunStore, pack_map, pack_path
 from server.viz.recording import run_mcap
 from tests.foxglove_decode import grid_cells, read_mcap, yaw
