@@ -15,7 +15,8 @@ import time
 
 from camera_sim.camera import Camera
 from camera_sim.scenes import DEFAULT_SCENE, scene_by_name
-from experiments.harness import RunConfig, run
+from experiments.harness import run
+from experiments.run_types import RunConfig
 from server.vision.localize import localize
 from shared.images import decode_image
 

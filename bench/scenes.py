@@ -9,7 +9,8 @@ from __future__ import annotations
 import argparse
 
 from camera_sim.scenes import STILL_SCENES, scene_by_name
-from experiments.harness import RunConfig, run
+from experiments.harness import run
+from experiments.run_types import RunConfig
 from experiments.runner import GSM_VARIANTS
 from server.control.gsm import GsmOptions
 

@@ -157,7 +157,7 @@ class UGVLaunch:
 
 def fleet_of(spec: Scenario) -> list[UGVLaunch]:
     """The UGVs of a scenario, each with its marker (see ``markers_of``)."""
-    from experiments.harness import markers_of
+    from experiments.run_types import markers_of
 
     return [
         UGVLaunch(u.id, (u.start[0], u.start[1], math.radians(u.start[2])), m)

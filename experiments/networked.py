@@ -19,8 +19,9 @@ import numpy as np
 from camera_sim.camera import Camera
 from camera_sim.scenes import scene_by_name
 from experiments.catalog import MAIN_SCENE
-from experiments.harness import RunConfig, run
+from experiments.harness import run
 from experiments.launcher import LocalSystem, completed_run
+from experiments.run_types import RunConfig
 from server.control.gsm import GsmOptions
 from server.maps import image_map
 from server.nav_states import ACTIVE_STATES

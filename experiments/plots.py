@@ -21,7 +21,7 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
     from camera_sim.scenes import Scene
-    from experiments.harness import RunResult
+    from experiments.run_types import RunResult
 
 MeanSd = tuple[float, float]
 Series = dict[str, tuple[list[float], list[float]]]

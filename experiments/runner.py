@@ -19,7 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from camera_sim.scenes import Pose, Scene, scene_by_name, scene_from_scenario
-from experiments.harness import LinkCase, RunConfig, RunResult, run
+from experiments.harness import run
+from experiments.run_types import LinkCase, RunConfig, RunResult
 from server.control.gsm import GainSchedule, GsmOptions
 from server.control.quadratic import Controller, ControlOutput, QuadraticParams
 from server.nav_states import PlannerFactory

@@ -34,7 +34,8 @@ from camera_sim.scenes import (
     user_workspace,
 )
 from experiments.arguments import floats, number, seed, writable_path
-from experiments.harness import LINK_CASES, RunConfig, run
+from experiments.harness import run
+from experiments.run_types import LINK_CASES, RunConfig
 from experiments.runner import GSM_VARIANTS
 from experiments.scoring import Clearance
 from server.control.gsm import GsmOptions

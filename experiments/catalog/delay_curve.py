@@ -28,8 +28,8 @@ from experiments.catalog.common import (
     mean_sd,
     seeds_of,
 )
-from experiments.harness import LINK_CASES
 from experiments.plots import Series, delay_curve_plot
+from experiments.run_types import LINK_CASES
 from experiments.runner import RunSpec
 from ugv_client.intake import MAX_COMMAND_AGE_S
 

@@ -14,8 +14,9 @@ from experiments.catalog.common import (
     any_true,
     seeds_of,
 )
-from experiments.harness import RunConfig, run
+from experiments.harness import run
 from experiments.plots import turnaround_plot
+from experiments.run_types import RunConfig
 from experiments.runner import RunSpec
 from server.control.quadratic import QuadraticParams
 

@@ -6,8 +6,9 @@ from pathlib import Path
 
 from camera_sim.scenes import STILL_SCENES, scene_by_name
 from experiments.catalog.common import Experiment, Row, col, count_true, fmt, group, seeds_of
-from experiments.harness import RunConfig, run
+from experiments.harness import run
 from experiments.plots import plot_run
+from experiments.run_types import RunConfig
 from experiments.runner import RunSpec
 
 

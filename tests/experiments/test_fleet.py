@@ -9,7 +9,8 @@ import pytest
 
 import ispace_cli
 from camera_sim.scenes import builtin_scenario, scene_from_scenario
-from experiments.harness import RunConfig, markers_of, run_fleet
+from experiments.harness import run_fleet
+from experiments.run_types import RunConfig, markers_of
 from server.control.gsm import GsmOptions
 from shared.scenario import parse_scenario
 from tests.documented import documented

@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 
 from camera_sim.scenes import STILL_SCENES, scene_by_name
-from experiments.harness import RunConfig, Simulation, run
+from experiments.harness import Simulation, run
+from experiments.run_types import RunConfig
 from server.control.gsm import GsmOptions
 from ugv_client.kinematics import UGVParams
 

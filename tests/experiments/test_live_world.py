@@ -6,7 +6,8 @@ import pytest
 
 from camera_sim.scenes import Round, Scene, scene_by_name, scene_from_scenario
 from experiments.catalog.moving import cases, door
-from experiments.harness import RunConfig, run
+from experiments.harness import run
+from experiments.run_types import RunConfig
 from experiments.scoring import Contacts
 from server.control.gsm import GsmOptions
 from shared.scenario import parse_scenario

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from camera_sim.perspective import Perspective
 from camera_sim.scenes import scene_by_name
-from experiments.harness import RunConfig, run
+from experiments.harness import run
+from experiments.run_types import RunConfig
 from server.control.gsm import GsmOptions
 
 

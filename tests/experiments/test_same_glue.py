@@ -9,7 +9,8 @@ from dataclasses import dataclass
 
 from camera_sim.camera import Camera
 from camera_sim.scenes import builtin_scenario, scene_by_name, scene_from_scenario
-from experiments.harness import RunConfig, Simulation, fleet_simulation
+from experiments.harness import Simulation, fleet_simulation
+from experiments.run_types import RunConfig
 from server.control.gsm import GsmOptions
 from server.runtime import ServerRuntime
 from server.settings import ServerSettings
