@@ -45,7 +45,7 @@ from bench.replan import mover_stamp
 from camera_sim.camera import Camera
 from camera_sim.scenes import DEFAULT_SCENE, Round, Scene, builtin_scenario, scene_from_scenario
 from server.planning.hpf import HarmonicPlanner
-from server.planning.replan import compile_kernels
+from server.planning.live import compile_kernels
 from server.vision.edges import detect_edges
 from server.vision.localize import LocalizerParams, PoseEstimate, UGVNotFound, localize
 from server.vision.markers import localize_markers

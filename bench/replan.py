@@ -23,8 +23,8 @@ and a cold ``LaplaceMap(free).field(goal)`` (factorize, then solve) at the camer
 the coarser grid alone buys). Guidance success
 is judged as bench/hpf.py judges it, on a uniform sample of start cells connected to
 the goal, plus the field's local maxima (any but the goal is a failure).
-``--alternatives`` also times the candidates that were not chosen, each over all
-frames. The exit status is 1 if any of our fields fails guidance.
+``--alternatives`` also times the candidates that were not chosen (bench/live_variants.py),
+each over all frames. The exit status is 1 if any of our fields fails guidance.
 """
 
 from __future__ import annotations
@@ -44,10 +44,11 @@ import numpy as np
 import numpy.typing as npt
 
 from bench.hpf import spsolve_field
+from bench.live_variants import AGGREGATION, GCR, STATIC_SCALE, SolverOptions
 from bench.maps import BenchMap
 from camera_sim.scenes import REFERENCE_GEOMETRY, Box, Round, Scene, draw_shapes, scene_by_name
 from server.planning.hpf import HarmonicField, LaplaceMap
-from server.planning.replan import (
+from server.planning.live import (
     LiveField,
     LiveFieldSolver,
     field_factor,
@@ -280,7 +281,7 @@ class Method:
         self.solver = (
             self.live.solver
             if self.live is not None
-            else LiveFieldSolver(static, **ALTERNATIVES[name])  # type: ignore[arg-type]
+            else LiveFieldSolver(static, **ALTERNATIVES[name])
         )
 
     @property
@@ -295,15 +296,16 @@ class Method:
 
 
 OURS = "ours"
-ALTERNATIVES: dict[str, dict[str, object]] = {
-    # What the server runs (server.planning.replan.LiveField): warm multigrid V-cycles
+ALTERNATIVES: dict[str, SolverOptions] = {
+    # What the server runs (server.planning.live.LiveField): warm multigrid V-cycles
     # on a 2.5 cm grid pooled from the camera's 1.25 cm one, to LIVE_TOLERANCE.
     OURS: {},
     # The same solver on the camera's own grid, to 1e-7.
     "full-grid": {},
-    "static-scale": {"warm": False},  # scaled by the static field every frame
-    "gcr": {"krylov": True},  # GCR accelerated by the V-cycle
-    "aggregation": {"multigrid": "aggregation"},  # 2 x 2 aggregates, K-cycle
+    # The candidates not chosen (bench/live_variants.py), on the camera's grid too:
+    "static-scale": STATIC_SCALE,  # scaled by the static field every frame
+    "gcr": GCR,  # GCR accelerated by the V-cycle
+    "aggregation": AGGREGATION,  # 2 x 2 aggregates, K-cycle
 }
 
 
@@ -417,7 +419,7 @@ def main() -> None:
     for name, kw in ALTERNATIVES.items():
         if name == OURS:
             continue
-        solver = LiveFieldSolver(warm, **kw)  # type: ignore[arg-type]
+        solver = LiveFieldSolver(warm, **kw)
         for k in range(3):
             live = warm.copy()
             live[10 + k : 14 + k, 10:14] = False

@@ -226,7 +226,7 @@ def warm_up() -> WorkerRun:
 
     def call() -> dict[str, Any]:
         from experiments.runner import RunSpec, execute
-        from server.planning.replan import compile_kernels
+        from server.planning.live import compile_kernels
 
         compile_kernels()
         return execute(

@@ -18,7 +18,7 @@ def create_app(settings: ServerSettings) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if settings.live_world:
-            from server.planning.replan import compile_kernels
+            from server.planning.live import compile_kernels
 
             await asyncio.to_thread(compile_kernels)  # before it is ready: see its docstring
         runtime = ServerRuntime(settings)

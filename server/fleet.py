@@ -44,7 +44,7 @@ import numpy as np
 import numpy.typing as npt
 import skfmm
 
-from server.planning.replan import field_factor, pool_free
+from server.planning.live import field_factor, pool_free
 from server.vision.localize import PoseEstimate, UGVNotFound
 from server.vision.obstacles import Disc
 from shared.geometry import GridGeometry

@@ -310,12 +310,7 @@ def circles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 def test_no_import_circles():
     """Each circle is a pair of modules that cannot be read, tested or changed apart."""
-    left = [c for c in circles(import_graph()) if c not in PENDING_CIRCLES]
-    assert left == []
-
-
-# Being taken apart in this change (server.planning.live); the list is emptied with it.
-PENDING_CIRCLES = [["server.planning.hpf", "server.planning.replan"]]
+    assert circles(import_graph()) == []
 
 
 def test_the_circle_finder_finds_a_circle():

@@ -18,10 +18,11 @@ How it is solved, exactly and fast:
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from dataclasses import field as dataclass_field
 from functools import cached_property
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -39,9 +40,6 @@ from shared.errors import (
     SolverFailed,
 )
 from shared.geometry import GridGeometry
-
-if TYPE_CHECKING:
-    from server.planning.replan import LiveField
 
 BoolGrid = npt.NDArray[np.bool_]
 FloatGrid = npt.NDArray[np.float64]
@@ -290,6 +288,44 @@ GUIDANCE_STEP_M = 0.05
 look-ahead (Fig. 6 and Fig. 14 agree only so); never shorter than one pixel."""
 
 
+class LiveFields(Protocol):
+    """Fields re-solved on a live map every frame, on a grid of their own
+    (:class:`server.planning.live.LiveField`)."""
+
+    @property
+    def geometry(self) -> GridGeometry:
+        """The grid of the fields."""
+        ...
+
+    @property
+    def last_method(self) -> str:
+        """How the last field was solved, and on what grid."""
+        ...
+
+    def coarse_cell(self, xy: Point) -> Cell:
+        """The cell of the fields' grid at (x, y) meters."""
+        ...
+
+    def field(self, free: BoolGrid, goal_xy: Point, start_xy: Point) -> HarmonicField:
+        """The field toward ``goal_xy`` on the live map ``free`` (this map's pixels)."""
+        ...
+
+
+LiveFieldsFactory = Callable[[BoolGrid, GridGeometry, HPFParams], LiveFields]
+_LIVE_FIELDS: list[LiveFieldsFactory] = []  # the one provide_live_fields gave
+
+
+def provide_live_fields(factory: LiveFieldsFactory) -> None:
+    """Make ``factory`` what every :class:`HarmonicPlanner` re-solves live maps with.
+
+    :mod:`server.planning.live` builds on this module, so this module imports nothing
+    of it (no import circle): the live package calls this when it is first imported,
+    which wherever planners replan it is (``server.fleet`` imports it, and the server's
+    and the simulation's loops import ``server.fleet``).
+    """
+    _LIVE_FIELDS[:] = [factory]
+
+
 class HarmonicPlanner:
     """The HPF planner on one obstacle map: prepared once, then cheap for every goal."""
 
@@ -308,7 +344,7 @@ class HarmonicPlanner:
         self.geometry = geometry
         self.params = params or HPFParams()
         self.laplace = LaplaceMap(free, self.params)
-        self._live: LiveField | None = None  # made at the first replan
+        self._live: LiveFields | None = None  # made at the first replan
 
     def plan(self, start_xy: Point, goal_xy: Point) -> HarmonicPlan:
         """The field toward ``goal_xy``; GoalUnreachable if a barrier cuts off the start.
@@ -326,19 +362,19 @@ class HarmonicPlanner:
             )
         return HarmonicPlan(field, self.geometry, start_xy, self.step_px)
 
-    def prepare_live(self) -> LiveField:
+    def prepare_live(self) -> LiveFields:
         """The live field's solver for this map (made once: it factors the coarser
         static map), so that the first re-solve of a run does not pay for it."""
         if self._live is None:
-            from server.planning.replan import LiveField  # it builds on this module
-
-            self._live = LiveField(self.laplace.free, self.geometry, self.params)
+            if not _LIVE_FIELDS:
+                raise RuntimeError("no live fields to re-solve with: import server.planning.live")
+            self._live = _LIVE_FIELDS[0](self.laplace.free, self.geometry, self.params)
         return self._live
 
     def replan(self, free: BoolGrid, start_xy: Point, goal_xy: Point) -> HarmonicPlan:
         """The field toward ``goal_xy`` on a live map (this planner's map less what the
         camera sees arrive), re-solved at frame rate by
-        :class:`~server.planning.replan.LiveField` on a coarser grid.
+        :class:`~server.planning.live.LiveField` on a coarser grid.
 
         GoalOccupied when something stands on the goal, GoalUnreachable when the live
         obstacles cut the UGV off from it (both may pass: the world moves).

@@ -1,9 +1,11 @@
 import numpy as np
 import pytest
 
-from server.planning.hpf import LaplaceMap
-from server.planning.replan import LiveFieldSolver
+from bench.live_variants import AGGREGATION, GCR, STATIC_SCALE
+from server.planning.hpf import HarmonicPlanner, LaplaceMap
+from server.planning.live import LiveField, LiveFieldSolver
 from shared.errors import GoalOccupied, GoalOutOfBounds, NoFreeSpace
+from shared.geometry import GridGeometry
 from shared.mazes import perfect_maze
 from tests import fields
 
@@ -135,12 +137,28 @@ def test_errors_are_those_of_the_direct_solver(rng):
 
 
 def test_alternatives_agree_too(rng):
+    """The candidates not chosen, which bench.replan --alternatives times."""
     static = static_map(rng)
     goal = (30, 70)
     static[goal] = True
-    for options in [{"warm": False}, {"krylov": True}, {"multigrid": "aggregation"}]:
+    for options in [STATIC_SCALE, GCR, AGGREGATION]:
         solver = LiveFieldSolver(static, **options)
         for frame in range(3):
             live = static & ~disc(SHAPE, 20, 10 + 4 * frame, 5)
             live[goal] = True
             assert_matches_direct(solver.field(live, goal), live, goal)
+
+
+def test_the_planner_replans_with_the_live_field(rng):
+    """hpf imports nothing of the live package, which gives it LiveField when imported."""
+    static = static_map(rng)
+    goal = (30, 70)
+    static[goal] = True
+    geometry = GridGeometry(SHAPE[0], SHAPE[1], 0.0125)
+    planner = HarmonicPlanner(static, geometry)
+    live = planner.prepare_live()
+    assert isinstance(live, LiveField)
+    xy = geometry.pixel_to_world(*goal)
+    plan = planner.replan(static, geometry.pixel_to_world(30, 5), xy)
+    assert plan.field.reachable[live.coarse_cell(xy)]
+    assert planner.replan_method == "static-geometric@40x30"
