@@ -16,7 +16,8 @@ A calibration file is JSON::
   server's ``ISPACE_SERVER_WORKSPACE_WIDTH_M`` and ``_HEIGHT_M``.
 * ``pixels``: (width, height) of the rectified image that goes to the server, default
   [320, 240] (the reference setup, 1.25 cm a pixel). Pixels must be square: ``pixels``
-  must have the aspect of ``size_m`` (to 1 %).
+  must have the aspect of ``size_m`` (to 1 %). At most the server's default pixel cap
+  (``shared.geometry.MAX_WORKSPACE_PIXELS``, 1280 x 1024), which refuses larger frames.
 * ``camera_pixels`` (optional): (width, height) of the camera images the ``pixel``
   positions are in. When given, an image of another size is refused: a camera switched
   to another resolution needs a new calibration.
@@ -48,8 +49,8 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError
 
 from shared.errors import InvalidParameter
-from shared.files import read_input
-from shared.geometry import GridGeometry
+from shared.files import parse_json, read_input
+from shared.geometry import MAX_WORKSPACE_PIXELS, GridGeometry
 from shared.markers import CORNER_MARKERS, DICTIONARY_NAME, dictionary, marker_cells
 
 Image = npt.NDArray[np.uint8]
@@ -103,6 +104,13 @@ class Calibration(BaseModel):
     _scales: tuple[float, float] = PrivateAttr()
 
     def model_post_init(self, context: Any, /) -> None:
+        width, height = self.pixels
+        if width * height > MAX_WORKSPACE_PIXELS:
+            raise InvalidParameter(
+                f"pixels {width} x {height} is {width * height} px; the server plans on at "
+                f"most {MAX_WORKSPACE_PIXELS} px by default (ISPACE_SERVER_MAX_WORKSPACE_PIXELS) "
+                "and refuses every larger frame: 1280 x 960 at most for a 4 x 3 m workspace"
+            )
         geometry = self.geometry  # refuses non-square pixels
         if len(self.points) < 4:
             raise InvalidParameter(
@@ -164,11 +172,9 @@ class Calibration(BaseModel):
         """The calibration in ``text`` (a file's contents); InvalidParameter saying what
         is wrong, and ``where`` (the file's name), otherwise."""
         try:
-            raw = json.loads(text)
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise InvalidParameter(f"{where}: not valid JSON ({exc})") from None
-        except RecursionError:
-            raise InvalidParameter(f"{where}: nested too deeply to be a calibration") from None
+            raw = parse_json(text, "a calibration")
+        except InvalidParameter as err:
+            raise InvalidParameter(f"{where}: {err}") from None
         try:
             return cls.model_validate(raw)
         except ValidationError as exc:

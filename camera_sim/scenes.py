@@ -156,14 +156,22 @@ def draw_shapes(
     scale: int,
     value: int | tuple[int, ...],
 ) -> None:
-    """Fill the shapes into ``canvas`` (drawn at ``scale`` x the camera resolution)."""
+    """Fill the shapes into ``canvas`` (drawn at ``scale`` x the camera resolution).
+
+    Each shape is cut to the canvas first: OpenCV's fill walks a polygon's whole outline,
+    so a box 1e4 m across took 33 ms and a disc 170 ms, however little of it showed.
+    Shapes within the canvas are drawn exactly as they always were."""
     shift = 4  # sub-pixel vertex precision for cv2 drawing
     k = 1 << shift
     colour = value if isinstance(value, tuple) else (value,)
+    height, width = canvas.shape[:2]
     for shape in shapes:
         if isinstance(shape, Round):
             cx, cy = _px(geometry, scale, shape.x, shape.y)
             radius = shape.r / geometry.resolution_m * scale
+            if radius > _HUGE * max(width, height):
+                _fill_disc(canvas, cx, cy, radius, colour)
+                continue
             cv2.circle(
                 canvas,
                 (round((cx - 0.5) * k), round((cy - 0.5) * k)),
@@ -175,14 +183,78 @@ def draw_shapes(
             )
             continue
         points = shape.corners() if isinstance(shape, Box) else list(shape.points)
+        outline = _clip_to(
+            [_px(geometry, scale, x, y) for x, y in points], width + _MARGIN, height + _MARGIN
+        )
+        if len(outline) < 3:
+            continue  # nothing of it on the canvas
         pts = np.array(
-            [
-                [round((p[0] - 0.5) * k), round((p[1] - 0.5) * k)]
-                for p in (_px(geometry, scale, x, y) for x, y in points)
-            ],
-            np.int32,
+            [[round((p[0] - 0.5) * k), round((p[1] - 0.5) * k)] for p in outline], np.int32
         )
         cv2.fillPoly(canvas, [pts], colour, cv2.LINE_8, shift)
+
+
+# How far (px) beyond the canvas a cut outline runs: no edge of it is then drawn.
+_MARGIN = 2.0
+# A disc of a radius this many times the canvas's side is filled pixel by pixel instead.
+_HUGE = 2.0
+
+
+def _clip_to(
+    outline: list[tuple[float, float]], right: float, bottom: float
+) -> list[tuple[float, float]]:
+    """The part of a polygon (image coordinates) within [-margin, right] x [-margin,
+    bottom] (Sutherland-Hodgman: exact for filling, the window being convex); the
+    outline itself when it is all inside, so that its drawing does not change."""
+    low = -_MARGIN
+    if all(low <= x <= right and low <= y <= bottom for x, y in outline):
+        return outline
+    edges = (
+        (0, low, False),  # x >= low
+        (0, right, True),  # x <= right
+        (1, low, False),  # y >= low
+        (1, bottom, True),  # y <= bottom
+    )
+    out = outline
+    for axis, bound, upper in edges:
+        if not out:
+            break
+        points, out = out, []
+
+        def inside(
+            p: tuple[float, float], axis: int = axis, bound: float = bound, upper: bool = upper
+        ) -> bool:
+            return p[axis] <= bound if upper else p[axis] >= bound
+
+        for a, b in zip(points, points[1:] + points[:1], strict=True):
+            if inside(b):
+                if not inside(a):
+                    out.append(_cross(a, b, axis, bound))
+                out.append(b)
+            elif inside(a):
+                out.append(_cross(a, b, axis, bound))
+    return out
+
+
+def _cross(
+    a: tuple[float, float], b: tuple[float, float], axis: int, bound: float
+) -> tuple[float, float]:
+    """Where the segment a-b crosses the line ``axis`` = ``bound``."""
+    t = (bound - a[axis]) / (b[axis] - a[axis])
+    x, y = a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])
+    return (bound, y) if axis == 0 else (x, bound)
+
+
+def _fill_disc(
+    canvas: npt.NDArray[np.uint8], cx: float, cy: float, radius: float, colour: tuple[int, ...]
+) -> None:
+    """Fill the pixels whose centres lie in a disc (image coordinates, pixel edges at
+    integers): for a disc far larger than the canvas, a cost of the canvas's size."""
+    height, width = canvas.shape[:2]
+    cols = np.arange(width, dtype=np.float64) + 0.5 - cx
+    rows = np.arange(height, dtype=np.float64) + 0.5 - cy
+    inside = rows[:, None] ** 2 + cols[None, :] ** 2 <= radius**2
+    canvas[inside] = colour if canvas.ndim == 3 else colour[0]
 
 
 def clearance_map(scene: Scene, scale: int = 4) -> tuple[npt.NDArray[np.float32], float]:

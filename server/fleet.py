@@ -47,7 +47,7 @@ import skfmm
 from server.planning.live import field_factor, pool_free
 from server.vision.localize import PoseEstimate, UGVNotFound
 from server.vision.obstacles import Disc
-from shared.geometry import GridGeometry
+from shared.geometry import GridGeometry, too_coarse_for_markers
 
 BoolGrid = npt.NDArray[np.bool_]
 Priority = tuple[tuple[int, int | str], ...]
@@ -336,14 +336,7 @@ def locate(
     return out
 
 
-MARKER_RESOLUTION_M = 0.008  # markers are found at 0.625 cm a pixel, mostly not at 1.25
-
-
 def _too_coarse(geometry: GridGeometry) -> str:
-    if geometry.resolution_m <= MARKER_RESOLUTION_M:
-        return ""
-    return (
-        f"; at {100 * geometry.resolution_m:.2f} cm a pixel ({geometry.width} x "
-        f"{geometry.height} px) the camera is too coarse for markers: use 640 x 480 or "
-        "more for a 4 x 3 m workspace"
-    )
+    # The one rule, shared with the scenario files (which refuse such a fleet at load).
+    said = too_coarse_for_markers(geometry)
+    return "" if said is None else f"; {said}"

@@ -9,6 +9,7 @@ from pydantic import AliasChoices, Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from shared.drive import MAX_WHEEL_ACCEL, MAX_WHEEL_SPEED, MOTOR_LAG_S, TRACK_M, DriveParams
+from shared.geometry import MAX_WORKSPACE_PIXELS
 
 
 class ServerSettings(BaseSettings):
@@ -21,10 +22,9 @@ class ServerSettings(BaseSettings):
     workspace_width_m: float = Field(4.0, gt=0)
     workspace_height_m: float = Field(3.0, gt=0)
     max_upload_bytes: int = Field(8 * 1024 * 1024, gt=0)
-    # The field is factorized on the pixel grid, and memory and time grow faster than
-    # the pixel count (320 x 240: 0.14 s, 184 MB peak; 1280 x 960: 3.5 s, 0.84 GB), so
-    # the grid is capped.
-    max_workspace_pixels: int = Field(1280 * 1024, gt=0)
+    # The field is factorized on the pixel grid, so the grid is capped (the default is
+    # shared with the scenario files and calibrations, which ask for no larger frame).
+    max_workspace_pixels: int = Field(MAX_WORKSPACE_PIXELS, gt=0)
     # Every UGV followed costs a localization and a control step per frame.
     max_ugvs: int = Field(16, gt=0)
     flush_interval_s: float = Field(0.25, gt=0, le=1.0)

@@ -13,13 +13,19 @@ degrees counter-clockwise), as ``--start``/``--goal`` take them::
 
 Its keys are a contract that other tools read: add keys, never rename them. Unknown keys
 and malformed values are refused with an InvalidParameter naming the key.
+
+What a file may ask for is bounded by what the rest of the system accepts, and by the
+work one frame may cost (docs/live-world.md, "Limits"): ``pixels`` at most the server's
+default pixel cap (:data:`shared.geometry.MAX_WORKSPACE_PIXELS`) and square, fine
+enough for markers when a UGV carries one; at most :data:`MAX_MOVERS` movers, each no
+larger than the workspace and all of them together covering no more than it (so that
+drawing them costs at most one fill of the frame); a start heading within a turn.
 """
 
 from __future__ import annotations
 
 import bisect
 import itertools
-import json
 import math
 from pathlib import Path
 from typing import Annotated, Any, Self
@@ -29,6 +35,7 @@ from pydantic import (
     ConfigDict,
     Discriminator,
     Field,
+    PrivateAttr,
     Tag,
     ValidationError,
     field_validator,
@@ -36,9 +43,15 @@ from pydantic import (
 )
 
 from shared.errors import InvalidParameter, InvalidUGVId, UnreadableInput
+from shared.files import parse_json, read_input
+from shared.geometry import MAX_WORKSPACE_PIXELS, GridGeometry, too_coarse_for_markers
 from shared.ids import check_ugv_id
 
 MAX_SCENARIO_BYTES = 1024 * 1024
+MAX_MOVERS = 100
+# A start heading in degrees: a turn either way is room enough, and keeps the heading
+# within what the wire carries (shared.wire.Heading, 100 rad).
+MAX_HEADING_DEG = 360.0
 Meters = Annotated[float, Field(allow_inf_nan=False, ge=-1e4, le=1e4)]
 Positive = Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1e4)]
 Point = tuple[Meters, Meters]
@@ -97,6 +110,11 @@ class _Mover(_Strict):
     path: list[tuple[Annotated[float, Field(ge=0, le=1e6)], Meters, Meters]] = Field(
         min_length=1, max_length=10_000
     )
+    _times: list[float] = PrivateAttr(default_factory=list)
+
+    def model_post_init(self, context: Any, /) -> None:
+        # Looked up on every frame, for every mover: found by bisection, not rebuilt.
+        self._times = [k[0] for k in self.path]
 
     @field_validator("path")
     @classmethod
@@ -108,8 +126,7 @@ class _Mover(_Strict):
 
     def center_at(self, t_s: float) -> tuple[float, float]:
         """Where the centre is ``t_s`` seconds after the run started."""
-        times = [k[0] for k in self.path]
-        i = bisect.bisect_right(times, t_s)
+        i = bisect.bisect_right(self._times, t_s)
         if i == 0:
             return self.path[0][1], self.path[0][2]
         if i == len(self.path):
@@ -120,8 +137,7 @@ class _Mover(_Strict):
 
     def speed_at(self, t_s: float) -> float:
         """Its speed at ``t_s`` (m/s): that of the segment it is on, 0 when it holds."""
-        times = [k[0] for k in self.path]
-        i = bisect.bisect_right(times, t_s)
+        i = bisect.bisect_right(self._times, t_s)
         if i == 0 or i == len(self.path):
             return 0.0
         (t0, x0, y0), (t1, x1, y1) = self.path[i - 1], self.path[i]
@@ -131,9 +147,25 @@ class _Mover(_Strict):
 class DiscMover(_Mover):
     disc: Positive  # its radius
 
+    @property
+    def extent_m(self) -> tuple[float, float]:
+        return 2 * self.disc, 2 * self.disc
+
+    @property
+    def area_m2(self) -> float:
+        return math.pi * self.disc**2
+
 
 class BoxMover(_Mover):
     box: tuple[Positive, Positive]  # its width and height
+
+    @property
+    def extent_m(self) -> tuple[float, float]:
+        return self.box
+
+    @property
+    def area_m2(self) -> float:
+        return self.box[0] * self.box[1]
 
 
 Mover = Annotated[
@@ -148,7 +180,11 @@ Mover = Annotated[
 
 class UGVEntry(_Strict):
     id: str
-    start: tuple[Meters, Meters, Annotated[float, Field(allow_inf_nan=False)]]
+    start: tuple[
+        Meters,
+        Meters,
+        Annotated[float, Field(allow_inf_nan=False, ge=-MAX_HEADING_DEG, le=MAX_HEADING_DEG)],
+    ]
     goal: Point
     # The ArUco marker on its top (shared.markers); default: its place in the list when
     # the scenario has several UGVs, none (the disc marking) for a single one.
@@ -171,7 +207,7 @@ class Scenario(_Strict):
         240,
     )
     obstacles: list[Obstacle] = Field(default_factory=list, max_length=10_000)
-    movers: list[Mover] = Field(default_factory=list, max_length=1000)
+    movers: list[Mover] = Field(default_factory=list, max_length=MAX_MOVERS)
     ugvs: list[UGVEntry] = Field(min_length=1, max_length=16)
 
     @model_validator(mode="after")
@@ -179,6 +215,46 @@ class Scenario(_Strict):
         ids = [u.id for u in self.ugvs]
         if len(set(ids)) != len(ids):
             raise ValueError(f"UGV ids must differ: {ids}")
+        return self
+
+    @model_validator(mode="after")
+    def _camera(self) -> Self:
+        """Pixels the server plans on, square, and fine enough for the UGVs' markers."""
+        width, height = self.pixels
+        if width * height > MAX_WORKSPACE_PIXELS:
+            raise ValueError(
+                f"pixels: {width} x {height} is {width * height} px; the server plans on at "
+                f"most {MAX_WORKSPACE_PIXELS} px by default (ISPACE_SERVER_MAX_WORKSPACE_PIXELS) "
+                "and refuses every larger frame: 1280 x 960 at most for a 4 x 3 m workspace"
+            )
+        try:
+            geometry = GridGeometry.from_workspace_size(height, width, self.size_m)
+        except InvalidParameter as err:
+            raise ValueError(f"pixels: {err}") from None
+        marked = len(self.ugvs) > 1 or any(u.marker is not None for u in self.ugvs)
+        coarse = too_coarse_for_markers(geometry) if marked else None
+        if coarse is not None:
+            raise ValueError(f"pixels: its UGVs carry ArUco markers, but {coarse}")
+        return self
+
+    @model_validator(mode="after")
+    def _movers_fit(self) -> Self:
+        """Movers no larger than the workspace, and together no larger than it: drawing
+        them costs at most about one fill of the frame."""
+        w_m, h_m = self.size_m
+        for k, mover in enumerate(self.movers):
+            mw, mh = mover.extent_m
+            if mw > w_m or mh > h_m:
+                raise ValueError(
+                    f"movers[{k}]: a {mw:g} x {mh:g} m mover is larger than the {w_m:g} x "
+                    f"{h_m:g} m workspace"
+                )
+        covered = sum(m.area_m2 for m in self.movers)
+        if covered > w_m * h_m:
+            raise ValueError(
+                f"movers: together they cover {covered:.3g} m2, more than the workspace's "
+                f"{w_m * h_m:.3g} m2"
+            )
         return self
 
 
@@ -208,20 +284,14 @@ def parse_scenario(raw: Any) -> Scenario:
 
 
 def load_scenario(path: Path) -> Scenario:
-    """Read and check a scenario file."""
+    """Read and check a scenario file (at most 1 MiB read, whatever its reported size)."""
+    data = read_input(path, "a scenario", MAX_SCENARIO_BYTES)
     try:
-        size = path.stat().st_size
-        if size > MAX_SCENARIO_BYTES:
-            raise UnreadableInput(f"{path}: {size} bytes; a scenario has at most 1 MiB")
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UnreadableInput(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
         raise UnreadableInput(f"{path}: cannot be read ({exc})") from None
     try:
-        raw = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InvalidParameter(f"{path}: not JSON ({exc})") from None
-    except RecursionError:
-        raise InvalidParameter(f"{path}: nested too deeply to be a scenario") from None
+        raw = parse_json(text, "a scenario")
+    except InvalidParameter as err:
+        raise InvalidParameter(f"{path}: {err}") from None
     return parse_scenario(raw)

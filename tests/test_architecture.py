@@ -51,7 +51,7 @@ FORBIDDEN_IN_CORES = {"asyncio", "fastapi", "starlette", "uvicorn", "websockets"
 # The I/O shells, per package, as paths inside the package: a module, or a folder (all
 # of it). Everything else is a core, which a new module is too unless it is added here.
 SHELLS: dict[str, set[str]] = {
-    "shared": set(),
+    "shared": {"files.py"},  # reads the files a user names, with a bound
     "server": {
         "api",  # the FastAPI routes and WebSocket endpoints
         "app.py",

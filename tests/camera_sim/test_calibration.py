@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -154,6 +155,34 @@ def test_the_file_format(tmp_path):
             Calibration.from_json(text, "cal.json")
     with pytest.raises(UnreadableInput, match="no such file"):
         load_calibration(tmp_path / "missing.json")
+
+
+# -- bounded input (issue 24) ----------------------------------------------------------
+def test_a_device_or_pipe_is_read_no_further_than_the_limit():
+    with pytest.raises(UnreadableInput, match="more than 1 MiB"):
+        load_calibration(Path("/dev/zero"))
+
+
+def test_a_whole_number_too_long_to_read_is_one_line(tmp_path):
+    path = tmp_path / "cal.json"
+    path.write_text('{"pixels": [' + "1" * 5000 + ', 240], "points": []}')
+    with pytest.raises(InvalidParameter, match="5000 digits") as info:
+        load_calibration(path)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+
+
+def test_pixels_the_server_would_refuse_are_refused():
+    from shared.geometry import MAX_WORKSPACE_PIXELS
+
+    mount = Perspective.tilted()
+    points = [
+        {"pixel": list(p), "world": list(w)}
+        for p, w in zip(mount.corners, WORLD_CORNERS, strict=True)
+    ]
+    with pytest.raises(InvalidParameter, match=str(MAX_WORKSPACE_PIXELS)):
+        Calibration.from_json(json.dumps({"pixels": [4096, 3072], "points": points}), "cal.json")
+    fine = Calibration.from_json(json.dumps({"pixels": [1280, 960], "points": points}))
+    assert fine.pixels == (1280, 960)
 
 
 # -- rectifying ----------------------------------------------------------------------

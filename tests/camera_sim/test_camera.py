@@ -4,7 +4,15 @@ import numpy as np
 import pytest
 
 from camera_sim.camera import Camera, CameraParams, floor_and_obstacles
-from camera_sim.scenes import SCENES, Box, Round, clearance_map, scene_by_name, user_workspace
+from camera_sim.scenes import (
+    SCENES,
+    Box,
+    Polygon,
+    Round,
+    clearance_map,
+    scene_by_name,
+    user_workspace,
+)
 from shared.errors import InvalidParameter
 from shared.images import decode_image
 
@@ -137,3 +145,86 @@ def test_overlapping_ugvs_do_not_corrupt_each_other():
         # Where the other UGV's blur cannot reach, each looks as it does alone.
         assert np.array_equal(both[mine & far], alone.astype(int)[mine & far])
     assert decode_image(camera.jpeg_ugvs([a, b])).shape == (480, 640, 3)
+
+
+# -- the drawing work a shape costs is bounded by the canvas (issue 24) ----------------
+
+
+def record_drawing(monkeypatch):
+    """Every polygon and circle draw_shapes hands OpenCV: (vertices, shift) or
+    (centre, radius, shift), in OpenCV's fixed-point coordinates."""
+    import camera_sim.scenes as scenes
+
+    calls: list[tuple[str, object, int]] = []
+    real_poly, real_circle = scenes.cv2.fillPoly, scenes.cv2.circle
+
+    def fill_poly(canvas, pts, colour, line, shift):
+        calls.append(("poly", np.concatenate(pts), shift))
+        return real_poly(canvas, pts, colour, line, shift)
+
+    def circle(canvas, centre, radius, colour, thickness, line, shift):
+        calls.append(("circle", (centre, radius), shift))
+        return real_circle(canvas, centre, radius, colour, thickness, line, shift)
+
+    monkeypatch.setattr(scenes.cv2, "fillPoly", fill_poly)
+    monkeypatch.setattr(scenes.cv2, "circle", circle)
+    return calls
+
+
+@pytest.mark.parametrize(
+    ("shape", "covered"),
+    [
+        (Box(2.0, 1.5, 1e4, 1e4), 1.0),  # over everything
+        (Box(-10.0, 1.5, 20.0 + 4.0, 1e4), 0.5),  # its right edge halfway across
+        (Round(2.0, 1.5, 1e4), 1.0),
+        (Round(2.0 - 1e4, 1.5, 1e4), 0.5),
+        (Round(50.0, 1.5, 1.0), 0.0),  # far off to the side
+        (Polygon(((-1e4, -1e4), (1e4, -1e4), (1e4, 1e4), (-1e4, 1e4))), 1.0),
+        (Polygon(((-1e4, -1e4), (2.0, -1e4), (2.0, 1e4), (-1e4, 1e4))), 0.5),
+    ],
+)
+def test_a_shape_far_larger_than_the_canvas_is_drawn_within_it(monkeypatch, shape, covered):
+    """A box, disc or polygon 1e4 m across is cut to the canvas before OpenCV fills it:
+    the work is that of the canvas, not of the shape (a fillPoly of a box 1e4 m across
+    took 33 ms, a circle 170 ms), and what is covered is the same."""
+    from camera_sim.scenes import draw_shapes
+    from shared.geometry import GridGeometry
+
+    calls = record_drawing(monkeypatch)
+    geometry = GridGeometry(240, 320, 4.0 / 320)
+    canvas = np.zeros((240 * 4, 320 * 4), np.uint8)
+    draw_shapes(canvas, (shape,), geometry, 4, 1)
+    assert canvas.mean() == pytest.approx(covered, abs=0.01)
+    h, w = canvas.shape
+    for kind, what, shift in calls:
+        k = 1 << shift
+        if kind == "poly":
+            pts = np.asarray(what) / k
+            assert pts[:, 0].min() >= -4 and pts[:, 0].max() <= w + 4, pts
+            assert pts[:, 1].min() >= -4 and pts[:, 1].max() <= h + 4, pts
+        else:
+            _, radius = what
+            assert radius / k <= 2 * math.hypot(w, h)
+
+
+# The truth masks (obstacles, and movers at 3 s) as drawn before the clipping.
+SCENE_MASKS = {
+    "barrier": "8fba1736c29ae87a",
+    "cluttered-room": "ac8d9991bada070c",
+    "corridor": "12ecd7faf31bbd0f",
+    "crossing": "34148f66a37e3e79",
+    "few-large": "bb755cda022b245c",
+    "mixed-shapes": "660094cfc52ca1f2",
+    "patrol": "15e46c8854cc4e20",
+    "several-boxes": "21d81279c2a6b2b2",
+}
+
+
+@pytest.mark.parametrize("name", sorted(SCENE_MASKS))
+def test_the_built_in_scenes_are_drawn_as_before(name):
+    """Clipping leaves shapes within the canvas alone: the drawing stays bit-identical."""
+    import hashlib
+
+    scene = scene_by_name(name)
+    drawn = scene.truth_mask(scale=4).tobytes() + scene.truth_mask(scale=4, t_s=3.0).tobytes()
+    assert hashlib.sha256(drawn).hexdigest()[:16] == SCENE_MASKS[name]
