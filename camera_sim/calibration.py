@@ -17,7 +17,7 @@ A calibration file is JSON::
 * ``pixels``: (width, height) of the rectified image that goes to the server, default
   [320, 240] (the reference setup, 1.25 cm a pixel). Pixels must be square: ``pixels``
   must have the aspect of ``size_m`` (to 1 %). At most the server's default pixel cap
-  (``shared.geometry.MAX_WORKSPACE_PIXELS``, 1280 x 1024), which refuses larger frames.
+  (``shared.limits.MAX_WORKSPACE_PIXELS``, 1280 x 1024), which refuses larger frames.
 * ``camera_pixels`` (optional): (width, height) of the camera images the ``pixel``
   positions are in. When given, an image of another size is refused: a camera switched
   to another resolution needs a new calibration.
@@ -50,7 +50,8 @@ from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError
 
 from shared.errors import InvalidParameter
 from shared.files import parse_json, read_input
-from shared.geometry import MAX_WORKSPACE_PIXELS, GridGeometry
+from shared.geometry import GridGeometry
+from shared.limits import MAX_WORKSPACE_PIXELS
 from shared.markers import CORNER_MARKERS, DICTIONARY_NAME, dictionary, marker_cells
 
 Image = npt.NDArray[np.uint8]

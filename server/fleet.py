@@ -47,7 +47,8 @@ import skfmm
 from server.planning.live import field_factor, pool_free
 from server.vision.localize import PoseEstimate, UGVNotFound
 from server.vision.obstacles import Disc
-from shared.geometry import GridGeometry, too_coarse_for_markers
+from shared.geometry import GridGeometry
+from shared.limits import too_coarse_for_markers
 
 BoolGrid = npt.NDArray[np.bool_]
 Priority = tuple[tuple[int, int | str], ...]

@@ -9,7 +9,7 @@ from pydantic import AliasChoices, Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from shared.drive import MAX_WHEEL_ACCEL, MAX_WHEEL_SPEED, MOTOR_LAG_S, TRACK_M, DriveParams
-from shared.geometry import MAX_WORKSPACE_PIXELS
+from shared.limits import MAX_WORKSPACE_PIXELS
 
 
 class ServerSettings(BaseSettings):

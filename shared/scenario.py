@@ -16,7 +16,7 @@ and malformed values are refused with an InvalidParameter naming the key.
 
 What a file may ask for is bounded by what the rest of the system accepts, and by the
 work one frame may cost (docs/live-world.md, "Limits"): ``pixels`` at most the server's
-default pixel cap (:data:`shared.geometry.MAX_WORKSPACE_PIXELS`) and square, fine
+default pixel cap (:data:`shared.limits.MAX_WORKSPACE_PIXELS`) and square, fine
 enough for markers when a UGV carries one; at most :data:`MAX_MOVERS` movers, each no
 larger than the workspace and all of them together covering no more than it (so that
 drawing them costs at most one fill of the frame); a start heading within a turn.
@@ -44,8 +44,9 @@ from pydantic import (
 
 from shared.errors import InvalidParameter, InvalidUGVId, UnreadableInput
 from shared.files import parse_json, read_input
-from shared.geometry import MAX_WORKSPACE_PIXELS, GridGeometry, too_coarse_for_markers
+from shared.geometry import GridGeometry
 from shared.ids import check_ugv_id
+from shared.limits import MAX_WORKSPACE_PIXELS, too_coarse_for_markers
 
 MAX_SCENARIO_BYTES = 1024 * 1024
 MAX_MOVERS = 100

@@ -172,7 +172,7 @@ def test_a_whole_number_too_long_to_read_is_one_line(tmp_path):
 
 
 def test_pixels_the_server_would_refuse_are_refused():
-    from shared.geometry import MAX_WORKSPACE_PIXELS
+    from shared.limits import MAX_WORKSPACE_PIXELS
 
     mount = Perspective.tilted()
     points = [

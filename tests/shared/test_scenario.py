@@ -125,7 +125,7 @@ def test_a_start_heading_is_a_heading(heading):
 
 
 def test_pixels_the_server_would_refuse_are_refused_at_load():
-    from shared.geometry import MAX_WORKSPACE_PIXELS
+    from shared.limits import MAX_WORKSPACE_PIXELS
 
     big = mutated(lambda d: d.update(size_m=[4.0, 3.0], pixels=[4096, 3072]))
     with pytest.raises(InvalidParameter, match="pixels") as info:
@@ -188,7 +188,8 @@ def test_a_fleet_at_a_resolution_too_coarse_for_markers_is_refused_at_load():
 
 def test_the_server_and_the_scenario_share_the_markers_rule():
     from server.fleet import _too_coarse
-    from shared.geometry import GridGeometry, too_coarse_for_markers
+    from shared.geometry import GridGeometry
+    from shared.limits import too_coarse_for_markers
 
     coarse, fine = GridGeometry(240, 320, 4.0 / 320), GridGeometry(480, 640, 4.0 / 640)
     assert too_coarse_for_markers(fine) is None
