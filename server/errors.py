@@ -86,6 +86,24 @@ class WorkspaceBusy(IspaceError):
     code = "workspace_busy"
 
 
+class ExportBusy(IspaceError):
+    """Another run is being exported as MCAP: one at a time bounds what exports take
+    from the UGVs' server (memory, a core)."""
+
+    code = "export_busy"
+
+
+class GoalRateLimited(IspaceError):
+    """More goals for one UGV than the server takes (server.rate_limit); the next is
+    taken ``retry_after_s`` from now."""
+
+    code = "rate_limited"
+
+    def __init__(self, message: str, retry_after_s: float = 1.0) -> None:
+        super().__init__(message)
+        self.retry_after_s = retry_after_s
+
+
 class WorkspaceReplaced(IspaceError):
     """The run ended because a new workspace image replaced the map it was planned on."""
 
@@ -106,6 +124,13 @@ class LinkTooSlow(IspaceError):
     drive on. The UGV stays stopped until commands arrive fresh enough again."""
 
     code = "link_too_slow"
+
+
+class PoseJumped(IspaceError):
+    """The camera shows the UGV where it could not have driven (server.pose_gate): the
+    detections are refused, and the UGV is lost until it is seen within reach again."""
+
+    code = "pose_jumped"
 
 
 class InvalidTransition(IspaceError):

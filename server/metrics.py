@@ -49,6 +49,11 @@ class Metrics:
             "Commands the UGV refused as stale or out of order",
             registry=self.registry,
         )
+        self.poses_refused = Counter(
+            "ispace_poses_refused_total",
+            "Detections refused as where the UGV could not have driven (server.pose_gate)",
+            registry=self.registry,
+        )
         self.replans = Counter(
             "ispace_replans_total",
             "Fields re-solved because what the camera sees changed",

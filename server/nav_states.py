@@ -19,6 +19,7 @@ from server.control.quadratic import Twist
 from server.errors import InvalidTransition
 from server.planning.hpf import HarmonicPlanner
 from server.planning.interfaces import Planner
+from server.pose_gate import PoseGateParams
 from server.vision.live import LiveParams
 from shared.geometry import GridGeometry
 
@@ -173,6 +174,11 @@ class NavigatorParams(BaseModel):
         True,
         description="hold a command that would drive into another UGV sooner than "
         "stopping would (server.fleet.closing_in), whatever the plan, which may lag",
+    )
+    pose_gate: PoseGateParams = Field(
+        default_factory=PoseGateParams,
+        description="how far a detection may be from the last believed pose "
+        "(server.pose_gate): a copy of the UGV's marking elsewhere is refused",
     )
     blocked_wait_s: float = Field(
         30.0,

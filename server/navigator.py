@@ -37,7 +37,7 @@ from server.control.quadratic import (
     QuadraticCurveController,
     Twist,
 )
-from server.errors import LinkTooSlow, UGVLinkDown
+from server.errors import LinkTooSlow, PoseJumped, UGVLinkDown
 from server.fleet import Peer, Priority, closing_in
 from server.link import LinkState
 from server.nav_states import (
@@ -51,6 +51,7 @@ from server.nav_states import (
 from server.nav_states import PlannerFactory as PlannerFactory
 from server.plan_job import PlanJob, PlanResult
 from server.planning.interfaces import Plan, Planner
+from server.pose_gate import PoseGate
 from server.status import LiveStatus
 from server.vision.live import LiveObstacles, LiveView
 from server.vision.localize import PoseEstimate, UGVNotFound, localize
@@ -74,11 +75,13 @@ class Navigator:
         planner: Planner | None = None,
         priority: Priority = (),
         pose: PoseEstimate | None = None,
+        gate: PoseGate | None = None,
     ) -> None:
         """``link`` is the Session's record of the command link, which this Navigator
         reads and never writes; ``planner`` one already made for the map (the runtime
         factorizes the field once, at upload, for every UGV); ``priority`` the UGV's in
-        its fleet; ``pose`` where the UGV was last seen (a new map on the same grid)."""
+        its fleet; ``pose`` where the UGV was last seen (a new map on the same grid);
+        ``gate`` the Session's pose gate, which it asks of each detection."""
         self.geometry = geometry
         self.link = link if link is not None else LinkState()
         self.controller = controller or QuadraticCurveController()
@@ -89,6 +92,7 @@ class Navigator:
         self.goal_xy: tuple[float, float] | None = None
         self.plan: Plan | None = None
         self.pose: PoseEstimate | None = pose
+        self.gate = gate if gate is not None else PoseGate(self.params.pose_gate)
         self.last_output: ControlOutput | None = None
         self.last_error: IspaceError | None = None
         self._planner: Planner | None = planner
@@ -297,11 +301,24 @@ class Navigator:
         try:
             if isinstance(seen, UGVNotFound):
                 raise seen
-            self.pose = seen if seen is not None else localize(image, self.geometry, hint=hint)
+            detected = seen if seen is not None else localize(image, self.geometry, hint=hint)
             found = True
         except UGVNotFound as err:
             found = False
             self.last_error = err
+        if found:
+            refusal = self.gate.check(detected.x, detected.y, detected.theta, t_capture)
+            if refusal is not None and not refusal.lost:
+                # One odd detection: nothing is sent, so the UGV goes on with the last
+                # command a moment (its watchdog bounds that) rather than jerk to a stop.
+                return None
+            if refusal is not None:
+                found = False
+                self.last_error = refusal.error
+            else:
+                self.pose = detected
+                if isinstance(self.last_error, PoseJumped):
+                    self.last_error = None
         if self.gsm is not None:
             # What the frame shows checks the poses predicted for its time (trust).
             now_seen = self.pose if found else None

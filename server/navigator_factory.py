@@ -21,6 +21,7 @@ from server.link import LinkState
 from server.nav_states import NavigatorParams
 from server.navigator import Navigator
 from server.planning.interfaces import Planner
+from server.pose_gate import PoseGate
 from server.vision.live import LiveObstacles
 from server.vision.localize import PoseEstimate
 from server.vision.obstacles import ObstacleMap
@@ -62,6 +63,7 @@ class NavigatorSpec:
         link: LinkState,
         priority: Priority = (),
         pose: PoseEstimate | None = None,
+        gate: PoseGate | None = None,
     ) -> Navigator:
         gsm = None
         if self.gsm is not None:
@@ -74,6 +76,7 @@ class NavigatorSpec:
             link=link,
             priority=priority,
             pose=pose,
+            gate=gate,
         )
         if workspace.obstacles is not None:
             nav.set_obstacle_map(

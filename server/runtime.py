@@ -43,6 +43,8 @@ from server.navigator_factory import NavigatorSpec, Workspace
 from server.plan_job import PlanResult
 from server.planning.goal_check import goal_cell, map_cell
 from server.planning.hpf import HarmonicPlanner
+from server.pose_gate import PoseGateParams
+from server.rate_limit import GoalRate
 from server.run_summary import summarize
 from server.session import Session
 from server.settings import ServerSettings
@@ -56,11 +58,11 @@ from server.status import (
     View,
     WorkspaceInfo,
 )
-from server.store import MAP, PLAN, RunStore, pack_map, pack_path
+from server.store import MAP, PLAN, Retention, RunStore, pack_map, pack_path
 from server.telemetry import TelemetryHub
 from server.vision.edges import detect_edges
 from server.vision.live import LiveObstacles
-from server.vision.obstacles import ObstacleMap, build_obstacle_map
+from server.vision.obstacles import ObstacleMap, build_obstacle_map, check_image_size
 from shared.clock import ClockSync
 from shared.errors import BadImage
 from shared.geometry import GridGeometry
@@ -124,7 +126,11 @@ class ServerRuntime:
         # The server's clock (wall time: it is compared with the camera's and the
         # UGV's); a test may drive the runtime on another.
         self.clock = clock
-        self.store = RunStore(settings.db_path, settings.flush_interval_s)
+        retention = Retention(settings.keep_runs, settings.keep_days)
+        self.store = RunStore(settings.db_path, settings.flush_interval_s, retention)
+        # What the API bounds: goals per UGV, and one MCAP export at a time.
+        self.goal_rate = GoalRate(settings.goal_rate_hz, settings.goal_burst, time.monotonic)
+        self.mcap_exports = threading.BoundedSemaphore(1)
         self.metrics = Metrics()
         self.geometry: GridGeometry | None = None
         self.obstacles: ObstacleMap | None = None
@@ -190,9 +196,9 @@ class ServerRuntime:
     # -- workspace ------------------------------------------------------------------
     def _geometry_for(self, shape: tuple[int, ...]) -> GridGeometry:
         s = self.settings
-        return GridGeometry.from_workspace_size(
-            int(shape[0]), int(shape[1]), (s.workspace_width_m, s.workspace_height_m)
-        )
+        size_m = (s.workspace_width_m, s.workspace_height_m)
+        check_image_size(int(shape[1]), int(shape[0]), size_m)
+        return GridGeometry.from_workspace_size(int(shape[0]), int(shape[1]), size_m)
 
     async def upload_workspace(self, data: bytes) -> UploadSummary:
         """Replace the workspace with an empty-workspace image; the old one stays on error."""
@@ -264,7 +270,10 @@ class ServerRuntime:
         gsm = None
         if self.settings.gsm:
             gsm = GsmOptions(schedule=True, predict=self.settings.predict)
-        params = NavigatorParams(blocked_wait_s=self.settings.blocked_wait_s)
+        params = NavigatorParams(
+            blocked_wait_s=self.settings.blocked_wait_s,
+            pose_gate=PoseGateParams(mode=self.settings.pose_gate),
+        )
         if not self.settings.live_world:
             params = params.model_copy(update={"live": None})
         limits = QuadraticParams().for_drive(drive)
@@ -299,14 +308,25 @@ class ServerRuntime:
                     f"the server already follows {len(self.ugvs)} UGVs, its limit "
                     "(ISPACE_SERVER_MAX_UGVS)"
                 )
-        if marker is not None:
-            other = next(
-                (k for k, lk in self.ugvs.items() if lk.marker == marker and k != ugv_id), None
-            )
-            if other is not None and self.ugvs[other].sender is not None:
+        # The camera tells UGVs apart by their markers, and all those without one by the
+        # one disc marking: two on the disc would each be steered by the other's pose.
+        other = next(
+            (
+                k
+                for k, lk in self.ugvs.items()
+                if lk.marker == marker and k != ugv_id and lk.sender is not None
+            ),
+            None,
+        )
+        if other is not None:
+            if marker is None:
                 raise UGVBusy(
-                    f"marker {marker} is UGV {other!r}'s already: each UGV needs its own marker"
+                    f"UGV {other!r} carries the disc marking already, and the camera cannot "
+                    "tell two apart: give each UGV an ArUco marker (ispace ugv --marker N)"
                 )
+            raise UGVBusy(
+                f"marker {marker} is UGV {other!r}'s already: each UGV needs its own marker"
+            )
         link = self.link(ugv_id, create=True)
         if link.sender is not None:
             raise UGVBusy(f"UGV {ugv_id!r} is already connected: one connection per UGV")
@@ -563,10 +583,15 @@ class ServerRuntime:
         seq, t_camera, jpeg = decode_frame(data)
         t_capture = clock.to_local(t_camera) if clock is not None else t_camera
         ahead = t_capture - self.clock()
-        if ahead > MAX_CAPTURE_AHEAD_S:
+        # The offset estimate may be off by up to its uncertainty (half a round trip it
+        # trusted): a reply slowed by a loaded machine once made frames captured just
+        # now look 0.54 s ahead, and the camera was dropped.
+        unsure = 0.0 if clock is None or clock.uncertainty_s is None else clock.uncertainty_s
+        if ahead > MAX_CAPTURE_AHEAD_S + unsure:
             raise WireError(
-                f"the frame was captured {ahead:.2f} s in the server's future: the camera's "
-                "clock is off and not synchronized (a camera must answer clock-sync requests)"
+                f"the frame was captured {ahead:.2f} s in the server's future (the clock "
+                f"estimate is sure to {unsure:.3f} s): the camera's clock is off and not "
+                "synchronized (a camera must answer clock-sync requests)"
             )
         declared_size(jpeg)
         return AdmittedFrame(seq, t_capture, jpeg)
@@ -646,8 +671,12 @@ class ServerRuntime:
         source: int = 0,
         seen: Seen = None,
     ) -> bool:
-        """The command for this frame, sent; False when the GSM dropped the frame."""
+        """The command for this frame, sent; False when the GSM dropped the frame, or
+        the pose gate refused what it shows."""
+        refused = link.gate.refused
         actions = link.on_frame(image, frame_seq, t_capture, self.clock(), source, seen)
+        if link.gate.refused > refused:
+            self.metrics.poses_refused.inc(link.gate.refused - refused)
         if link.camera_latency_s is not None:
             self.metrics.camera_latency.set(link.camera_latency_s)
         self._carry_out(link, actions)

@@ -47,6 +47,7 @@ from server.navigator_factory import NavigatorSpec, Workspace
 from server.plan_job import PlanJob, PlanResult
 from server.planning.interfaces import Plan
 from server.planning.path_error import distance_to_path
+from server.pose_gate import PoseGate
 from server.status import Point, Pose, Reference, UGVStatus
 from server.vision.localize import PoseEstimate, UGVNotFound
 from server.world import WorldResult
@@ -65,6 +66,12 @@ LINK_VERDICTS = 3  # acknowledgements in a row that make a link too slow, or fas
 ENDING_STATES = frozenset({NavState.ARRIVED, NavState.UNREACHABLE})
 
 
+@dataclass(frozen=True, slots=True)
+class SentCommand:
+    t_sent: float  # on our clock
+    t_capture: float  # the frame's capture, on our clock
+
+
 @dataclass
 class Session:
     """The server's view of one UGV: see the module docstring for the contract."""
@@ -76,7 +83,8 @@ class Session:
     run_id: int | None = None
     # The command link, as this session alone records it; each Navigator reads it.
     link: LinkState = field(default_factory=LinkState)
-    sent: OrderedDict[int, float] = field(default_factory=OrderedDict)
+    # When each command went out, and the capture of the frame it was made from, by seq.
+    sent: OrderedDict[int, SentCommand] = field(default_factory=OrderedDict)
     rtt_s: float | None = None
     loop_delay_s: float | None = None
     last_command: CommandMsg | None = None
@@ -100,6 +108,9 @@ class Session:
     # acknowledges every command, so a long silence means it takes none of them.
     awaiting_ack_since: float | None = None
     plan_version: int = 0
+    # Where the UGV may be seen next, from where it was and the commands it was sent:
+    # the session's, since it outlives a map; each Navigator asks it of each detection.
+    gate: PoseGate = field(init=False)
     _last_seen: tuple[float, float, float] | None = None  # (t_capture, x, y)
     _plan_cache: tuple[Plan, npt.NDArray[np.float64]] | None = None
     _run_reference: npt.NDArray[np.float64] | None = None  # the ideal path of the run
@@ -107,10 +118,13 @@ class Session:
     _snapshot: UGVStatus | None = field(default=None, init=False)
 
     def __post_init__(self) -> None:
+        self.gate = PoseGate(self.spec.params.pose_gate)
         self.navigator = self._make_navigator(None)
 
     def _make_navigator(self, pose: PoseEstimate | None) -> Navigator:
-        return self.spec.build(self.workspace, self.link, priority_key(self.ugv_id), pose)
+        return self.spec.build(
+            self.workspace, self.link, priority_key(self.ugv_id), pose, gate=self.gate
+        )
 
     # -- the link's events ------------------------------------------------------------
     def use_workspace(self, workspace: Workspace, now: float, keep_pose: bool = True) -> None:
@@ -146,8 +160,10 @@ class Session:
 
     def set_goal(self, goal_xy: tuple[float, float]) -> PlanJob | None:
         """A new goal (:meth:`Navigator.set_goal`): the planning job to run now, None
-        until the UGV has been seen on a map."""
+        until the UGV has been seen on a map. A goal is also the operator's word that
+        the UGV is where the camera shows it: a pose gate that refuses is re-armed."""
         self._changed()
+        self.gate.rearm()
         self.navigator.set_goal(goal_xy)
         return self.navigator.next_job()
 
@@ -273,9 +289,10 @@ class Session:
         )
         self.last_command = msg
         if self.link.up:
+            self.gate.commanded(msg.seq, now, msg.linear_x, msg.angular_z)
             if self.awaiting_ack_since is None:
                 self.awaiting_ack_since = now
-            self.sent[msg.seq] = now
+            self.sent[msg.seq] = SentCommand(now, t_capture)
             while len(self.sent) > SENT_LOG:
                 self.sent.popitem(last=False)
         return msg
@@ -292,15 +309,21 @@ class Session:
         close a run that waited for it."""
         self._changed()
         sent = self.sent.pop(ack.seq, None)
+        self.gate.acknowledged(ack.seq, now)
         if sent is not None:
             self.last_ack = (ack.seq, now)
             self.awaiting_ack_since = None
-            self.clock.add(sent, ack.t_recv, ack.t_apply, now)
-            self.rtt_s = now - sent
+            self.clock.add(sent.t_sent, ack.t_recv, ack.t_apply, now)
+            self.rtt_s = now - sent.t_sent
             # Half a round trip: how late a command acts, for inflating what moves.
             self.link.command_delay_s = self.rtt_s / 2
             if self.navigator.gsm is not None:
                 self.navigator.gsm.on_rtt(self.rtt_s)
+            # Any command's acknowledgement measures that command's loop, from its
+            # frame's capture: on a command link slower than a frame, an ack is never
+            # for the newest command (only those were once measured, so the figure
+            # stuck at an old value, or stayed None).
+            self.loop_delay_s = self.clock.to_local(ack.t_apply) - sent.t_capture
         if ack.accepted:
             self.link.synced = True
         if not ack.accepted and ack.verdict != Verdict.UNSYNCED:
@@ -309,14 +332,12 @@ class Session:
             self.rejected += 1
         self.command_age_s = ack.age_s
         self._judge_link(ack)
-        if self.last_command is not None and ack.seq == self.last_command.seq:
-            self.loop_delay_s = self.clock.to_local(ack.t_apply) - self.last_command.t_capture
         if ack.true_x is not None and ack.true_y is not None and ack.true_theta is not None:
             self.true_pose = (ack.true_x, ack.true_y, ack.true_theta)
         sample = self.unacked.pop(ack.seq, None)
         if sample is None:
             return []
-        sample.rtt_s = None if sent is None else now - sent
+        sample.rtt_s = None if sent is None else now - sent.t_sent
         sample.loop_delay_s = self.clock.to_local(ack.t_apply) - sample.t_capture
         sample.true_x, sample.true_y, sample.true_theta = ack.true_x, ack.true_y, ack.true_theta
         return [StoreSample(sample), *self._ready_runs(now)]
@@ -497,6 +518,7 @@ class Session:
             loop_delay_s=self.loop_delay_s,
             gain=self.gain,
             commands_rejected=self.rejected,
+            poses_refused=self.gate.refused,
             command_age_s=self.command_age_s,
             camera_latency_s=self.camera_latency_s,
             ugv_clock_offset_s=self.clock.offset_s,

@@ -8,6 +8,7 @@ from pathlib import Path
 from pydantic import AliasChoices, Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from server.pose_gate import GateMode
 from shared.drive import MAX_WHEEL_ACCEL, MAX_WHEEL_SPEED, MOTOR_LAG_S, TRACK_M, DriveParams
 from shared.limits import MAX_WORKSPACE_PIXELS
 
@@ -36,6 +37,10 @@ class ServerSettings(BaseSettings):
     # How long a UGV with no way to its goal stands and waits for one to open before
     # the goal is given up as unreachable (the state is "blocked" meanwhile).
     blocked_wait_s: float = Field(30.0, gt=0, le=3600)
+    # Which detections of a UGV are believed (server.pose_gate): "commands", those
+    # within what the commands it was sent could drive; "top_speed", within its drive's
+    # top speed (a camera filming a UGV this server does not steer); "off", all.
+    pose_gate: GateMode = GateMode.COMMANDS
     telemetry_status_hz: float = Field(10.0, gt=0, le=60)
     telemetry_frame_hz: float = Field(5.0, gt=0, le=30)
     # The Foxglove WebSocket protocol (foxglove.websocket.v1) on this port, on the same
@@ -61,6 +66,14 @@ class ServerSettings(BaseSettings):
     ugv_max_wheel_speed: float = Field(MAX_WHEEL_SPEED, gt=0)
     ugv_max_wheel_accel: float = Field(MAX_WHEEL_ACCEL, gt=0)
     ugv_motor_lag_s: float = Field(MOTOR_LAG_S, ge=0)
+    # Goals per UGV (a token bucket, server.rate_limit): this many at once, then this
+    # many a second; each costs a plan and a stored run.
+    goal_burst: int = Field(10, ge=1, le=10_000)
+    goal_rate_hz: float = Field(1.0, gt=0, le=1000)
+    # The retention rule of the run store (server.store): an ended run is deleted once
+    # keep_runs newer runs are stored, or keep_days after it ended; 0: no such limit.
+    keep_runs: int = Field(1000, ge=0)
+    keep_days: float = Field(0.0, ge=0, le=365_000)
 
     def drive(self) -> DriveParams:
         return DriveParams(

@@ -107,6 +107,11 @@ class UGVStatus(_Snapshot):
     loop_delay_s: float | None
     gain: float = Field(description="the gain scheduler's gain on the velocities")
     commands_rejected: int = Field(description="commands the UGV refused (stale, out of order)")
+    poses_refused: int = Field(
+        0,
+        description="detections refused as where the UGV could not have driven "
+        "(server.pose_gate: a copy of its marking?)",
+    )
     command_age_s: float | None
     camera_latency_s: float | None
     ugv_clock_offset_s: float | None

@@ -7,7 +7,8 @@ not in it. The wire's error messages carry the class's own ``code``.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import math
+from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple
 
 from fastapi import FastAPI, Request
@@ -21,12 +22,16 @@ from server import errors as s
 from server.api.deps import BEARER, require_token
 from server.vision.localize import UGVNotFound
 from shared import errors as e
+from shared.startup import TOKEN_REFUSED
 
 # WebSocket close codes (RFC 6455 section 7.4.1, and 1013 from the IANA registry).
 WS_UNSUPPORTED_DATA = 1003  # data the endpoint cannot take: fix what you send
 WS_POLICY_VIOLATION = 1008  # refused by a rule (the token, the id, one connection per UGV)
 WS_INTERNAL_ERROR = 1011  # the server failed
 WS_TRY_AGAIN_LATER = 1013  # a passing condition: the same thing may work later
+# Ours (4000-4999 are the application's): the token is not valid; the UGV and the
+# camera stop on it, where a 1008 (an id in use, say) is retried.
+WS_TOKEN_REFUSED = TOKEN_REFUSED  # 4401
 
 
 class Codes(NamedTuple):
@@ -64,6 +69,8 @@ STATUS: dict[type[e.IspaceError], Codes] = {
     # ... for now: send it again shortly
     s.NotReady: NOT_YET,
     s.WorkspaceBusy: NOT_YET,  # another upload is being processed
+    s.ExportBusy: NOT_YET,  # another MCAP export is being made
+    s.GoalRateLimited: Codes(429, WS_TRY_AGAIN_LATER),  # with Retry-After
     UGVNotFound: NOT_YET,  # not in the camera's view (yet)
     s.UnknownUGV: Codes(404, WS_POLICY_VIOLATION),
     s.NotFound: Codes(404, WS_POLICY_VIOLATION),
@@ -72,12 +79,13 @@ STATUS: dict[type[e.IspaceError], Codes] = {
     s.NoWorkspace: Codes(404, WS_POLICY_VIOLATION),
     s.NoLiveView: Codes(404, WS_POLICY_VIOLATION),
     # the request itself
-    s.Unauthorized: Codes(401, WS_POLICY_VIOLATION),
+    s.Unauthorized: Codes(401, WS_TOKEN_REFUSED),
     s.UploadTooLarge: Codes(413, WS_UNSUPPORTED_DATA),
     s.UnsupportedMediaType: Codes(415, WS_UNSUPPORTED_DATA),
     # the UGV cannot be driven now: its link is down or too slow
     s.UGVLinkDown: UNAVAILABLE,
     s.LinkTooSlow: UNAVAILABLE,
+    s.PoseJumped: UNAVAILABLE,  # the camera shows it where it cannot be
     # the server's own failures
     s.StoreUnavailable: Codes(503, WS_INTERNAL_ERROR),
     e.SolverFailed: OUR_FAULT,
@@ -134,6 +142,7 @@ WHY = {
     413: "The upload is larger than the server accepts.",
     415: "The upload's content type is not one the route takes.",
     422: "A parameter or the body is invalid, or the goal is off the map or in an obstacle.",
+    429: "Too many goals for this UGV just now: send it again after `Retry-After` seconds.",
     500: "The server failed (the numerical solver).",
     503: "The run store is unavailable.",
 }
@@ -155,6 +164,8 @@ def install(app: FastAPI) -> None:
         assert isinstance(exc, e.IspaceError)
         # RFC 9110 section 11.6.1: a 401 names the scheme that would be accepted.
         headers = {"WWW-Authenticate": "Bearer"} if isinstance(exc, s.Unauthorized) else None
+        if isinstance(exc, s.GoalRateLimited):  # RFC 6585 section 4: when to try again
+            headers = {"Retry-After": str(max(1, math.ceil(exc.retry_after_s)))}
         return JSONResponse(
             {"error": exc.code, "detail": str(exc)}, status_code=status_of(exc), headers=headers
         )
@@ -270,6 +281,20 @@ def document_errors(app: FastAPI) -> None:
         _swap_refs(schema, old, ERROR_BODY_REF)
         for name in VALIDATION_SCHEMAS:
             components.pop(name, None)
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+
+
+def amend_document(app: FastAPI, edit: Callable[[dict[str, Any]], None]) -> None:
+    """Apply ``edit`` to the OpenAPI document whenever it is read, for what the routes'
+    declarations cannot say: what comes from the server's settings, such as the map's
+    extent. FastAPI caches the document, so ``edit`` must be idempotent."""
+    generate = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        schema = generate()
+        edit(schema)
         return schema
 
     app.openapi = openapi  # type: ignore[method-assign]

@@ -41,11 +41,14 @@ class Plan(BaseModel):
     "/{ugv_id}/goal",
     status_code=202,
     response_model=GoalAccepted,
-    responses=error_responses(400, 404, 409, 422, 500, 503),
+    responses=error_responses(400, 404, 409, 422, 429, 500, 503),
 )
 async def set_goal(ugv_id: UGVId, goal: GoalIn, runtime: RuntimeDep) -> GoalAccepted:
     """Plan to the goal and start navigating: 409 if unreachable (or the UGV is not seen
-    yet), 422 if off the map or inside an obstacle, 404 for a UGV that never connected."""
+    yet), 422 if off the map or inside an obstacle, 404 for a UGV that never connected,
+    429 (with Retry-After) past the UGV's goal rate (a burst, then a steady rate)."""
+    runtime.link(ugv_id)  # 404 first: only a UGV that connected has a bucket
+    runtime.goal_rate.take(ugv_id)
     return await runtime.set_goal(ugv_id, (goal.x, goal.y))
 
 

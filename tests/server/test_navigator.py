@@ -5,8 +5,9 @@ import pytest
 from camera_sim.camera import Camera
 from camera_sim.scenes import scene_by_name
 from server.link import LinkState
-from server.nav_states import TRANSITIONS, Event, InvalidTransition, NavState
+from server.nav_states import TRANSITIONS, Event, InvalidTransition, NavigatorParams, NavState
 from server.navigator import Navigator
+from server.pose_gate import GateMode, PoseGateParams
 from shared.errors import GoalOccupied
 from shared.images import decode_image
 
@@ -14,11 +15,12 @@ from shared.images import decode_image
 class Rig:
     """A navigator and a camera on one scene; frames at poses we choose."""
 
-    def __init__(self, name="several-boxes"):
+    def __init__(self, name="several-boxes", gate=GateMode.COMMANDS):
         self.scene = scene_by_name(name)
         self.camera = Camera(self.scene, seed=1)
         self.link = LinkState()  # the session's record, which the Navigator reads
-        self.nav = Navigator(self.scene.geometry, link=self.link)
+        params = NavigatorParams(pose_gate=PoseGateParams(mode=gate))
+        self.nav = Navigator(self.scene.geometry, link=self.link, params=params)
         self.seq = 0
 
     def frame(self, pose):
@@ -33,7 +35,7 @@ class Rig:
 
 
 def test_idle_planning_navigating_arrived():
-    rig = Rig()
+    rig = Rig(gate=GateMode.OFF)  # it shows the UGV at the start, then at the goal
     start = rig.scene.start
     assert rig.frame(start).state == NavState.IDLE
     rig.nav.set_goal(rig.scene.goal_xy)

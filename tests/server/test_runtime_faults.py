@@ -51,7 +51,7 @@ def test_a_stalled_peer_beside_a_ugv_never_holds_up_the_frame_loop(make_live):
         live = make_live()
         await navigating(live)
         stalled = PeerOutbox(StalledSocket(), send_timeout_s=0.3)
-        live.runtime.ugv_connected("stall", stalled)
+        live.runtime.ugv_connected("stall", stalled, marker=3)
         pump = asyncio.create_task(stalled.pump())
         x, y, _ = live.scene.start
         before = len(live.outbox.sent)

@@ -87,7 +87,7 @@ def test_a_refused_goal_leaves_the_current_run_alone(make_live):
         with pytest.raises(GoalOccupied):
             await live.runtime.set_goal("ugv1", IN_OBSTACLE)
         with pytest.raises(GoalOutOfBounds):
-            await live.runtime.set_goal("ugv1", (0.0, 0.0))  # the map's edge rule, as planned
+            await live.runtime.set_goal("ugv1", (4.5, 1.0))  # off the 4 x 3 m map
         assert link.run_id == run_id and link.navigator.goal_xy == GOAL
         assert link.snapshot().model_dump()["state"] == "navigating"
 
@@ -206,14 +206,14 @@ def test_ugvs_that_come_and_go_are_forgotten_and_their_number_is_capped(make_liv
         link = await live.start()
         for k in range(20):  # ids that connect and leave, idle
             other = Outbox()
-            passing = live.runtime.ugv_connected(f"passing-{k}", other)
+            passing = live.runtime.ugv_connected(f"passing-{k}", other, marker=k % 8)
             live.runtime.ugv_disconnected(passing, other)
         assert set(live.runtime.ugvs) == {"ugv1"}
         stay = [Outbox(), Outbox()]
         for k, outbox in enumerate(stay):
-            live.runtime.ugv_connected(f"stay-{k}", outbox)
+            live.runtime.ugv_connected(f"stay-{k}", outbox, marker=k)
         with pytest.raises(UGVBusy, match="limit"):
-            live.runtime.ugv_connected("one-too-many", Outbox())
+            live.runtime.ugv_connected("one-too-many", Outbox(), marker=5)
         # A UGV gone mid-run is kept: its run goes on when it is back.
         await live.runtime.set_goal("ugv1", GOAL)
         live.runtime.ugv_disconnected(link, live.outbox)
@@ -237,5 +237,21 @@ def test_a_goal_the_store_cannot_record_is_not_driven(make_live):
         await live.frame_at(*live.scene.start[:2])
         sent = json.loads(live.outbox.sent[-1])
         assert sent["linear_x"] == 0.0 and sent["angular_z"] == 0.0
+
+    run(main())
+
+
+def test_a_second_ugv_on_the_disc_marking_is_refused(make_live):
+    """The camera tells UGVs without a marker apart by nothing: the second would be
+    steered by the first's pose (once, 15 stand-ins were all listed at ugv1's)."""
+
+    async def main():
+        live = make_live()
+        await live.start()  # ugv1, on the disc marking
+        with pytest.raises(UGVBusy, match="disc marking already.*--marker"):
+            live.runtime.ugv_connected("stand-in", Outbox())
+        marked = live.runtime.ugv_connected("ugv2", Outbox(), marker=1)  # told apart
+        assert marked.marker == 1
+        assert set(live.runtime.ugvs) == {"ugv1", "ugv2"}
 
     run(main())

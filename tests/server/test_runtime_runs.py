@@ -12,7 +12,8 @@ from tests.server.live_runtime import LiveRuntime
 
 async def arrive(tmp_path):
     """A runtime whose UGV has just arrived; its commands are all still unacknowledged."""
-    live = LiveRuntime(tmp_path)
+    # The frames teleport the UGV 5 cm a frame, a few ms apart: no gate would believe it.
+    live = LiveRuntime(tmp_path, pose_gate="off")
     link = await live.start()
     x, y, _ = live.scene.start
     run_id = (await live.runtime.set_goal("ugv1", (x + 0.3, y))).run_id
