@@ -8,6 +8,17 @@ a second is in the file. All access goes through one connection guarded by a loc
 buffering a sample takes another, so that it never waits for the file. When the file is
 locked by someone else or cannot be written, a flush rolls back and keeps its samples
 for the next one, and the error says which file and why.
+
+What only reads (``ispace runs``, and the server's exports, which may read a million
+rows) goes through a :class:`RunReader`: a connection of its own, opened read-only, so
+that it never makes or changes a file and never holds the writer's lock; its rows come
+in batches, never all at once.
+
+The retention rule (:class:`Retention`): a run is deleted, with its samples, run data
+and the frames no kept run spans, once it has ended and either ``keep_runs`` newer runs
+are stored or it ended more than ``keep_days`` ago (0: no such limit). A run going on
+is never deleted. The flusher thread sweeps when the store opens and after each run
+starts, in small transactions, so that the lock is never held for long.
 """
 
 from __future__ import annotations
@@ -20,7 +31,9 @@ import sqlite3
 import threading
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
+from types import TracebackType
 from typing import Any
 
 import numpy as np
@@ -81,10 +94,31 @@ SAMPLE_COLUMNS = (
     "loop_delay_s", "rtt_s", "gain", "true_x", "true_y", "true_theta", "state",
     "processing_s", "camera_latency_s", "ref_x", "ref_y",
 )  # fmt: skip
-# Columns added after the first release: a store written by an older server gains them.
+# Columns added after the first release: a store written by an older server gains them
+# (a reader, which never writes, reads them as NULL).
 ADDED_COLUMNS = {
     "processing_s": "REAL", "camera_latency_s": "REAL", "ref_x": "REAL", "ref_y": "REAL"
 }  # fmt: skip
+# SQLite's INTEGER is 64-bit signed: an id outside it names no run (and SQLite would
+# refuse to bind it).
+MAX_RUN_ID = 2**63 - 1
+# Rows read per batch by a reader: the memory of a read is a batch's, whatever the run.
+READ_BATCH = 2000
+# Rows deleted per transaction by the retention sweep: the lock is held that long only.
+DELETE_BATCH = 5000
+DAY_S = 86400.0
+
+
+@dataclass(frozen=True)
+class Retention:
+    """Which ended runs the store keeps (0: no limit of that kind; see the module)."""
+
+    keep_runs: int = 0
+    keep_days: float = 0.0
+
+    @property
+    def limited(self) -> bool:
+        return self.keep_runs > 0 or self.keep_days > 0
 
 
 def pack_map(
@@ -113,8 +147,11 @@ def unpack_path(data: bytes) -> npt.NDArray[np.float64]:
 
 
 class RunStore:
-    def __init__(self, path: Path, flush_interval_s: float = 0.25) -> None:
+    def __init__(
+        self, path: Path, flush_interval_s: float = 0.25, retention: Retention | None = None
+    ) -> None:
         self.path = path
+        self.retention = retention or Retention()
         try:
             self._db = sqlite3.connect(
                 str(path), check_same_thread=False, isolation_level=None, timeout=BUSY_TIMEOUT_S
@@ -137,6 +174,9 @@ class RunStore:
         self._pending_frames: list[tuple[float, bytes]] = []
         self._stop = threading.Event()
         self._interval = flush_interval_s
+        self._sweep_due = threading.Event()  # set by a run's start (and the opening)
+        if self.retention.limited:
+            self._sweep_due.set()
         self._thread = threading.Thread(target=self._flusher, name="run-store", daemon=True)
         self._thread.start()
 
@@ -151,7 +191,10 @@ class RunStore:
                 "started_at) VALUES (?, ?, ?, ?, ?, ?, ?)",
                 (ugv_id, goal[0], goal[1], sx, sy, st, time.time()),
             )
-            return int(cur.lastrowid or 0)
+            run_id = int(cur.lastrowid or 0)
+        if self.retention.limited:
+            self._sweep_due.set()  # for the flusher: off the caller's thread
+        return run_id
 
     def end_run(
         self, run_id: int, state: str, metrics: dict[str, Any], ended_at: float | None = None
@@ -204,30 +247,27 @@ class RunStore:
             raise StoreUnavailable(f"cannot {what} in the run store {self.path}: {err}") from None
 
     # -- reads --------------------------------------------------------------------
-    def runs(self) -> list[dict[str, Any]]:
+    def runs(
+        self, limit: int | None = None, before: int | None = None, ugv_id: str | None = None
+    ) -> list[dict[str, Any]]:
+        """The runs, newest first, each with its sample count: at most ``limit``, of
+        ids below ``before`` (the page after the one that ended there), of one UGV."""
         with self._lock, self._failing("list the runs"):
-            cur = self._db.execute(
-                "SELECT r.*, (SELECT COUNT(*) FROM samples s WHERE s.run_id = r.run_id) AS samples "
-                "FROM runs r ORDER BY run_id DESC"
-            )
-            return [
-                _decode(dict(zip([d[0] for d in cur.description], r, strict=True)))
-                for r in cur.fetchall()
-            ]
+            return _runs(self._db, limit, before, ugv_id)
 
     def run(self, run_id: int) -> dict[str, Any] | None:
         with self._lock, self._failing("read a run"):
-            cur = self._db.execute("SELECT * FROM runs WHERE run_id = ?", (run_id,))
-            row = cur.fetchone()
-            if row is None:
-                return None
-            out = _decode(dict(zip([d[0] for d in cur.description], row, strict=True)))
+            out = _run_row(self._db, run_id)
+        if out is None:
+            return None
         out["samples"] = self.samples(run_id)
         return out
 
     def samples(self, run_id: int) -> list[dict[str, Any]]:
         with contextlib.suppress(StoreUnavailable):
             self.flush()  # what cannot be written yet is still read from the file
+        if not _fits(run_id):
+            return []
         with self._lock, self._failing("read samples"):
             cur = self._db.execute(
                 f"SELECT {', '.join(SAMPLE_COLUMNS)} FROM samples WHERE run_id = ? ORDER BY t",
@@ -238,10 +278,7 @@ class RunStore:
     def run_data(self, run_id: int) -> dict[str, tuple[float, bytes]]:
         """A run's PLAN and MAP (whichever it has), each with its time."""
         with self._lock, self._failing("read a run's plan and map"):
-            cur = self._db.execute(
-                "SELECT kind, t, data FROM run_data WHERE run_id = ? ORDER BY t", (run_id,)
-            )
-            return {kind: (t, bytes(data)) for kind, t, data in cur.fetchall()}
+            return _run_data(self._db, run_id)
 
     def frames(self, t0: float, t1: float) -> list[tuple[float, bytes]]:
         """The frames recorded from ``t0`` to ``t1`` (a run's span), in time order."""
@@ -252,6 +289,67 @@ class RunStore:
                 "SELECT t, jpeg FROM frames WHERE t >= ? AND t <= ? ORDER BY t", (t0, t1)
             )
             return [(t, bytes(jpeg)) for t, jpeg in cur.fetchall()]
+
+    def reader(self) -> RunReader:
+        """A reader of this store's file that sees every sample buffered until now."""
+        with contextlib.suppress(StoreUnavailable):
+            self.flush()  # what cannot be written yet is not in the export
+        return RunReader(self.path)
+
+    # -- retention ----------------------------------------------------------------
+    def sweep(self) -> list[int]:
+        """Delete the runs the retention rule no longer keeps (see the module), a few
+        thousand rows per transaction; the ids deleted."""
+        if not self.retention.limited:
+            return []
+        with contextlib.suppress(StoreUnavailable):
+            self.flush()  # the frames buffered are swept too
+        with self._lock, self._failing("find the runs past the retention"):
+            expired = self._expired()
+        for run_id in expired:
+            for table in ("samples", "run_data"):
+                self._delete_batches(
+                    f"DELETE FROM {table} WHERE rowid IN "
+                    f"(SELECT rowid FROM {table} WHERE run_id = ? LIMIT {DELETE_BATCH})",
+                    (run_id,),
+                )
+            with self._lock, self._failing("delete a run past the retention"):
+                self._db.execute("DELETE FROM runs WHERE run_id = ?", (run_id,))
+        if expired:
+            # A frame is kept for the runs that span it; none spans one older than the
+            # oldest run kept (frames are recorded only while a run goes on).
+            with self._lock, self._failing("find the oldest run kept"):
+                (oldest,) = self._db.execute("SELECT MIN(started_at) FROM runs").fetchone()
+            self._delete_batches(
+                "DELETE FROM frames WHERE rowid IN (SELECT rowid FROM frames "
+                f"WHERE t < ? LIMIT {DELETE_BATCH})",
+                (float("inf") if oldest is None else float(oldest),),
+            )
+            log.info("the retention rule deleted %d run(s): %s", len(expired), expired)
+        return expired
+
+    def _expired(self) -> list[int]:
+        keep = self.retention
+        cutoff = time.time() - keep.keep_days * DAY_S if keep.keep_days > 0 else -1.0
+        below = -1  # the runs older than the newest keep_runs
+        if keep.keep_runs > 0:
+            found = self._db.execute(
+                "SELECT run_id FROM runs ORDER BY run_id DESC LIMIT 1 OFFSET ?",
+                (keep.keep_runs - 1,),
+            ).fetchone()
+            below = -1 if found is None else int(found[0])
+        cur = self._db.execute(
+            "SELECT run_id FROM runs WHERE ended_at IS NOT NULL AND (run_id < ? OR ended_at < ?) "
+            "ORDER BY run_id",
+            (below, cutoff),
+        )
+        return [int(r) for (r,) in cur.fetchall()]
+
+    def _delete_batches(self, sql: str, params: tuple[Any, ...]) -> None:
+        while True:
+            with self._lock, self._failing("delete rows past the retention"):
+                if self._db.execute(sql, params).rowcount < DELETE_BATCH:
+                    return
 
     # -- durability ---------------------------------------------------------------
     def flush(self) -> None:
@@ -286,6 +384,9 @@ class RunStore:
         while not self._stop.wait(self._interval):
             try:
                 self.flush()
+                if self._sweep_due.is_set():
+                    self._sweep_due.clear()
+                    self.sweep()
             except StoreUnavailable as err:
                 if not failing:
                     log.warning("%s (kept in memory; retrying)", err)
@@ -304,6 +405,198 @@ class RunStore:
             log.error("%s: these samples are lost", err)
         with self._lock:
             self._db.close()
+
+
+class RunReader:
+    """The store's file, read-only (``mode=ro``), on a connection of its own: for the
+    listing and the exports, which must neither make nor change a file, nor wait for
+    the writer's lock (SQLite's WAL lets a reader read while the server writes).
+
+    A missing file, or one that is not a run store (empty, not SQLite, no runs table),
+    is refused with :class:`StoreUnavailable`. One thread at a time may use it (the
+    exports hand it from one worker thread to the next).
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        if not path.is_file():
+            raise StoreUnavailable(f"no run store at {path}: there is no such file")
+        uri = f"{path.resolve().as_uri()}?mode=ro"
+        try:
+            self._db = sqlite3.connect(
+                uri, uri=True, check_same_thread=False, isolation_level=None,
+                timeout=BUSY_TIMEOUT_S,
+            )  # fmt: skip
+        except sqlite3.Error as err:
+            raise StoreUnavailable(f"cannot open the run store {path}: {err}") from None
+        try:
+            tables = {r for (r,) in self._db.execute("SELECT name FROM sqlite_master")}
+            columns = {row[1] for row in self._db.execute("PRAGMA table_info(samples)")}
+        except sqlite3.DatabaseError as err:
+            self._db.close()
+            raise StoreUnavailable(
+                f"{path} is not a run store ({err}): pass --db with the server's store"
+            ) from None
+        if not {"runs", "samples"} <= tables:
+            self._db.close()
+            raise StoreUnavailable(
+                f"{path} is not a run store (it has no runs table): pass --db with the "
+                "server's store"
+            )
+        self._has = {t for t in ("run_data", "frames") if t in tables}
+        # A store from an older server lacks the columns added since: read as NULL.
+        self._select = ", ".join(c if c in columns else f"NULL AS {c}" for c in SAMPLE_COLUMNS)
+
+    def __enter__(self) -> RunReader:
+        return self
+
+    def __exit__(
+        self, kind: type[BaseException] | None, err: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._db.close()
+
+    @contextlib.contextmanager
+    def _failing(self, what: str) -> Iterator[None]:
+        try:
+            yield
+        except sqlite3.Error as err:
+            raise StoreUnavailable(f"cannot {what} in the run store {self.path}: {err}") from None
+
+    @contextlib.contextmanager
+    def snapshot(self) -> Iterator[None]:
+        """One read transaction: every read inside sees the file as it was when the
+        first one began (an export's samples and frames agree), whatever is written."""
+        with self._failing("begin reading"):
+            self._db.execute("BEGIN")
+        try:
+            yield
+        finally:
+            with contextlib.suppress(sqlite3.Error):
+                self._db.execute("COMMIT")
+
+    def runs(
+        self, limit: int | None = None, before: int | None = None, ugv_id: str | None = None
+    ) -> list[dict[str, Any]]:
+        """As :meth:`RunStore.runs`."""
+        with self._failing("list the runs"):
+            return _runs(self._db, limit, before, ugv_id)
+
+    def run_row(self, run_id: int) -> dict[str, Any] | None:
+        """The run's row, without its samples; None if there is no such run."""
+        with self._failing("read a run"):
+            return _run_row(self._db, run_id)
+
+    def span(self, run_id: int) -> tuple[float, float]:
+        """From the earliest of the run's start and samples to the latest of its end
+        and samples, whatever the clocks said: a frame is the run's if it falls within."""
+        with self._failing("read a run's span"):
+            row = self._db.execute(
+                "SELECT r.started_at, r.ended_at, MIN(s.t), MAX(s.t) FROM runs r "
+                "LEFT JOIN samples s ON s.run_id = r.run_id WHERE r.run_id = ?",
+                (run_id,),
+            ).fetchone()
+        times = [float(t) for t in row if t is not None] if row else []
+        if not times:
+            raise StoreUnavailable(f"no run {run_id} in the run store {self.path}")
+        return min(times), max(times)
+
+    def sample_count(self, run_id: int) -> int:
+        if not _fits(run_id):
+            return 0
+        with self._failing("count samples"):
+            (n,) = self._db.execute(
+                "SELECT COUNT(*) FROM samples WHERE run_id = ?", (run_id,)
+            ).fetchone()
+        return int(n)
+
+    def samples(self, run_id: int, batch: int = READ_BATCH) -> Iterator[dict[str, Any]]:
+        """The run's samples in time order, read ``batch`` rows at a time."""
+        if not _fits(run_id):
+            return
+        with self._failing("read samples"):
+            cur = self._db.execute(
+                f"SELECT {self._select} FROM samples WHERE run_id = ? ORDER BY t", (run_id,)
+            )
+        while True:
+            with self._failing("read samples"):
+                rows = cur.fetchmany(batch)
+            if not rows:
+                return
+            for r in rows:
+                yield dict(zip(SAMPLE_COLUMNS, r, strict=True))
+
+    def run_data(self, run_id: int) -> dict[str, tuple[float, bytes]]:
+        if "run_data" not in self._has:
+            return {}
+        with self._failing("read a run's plan and map"):
+            return _run_data(self._db, run_id)
+
+    def frames(self, t0: float, t1: float, batch: int = 64) -> Iterator[tuple[float, bytes]]:
+        """The frames recorded from ``t0`` to ``t1``, in time order, a batch at a time
+        (a frame is ~20 kB)."""
+        if "frames" not in self._has:
+            return
+        with self._failing("read the recorded frames"):
+            cur = self._db.execute(
+                "SELECT t, jpeg FROM frames WHERE t >= ? AND t <= ? ORDER BY t", (t0, t1)
+            )
+        while True:
+            with self._failing("read the recorded frames"):
+                rows = cur.fetchmany(batch)
+            if not rows:
+                return
+            for t, jpeg in rows:
+                yield float(t), bytes(jpeg)
+
+
+# -- the queries both share -------------------------------------------------------
+
+
+def _fits(run_id: int) -> bool:
+    return -MAX_RUN_ID - 1 <= run_id <= MAX_RUN_ID
+
+
+def _runs(
+    db: sqlite3.Connection, limit: int | None, before: int | None, ugv_id: str | None
+) -> list[dict[str, Any]]:
+    where: list[str] = []
+    params: list[Any] = []
+    if before is not None and before <= MAX_RUN_ID:  # above it, every id is before
+        if not _fits(before):
+            return []
+        where.append("r.run_id < ?")
+        params.append(before)
+    if ugv_id is not None:
+        where.append("r.ugv_id = ?")
+        params.append(ugv_id)
+    cur = db.execute(
+        "SELECT r.*, (SELECT COUNT(*) FROM samples s WHERE s.run_id = r.run_id) AS samples "
+        f"FROM runs r {'WHERE ' + ' AND '.join(where) if where else ''} "
+        f"ORDER BY r.run_id DESC {'LIMIT ?' if limit is not None else ''}",
+        (*params, *(() if limit is None else (limit,))),
+    )
+    names = [d[0] for d in cur.description]
+    return [_decode(dict(zip(names, r, strict=True))) for r in cur.fetchall()]
+
+
+def _run_row(db: sqlite3.Connection, run_id: int) -> dict[str, Any] | None:
+    if not _fits(run_id):
+        return None
+    cur = db.execute("SELECT * FROM runs WHERE run_id = ?", (run_id,))
+    row = cur.fetchone()
+    if row is None:
+        return None
+    return _decode(dict(zip([d[0] for d in cur.description], row, strict=True)))
+
+
+def _run_data(db: sqlite3.Connection, run_id: int) -> dict[str, tuple[float, bytes]]:
+    if not _fits(run_id):
+        return {}
+    cur = db.execute("SELECT kind, t, data FROM run_data WHERE run_id = ? ORDER BY t", (run_id,))
+    return {kind: (t, bytes(data)) for kind, t, data in cur.fetchall()}
 
 
 def _decode(row: dict[str, Any]) -> dict[str, Any]:

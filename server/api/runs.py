@@ -1,23 +1,39 @@
+"""The stored runs: the list (a page at a time) and one run as JSON, CSV or MCAP.
+
+A run may hold a million control steps, so a run is never read whole: it is streamed,
+each batch of rows read and encoded on a worker thread (the event loop only passes the
+bytes on), from a read-only connection of its own (:class:`server.store.RunReader`),
+which never waits for the store's writer. An MCAP export, the costly one (seven
+messages per step, compressed), is made one at a time: another meanwhile is refused
+with ``export_busy`` (409).
+"""
+
 from __future__ import annotations
 
-import csv
-import io
+import threading
+import weakref
+from collections.abc import AsyncIterator, Generator, Iterator
 from typing import Annotated, Any, Literal
+from urllib.parse import urlencode
 
-from fastapi import APIRouter, Path, Response
-from fastapi.responses import JSONResponse
+import anyio.to_thread
+from fastapi import APIRouter, Path, Query, Response
+from fastapi.responses import StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.api.deps import RuntimeDep
 from server.api.errors import error_responses
-from server.errors import NoRun
-from server.store import SAMPLE_COLUMNS
+from server.errors import ExportBusy, NoRun
+from server.run_formats import csv_chunks, json_chunks
+from server.store import MAX_RUN_ID, RunReader
+from shared.ids import UGV_ID_PATTERN
 
 # Under /api: the token dependency is the parent router's (server.app).
 router = APIRouter(prefix="/runs", tags=["runs"])
 MCAP_MEDIA_TYPE = "application/x-mcap"  # MCAP has no registered media type
 # SQLite's INTEGER is 64-bit: a larger id cannot name a run.
-RunId = Annotated[int, Path(ge=1, le=2**63 - 1, description="a run's id", examples=[1])]
+RunId = Annotated[int, Path(ge=1, le=MAX_RUN_ID, description="a run's id", examples=[1])]
+DEFAULT_PAGE, MAX_PAGE = 100, 1000  # runs per page of the list
 
 
 # A run's row and its samples are the store's columns, which grow between releases: the
@@ -76,9 +92,36 @@ class RunDetail(RunRow):
 
 
 @router.get("", response_model=list[RunSummary], responses=error_responses(503))
-def runs(runtime: RuntimeDep) -> list[RunSummary]:
-    """Every stored run, newest first, with its sample count and end metrics."""
-    return [RunSummary.model_validate(row) for row in runtime.store.runs()]
+def runs(
+    runtime: RuntimeDep,
+    response: Response,
+    limit: Annotated[
+        int, Query(ge=1, le=MAX_PAGE, description=f"runs per page (at most {MAX_PAGE})")
+    ] = DEFAULT_PAGE,
+    before: Annotated[
+        int | None,
+        Query(
+            ge=1,
+            le=MAX_RUN_ID,
+            description="only runs of lower ids: the next page begins below the last id of "
+            'this one (the `Link: rel="next"` header gives it)',
+        ),
+    ] = None,
+    ugv_id: Annotated[
+        str | None, Query(pattern=UGV_ID_PATTERN, description="only this UGV's runs")
+    ] = None,
+) -> list[RunSummary]:
+    """The stored runs, newest first, with their sample counts and end metrics: a page
+    of ``limit`` (100 by default). When there are more, the ``Link`` header (RFC 8288)
+    gives the next page, ``rel="next"``."""
+    page = runtime.store.runs(limit=limit + 1, before=before, ugv_id=ugv_id)
+    if len(page) > limit:
+        page = page[:limit]
+        query = {"limit": limit, "before": page[-1]["run_id"]}
+        if ugv_id is not None:
+            query["ugv_id"] = ugv_id
+        response.headers["Link"] = f'</api/runs?{urlencode(query)}>; rel="next"'
+    return [RunSummary.model_validate(row) for row in page]
 
 
 @router.get(
@@ -89,34 +132,102 @@ def runs(runtime: RuntimeDep) -> list[RunSummary]:
     responses={
         200: {
             "description": "The run and its samples (JSON), its samples as CSV, or the "
-            "run as an MCAP recording in Foxglove's schemas (docs/foxglove.md)",
+            "run as an MCAP recording in Foxglove's schemas (docs/foxglove.md); streamed",
             "model": RunDetail,
             "content": {
                 "text/csv": {"schema": {"type": "string"}},
                 MCAP_MEDIA_TYPE: {"schema": {"type": "string", "format": "binary"}},
             },
         },
-        **error_responses(404, 503),
+        **error_responses(404, 409, 503),
     },
 )
-def run(run_id: RunId, runtime: RuntimeDep, format: Literal["json", "csv", "mcap"] = "json") -> Any:
-    if format == "mcap":
-        from server.viz.recording import run_mcap  # the Foxglove SDK, when asked for
-
-        data = run_mcap(runtime.store, run_id)
-        if data is None:
-            raise NoRun(f"no run {run_id}")
-        disposition = f'attachment; filename="run-{run_id}.mcap"'
-        return Response(
-            data, media_type=MCAP_MEDIA_TYPE, headers={"Content-Disposition": disposition}
+def run(
+    run_id: RunId, runtime: RuntimeDep, format: Literal["json", "csv", "mcap"] = "json"
+) -> StreamingResponse:
+    """One run: JSON (its row and samples), CSV (its samples) or MCAP (a recording);
+    409 ``export_busy`` while another MCAP export is being made."""
+    slot = runtime.mcap_exports if format == "mcap" else None
+    if slot is not None and not slot.acquire(blocking=False):
+        raise ExportBusy(
+            "another run is being exported as MCAP, and the server makes one at a time "
+            "(it leaves the UGVs their memory and a core); try again when it is done"
         )
-    found = runtime.store.run(run_id)
-    if found is None:
-        raise NoRun(f"no run {run_id}")
-    if format == "json":
-        return JSONResponse(found)  # the store's row as it is: no copy through a model
-    out = io.StringIO()
-    writer = csv.DictWriter(out, fieldnames=list(SAMPLE_COLUMNS))
-    writer.writeheader()
-    writer.writerows(found["samples"])
-    return Response(out.getvalue(), media_type="text/csv")
+    export = _Export(slot)
+    try:
+        export.reader = reader = runtime.store.reader()
+        row = reader.run_row(run_id)
+        if row is None:
+            raise NoRun(f"no run {run_id}")
+    except BaseException:
+        export.close()
+        raise
+    if format == "mcap":
+        from server.viz.recording import mcap_chunks  # the Foxglove SDK, when asked for
+
+        disposition = f'attachment; filename="run-{run_id}.mcap"'
+        return StreamingResponse(
+            _streamed(mcap_chunks(reader, run_id), export),
+            media_type=MCAP_MEDIA_TYPE,
+            headers={"Content-Disposition": disposition},
+        )
+    if format == "csv":
+        return StreamingResponse(
+            _streamed(_snapshot(reader, csv_chunks(reader.samples(run_id))), export),
+            media_type="text/csv; charset=utf-8",
+        )
+    return StreamingResponse(
+        _streamed(_snapshot(reader, json_chunks(row, reader.samples(run_id))), export),
+        media_type="application/json",
+    )
+
+
+class _Export:
+    """What one streamed run holds (its reader, and its MCAP slot if it has one), given
+    back once: when the stream ends, fails or is cut off, or is never started at all
+    (a client that left before it began: then when the stream is collected)."""
+
+    def __init__(self, slot: threading.BoundedSemaphore | None) -> None:
+        self.reader: RunReader | None = None
+        self._slot = slot
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        if self.reader is not None:
+            self.reader.close()
+        if self._slot is not None:
+            self._slot.release()
+
+
+def _snapshot(reader: RunReader, chunks: Iterator[bytes]) -> Generator[bytes, None, None]:
+    """``chunks``, all read in one snapshot of the store (the row agrees with them)."""
+    with reader.snapshot():
+        yield from chunks
+
+
+def _streamed(chunks: Generator[bytes, None, None], export: _Export) -> AsyncIterator[bytes]:
+    """``chunks`` for a StreamingResponse, each made on a worker thread: the event loop
+    (the UGVs' frames and commands, /healthz) only passes the bytes on."""
+
+    async def body() -> AsyncIterator[bytes]:
+        try:
+            while True:
+                # Not abandoned on cancellation: a cut-off client waits for the batch
+                # under way, so that nothing else runs the generator meanwhile.
+                piece = await anyio.to_thread.run_sync(next, chunks, None)
+                if piece is None:
+                    return
+                if piece:
+                    yield piece
+        finally:
+            chunks.close()
+            export.close()
+
+    stream = body()
+    weakref.finalize(stream, export.close)
+    return stream

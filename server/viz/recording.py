@@ -5,21 +5,32 @@ Each message's log time is its sample's time (Unix s as ns): the command's, for 
 control step estimated, sent and later learned (truth, delays); the run's start for
 its map and ideal path; the capture for a recorded frame. A shell: it reads the run
 store and writes through the SDK's MCAP writer.
+
+A run may hold a million control steps (seven messages each): the recording is made
+as a stream, never whole in memory. :func:`mcap_chunks` reads the rows a batch at a
+time (:class:`server.store.RunReader`) and yields the bytes the writer has finished
+after each batch; the memory it needs is a batch's and a chunk's, whatever the run.
 """
 
 from __future__ import annotations
 
+import heapq
 import io
-from collections.abc import Sequence
-from typing import Any, BinaryIO
+from collections.abc import Generator, Iterator
+from typing import Any
 
 import foxglove
+from foxglove.mcap import MCAPWriteOptions
 
-from server.store import MAP, PLAN, RunStore, unpack_map, unpack_path
+from server.errors import NoRun
+from server.store import MAP, PLAN, READ_BATCH, RunReader, RunStore, unpack_map, unpack_path
 from server.viz import messages as fm
 from server.viz.channels import Topics
 
 RUN_TOPIC = "/run"
+CHUNK_BYTES = 1024 * 1024  # of messages per MCAP chunk, before compression
+# (time, 0 for a frame or 1 for a sample, the frame's JPEG or the sample's row)
+_Event = tuple[float, int, bytes | dict[str, Any]]
 RUN_SCHEMA: dict[str, Any] = {
     "title": "ispace.Run",
     "description": "The run's row in the run store (GET /api/runs/ID without its samples)",
@@ -37,38 +48,116 @@ RUN_SCHEMA: dict[str, Any] = {
 }
 
 
-def write_run(
-    run: dict[str, Any],
-    data: dict[str, tuple[float, bytes]],
-    frames: Sequence[tuple[float, bytes]],
-    out: BinaryIO,
-) -> None:
-    """Write ``run`` (the store's row with its ``samples``), its run data (PLAN, MAP)
-    and recorded ``frames`` to ``out`` as MCAP, in time order."""
-    context = foxglove.Context()  # its own: a live server's channels stay out of it
-    writer = foxglove.open_mcap(out, context=context)
-    topics = Topics(context)
-    try:
-        _write(topics, run, data, frames)
-        row = {k: v for k, v in run.items() if k != "samples"}
-        writer.write_metadata(
-            "ispace.run", {k: "" if v is None else str(v) for k, v in row.items()}
-        )
-    finally:
-        topics.close()
-        writer.close()
+class Spool(io.RawIOBase):
+    """The writer's output, handed on a piece at a time: the SDK's MCAP writer seeks
+    back only to patch the header of the chunk it has just written, never before it, so
+    every byte before the target of its last backward seek is final and can go.
+    A write before what was handed on would be a writer that patches older records: it
+    fails loudly (``io.UnsupportedOperation``) rather than yield a corrupt file."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._buf = bytearray()
+        self._base = 0  # the offset of _buf[0] in the file
+        self._pos = 0
+        self._final = 0  # everything before it is final
+
+    def writable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def write(self, data: Any) -> int:
+        at = self._pos - self._base
+        if at < 0:
+            raise io.UnsupportedOperation(
+                f"the MCAP writer went back to offset {self._pos}, before the "
+                f"{self._base} bytes already sent"
+            )
+        view = memoryview(data).cast("B")
+        if at > len(self._buf):
+            self._buf.extend(bytes(at - len(self._buf)))
+        self._buf[at : at + len(view)] = view
+        self._pos += len(view)
+        return len(view)
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        end = self._base + len(self._buf)
+        target = {io.SEEK_SET: offset, io.SEEK_CUR: self._pos + offset, io.SEEK_END: end + offset}
+        to = target[whence]
+        if to < self._pos:  # the patch of the chunk that starts at `to`
+            self._final = max(self._final, to)
+        self._pos = to
+        return to
+
+    def tell(self) -> int:
+        return self._pos
+
+    def flush(self) -> None:
+        pass
+
+    def take(self, everything: bool = False) -> bytes:
+        """The bytes that are final (all of them once the writer is closed)."""
+        upto = len(self._buf) if everything else max(0, self._final - self._base)
+        out = bytes(self._buf[:upto])
+        del self._buf[:upto]
+        self._base += upto
+        return out
 
 
-def _write(
-    topics: Topics,
-    run: dict[str, Any],
-    data: dict[str, tuple[float, bytes]],
-    frames: Sequence[tuple[float, bytes]],
-) -> None:
+def mcap_chunks(
+    reader: RunReader, run_id: int, batch: int = READ_BATCH, chunk_bytes: int = CHUNK_BYTES
+) -> Generator[bytes, None, None]:
+    """The stored run ``run_id`` as MCAP, in pieces as they are written: its row, run
+    data (PLAN, MAP), samples and the frames it spans, in time order. NoRun if there is
+    no such run (raised by the first ``next``). All of it is read in one snapshot of
+    the file, whatever the server writes meanwhile. The writer holds up to
+    ``chunk_bytes`` of messages (uncompressed) before it compresses them as a chunk."""
+    with reader.snapshot():
+        run = reader.run_row(run_id)
+        if run is None:
+            raise NoRun(f"no run {run_id}")
+        t0, t1 = reader.span(run_id)
+        spool = Spool()
+        context = foxglove.Context()  # its own: a live server's channels stay out of it
+        # One thread for compression: the export must leave the other core to the server.
+        options = MCAPWriteOptions(compression_threads=0, chunk_size=chunk_bytes)
+        writer = foxglove.open_mcap(spool, context=context, writer_options=options)
+        topics = Topics(context)
+        try:
+            _write_head(topics, run, reader.run_data(run_id))
+            ugv = str(run["ugv_id"])
+            goal = (
+                None if run.get("goal_x") is None else (float(run["goal_x"]), float(run["goal_y"]))
+            )
+            # Samples and frames, merged by time (each comes in time order already; a
+            # frame before a sample of the same time, as the camera saw it first).
+            frames: Iterator[_Event] = ((t, 0, jpeg) for t, jpeg in reader.frames(t0, t1))
+            samples: Iterator[_Event] = (
+                (float(s["t"]), 1, s) for s in reader.samples(run_id, batch)
+            )
+            events = heapq.merge(frames, samples, key=lambda e: (e[0], e[1]))
+            for n, (t, _, item) in enumerate(events, 1):
+                if isinstance(item, bytes):
+                    topics.log(fm.CAMERA_TOPIC, fm.compressed_image(item, t), t)
+                else:
+                    _sample(topics, ugv, goal, item, t)
+                if n % batch == 0 and (piece := spool.take()):
+                    yield piece
+            writer.write_metadata(
+                "ispace.run", {k: "" if v is None else str(v) for k, v in run.items()}
+            )
+        finally:
+            topics.close()
+            writer.close()
+    yield spool.take(everything=True)
+
+
+def _write_head(topics: Topics, run: dict[str, Any], data: dict[str, tuple[float, bytes]]) -> None:
+    """The run's row, its map and its ideal path, at the run's start."""
     ugv, started = str(run["ugv_id"]), float(run["started_at"])
-    goal = None if run.get("goal_x") is None else (float(run["goal_x"]), float(run["goal_y"]))
-    row = {k: v for k, v in run.items() if k != "samples"}
-    topics.log_json(RUN_TOPIC, RUN_SCHEMA, row, started)
+    topics.log_json(RUN_TOPIC, RUN_SCHEMA, run, started)
     if MAP in data:
         t, packed = data[MAP]
         obstacles, free, resolution_m = unpack_map(packed)
@@ -76,15 +165,6 @@ def _write(
     if PLAN in data:
         t, packed = data[PLAN]
         topics.log(fm.ugv_topic(ugv, fm.IDEAL_PATH), fm.ideal_path(unpack_path(packed), t), t)
-    # Samples and frames, merged by time (each list is in time order already).
-    events: list[tuple[float, int, Any]] = [(float(s["t"]), 1, s) for s in run["samples"]]
-    events += [(t, 0, jpeg) for t, jpeg in frames]
-    events.sort(key=lambda e: (e[0], e[1]))
-    for t, kind, item in events:
-        if kind == 0:
-            topics.log(fm.CAMERA_TOPIC, fm.compressed_image(item, t), t)
-        else:
-            _sample(topics, ugv, goal, item, t)
 
 
 def _sample(
@@ -123,17 +203,10 @@ def _sample(
 
 
 def run_mcap(store: RunStore, run_id: int) -> bytes | None:
-    """The stored run ``run_id`` as MCAP bytes; None if there is no such run."""
-    run = store.run(run_id)
-    if run is None:
-        return None
-    # The run's span: from its start to its end, and over all its samples whatever
-    # the clocks said (a frame is the run's if it falls within).
-    samples = run["samples"]
-    times = [run["started_at"], run.get("ended_at")]
-    times += [samples[0]["t"], samples[-1]["t"]] if samples else []
-    t0 = min(float(t) for t in times if t is not None)
-    t1 = max(float(t) for t in times if t is not None)
-    out = io.BytesIO()
-    write_run(run, store.run_data(run_id), store.frames(t0, t1), out)
-    return out.getvalue()
+    """The stored run ``run_id`` as MCAP bytes, whole (for a short run: a test, a
+    script); None if there is no such run."""
+    with store.reader() as reader:
+        try:
+            return b"".join(mcap_chunks(reader, run_id))
+        except NoRun:
+            return None

@@ -4,14 +4,17 @@ compared with the run store's samples."""
 from __future__ import annotations
 
 import math
+import tracemalloc
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 from server.actions import SampleRecord
 from server.store import MAP, PLAN, RunStore, pack_map, pack_path
-from server.viz.recording import run_mcap
+from server.viz.recording import mcap_chunks, run_mcap
 from tests.foxglove_decode import grid_cells, read_mcap, yaw
 
 
@@ -131,3 +134,67 @@ def test_recorded_frames_are_in_the_run_s_recording(store: RunStore) -> None:
 
 def test_no_such_run(store: RunStore) -> None:
     assert run_mcap(store, 7) is None
+
+
+def long_run(store: RunStore, steps: int) -> int:
+    run_id = store.start_run("ugv1", (3.0, 1.0), (0.5, 1.0, 0.0))
+    t0 = store.run(run_id)["started_at"]  # type: ignore[index]
+    for k in range(steps):
+        store.add_sample(sample(run_id, k, t0))
+    store.end_run(run_id, "arrived", {})
+    return run_id
+
+
+def test_a_recording_is_sent_as_it_is_read(store: RunStore) -> None:
+    """The export of a 1M-step run was built whole in memory (+1.53 GB)."""
+    run_id = long_run(store, 3000)
+    drawn: list[int] = []
+    with store.reader() as reader:
+        samples = reader.samples
+
+        def counted(run: int, batch: int = 100) -> Iterator[dict[str, Any]]:
+            for k, s in enumerate(samples(run, batch), 1):
+                drawn.append(k)
+                yield s
+
+        reader.samples = counted  # type: ignore[method-assign]
+        pieces, read_at = [], []
+        for piece in mcap_chunks(reader, run_id, batch=100):
+            pieces.append(piece)
+            read_at.append(len(drawn))
+    assert len(pieces) > 2 and read_at[0] < 3000  # a piece went before the last row came
+    topics = read_mcap(b"".join(pieces))
+    assert [m["seq"] for _, _, m in topics["/ugv/ugv1/command"]] == list(range(1, 3001))
+
+
+@pytest.mark.slow
+def test_a_recording_s_memory_does_not_grow_with_the_run(tmp_path: Path) -> None:
+    peaks = []
+    for steps in (400, 1600):
+        store = RunStore(tmp_path / f"runs{steps}.sqlite3", flush_interval_s=3600)
+        try:
+            run_id = long_run(store, steps)
+            with store.reader() as reader:
+                tracemalloc.start()
+                for _ in mcap_chunks(reader, run_id, batch=50, chunk_bytes=32 * 1024):
+                    pass
+                peaks.append(tracemalloc.get_traced_memory()[1])
+                tracemalloc.stop()
+        finally:
+            store.close()
+    assert peaks[1] < 1.3 * peaks[0], peaks  # 4 times the steps, not 4 times the memory
+
+
+def test_an_export_reads_while_the_server_writes(store: RunStore) -> None:
+    """The export holds no lock of the store's: a run starts and ends meanwhile."""
+    run_id = long_run(store, 3000)
+    with store.reader() as reader:
+        chunks = mcap_chunks(reader, run_id, batch=100)
+        first = next(chunks)
+        other = store.start_run("ugv2", (1.0, 1.0), None)
+        store.add_sample(sample(other, 0, 0.0))
+        store.end_run(other, "arrived", {})
+        rest = b"".join(chunks)
+    topics = read_mcap(first + rest)
+    assert len(topics["/ugv/ugv1/pose"]) == 3000 and "/ugv/ugv2/pose" not in topics
+    assert store.run(other)["end_state"] == "arrived"  # type: ignore[index]

@@ -402,8 +402,9 @@ function drawSoFar(runId) {
 async function drawLatestRun() {
   try {
     const id = state.selected;
-    const runs = await state.api.get("/api/runs");
-    const latest = runs.find((r) => r.ugv_id === id);
+    // The list comes a page at a time: ask for this UGV's newest run alone.
+    const runs = await state.api.get(`/api/runs?ugv_id=${encodeURIComponent(id)}&limit=1`);
+    const latest = runs[0];
     // None yet, or a new run began (or another UGV was selected) meanwhile.
     if (!latest || state.runId || state.selected !== id) return;
     const run = await state.api.get(`/api/runs/${latest.run_id}`);
@@ -494,6 +495,7 @@ async function loadRuns(polls = RUN_CLOSING_POLLS) {
   if (!state.api) return;
   let runs;
   try {
+    // The newest page (GET /api/runs gives 100 by default; its Link header the next).
     runs = await state.api.get("/api/runs");
   } catch (err) {
     say(`Cannot list runs: ${err.message}`, "error");
