@@ -30,6 +30,7 @@ from starlette.websockets import WebSocketDisconnect
 
 from camera_sim.camera import Camera
 from camera_sim.scenes import Scene, scene_by_name
+from server.actions import SampleRecord
 from server.api.arrows import field_arrows
 from server.app import create_app
 from server.errors import StoreUnavailable
@@ -64,13 +65,14 @@ SHOWN: dict[tuple[str, str], set[int]] = {
     ("GET", "/api/ugvs/{ugv_id}/live.png"): {200, 401, 404, 409, 422},
     # 400 a body that is not text; 404 unknown UGV; 409 not ready, unreachable,
     # cancelled, workspace replaced; 422 id, body, off the map, in an obstacle; 500
-    # solver; 503 store
-    ("POST", "/api/ugvs/{ugv_id}/goal"): {202, 400, 401, 404, 409, 422, 500, 503},
+    # solver; 429 past the goal rate; 503 store
+    ("POST", "/api/ugvs/{ugv_id}/goal"): {202, 400, 401, 404, 409, 422, 429, 500, 503},
     ("DELETE", "/api/ugvs/{ugv_id}/goal"): {200, 401, 404, 422},
     ("GET", "/api/ugvs/{ugv_id}"): {200, 401, 404, 422},
     ("GET", "/api/ugvs/{ugv_id}/plan"): {200, 401, 404, 422},
-    ("GET", "/api/runs"): {200, 401, 503},
-    ("GET", "/api/runs/{run_id}"): {200, 401, 404, 422, 503},
+    ("GET", "/api/runs"): {200, 401, 422, 503},
+    # 409 another MCAP export under way
+    ("GET", "/api/runs/{run_id}"): {200, 401, 404, 409, 422, 503},
 }
 
 
@@ -253,6 +255,25 @@ def test_the_document_shows_each_route_s_real_shape(server: Server) -> None:
     assert server.client.get("/docs").status_code == 200
 
 
+def test_the_document_bounds_a_goal_by_the_map(make_server: Callable[..., Server]) -> None:
+    """The workspace's extent is the server's setting, so the document can state where a
+    goal can be: on the map, at least the UGV's radius and margin (0.13 m) from its edge
+    (schemathesis holds it to that). The points the document allows have a free cell
+    on an empty map (tests/server/vision/test_obstacles.py)."""
+    server = make_server(workspace_width_m=5.0, workspace_height_m=2.5)
+    goal = server.client.get("/openapi.json").json()["components"]["schemas"]["GoalIn"]
+    for axis, size in (("x", 5.0), ("y", 2.5)):
+        bounds = goal["properties"][axis]["minimum"], goal["properties"][axis]["maximum"]
+        assert bounds == pytest.approx((0.13, size - 0.13))
+
+
+def test_the_document_states_the_smallest_workspace_image(server: Server) -> None:
+    put = server.client.get("/openapi.json").json()["paths"]["/api/workspace"]["put"]
+    assert "at least 80 x 60 px" in put["requestBody"]["description"]
+    assert "at least 80 x 60 px" in put["responses"]["422"]["description"]
+    assert "the camera's frame size" in put["responses"]["400"]["description"]
+
+
 # -- open routes --------------------------------------------------------------------
 
 
@@ -360,6 +381,19 @@ def test_upload_refuses_what_is_not_an_image_of_the_workspace(server: Server) ->
     refused(server.upload(png_of(big)), 400, "bad_image", "320x240", "640x480")
     # and what was refused left nothing behind: the map is the camera's first frame's
     assert server.client.get("/api/workspace", headers=AUTH).json()["uploaded"] is False
+
+
+def test_upload_refuses_an_image_too_coarse_to_plan_on(server: Server) -> None:
+    """A pixel must be at most half the UGV's radius (5 cm): coarser, the camera cannot
+    find the UGV and the obstacles' margin is lost. 1 x 1 and 4 x 3 px are refused
+    with the smallest size; 80 x 60 px, the smallest, is a workspace."""
+    for width, height in [(1, 1), (4, 3), (40, 30), (79, 59)]:
+        tiny = png_of(np.full((height, width, 3), 235, np.uint8))
+        refused(server.upload(tiny), 422, "invalid_parameter", f"{width}x{height} px", "80 x 60 px")
+    smallest = cv2.resize(server.camera.frame(None), (80, 60), interpolation=cv2.INTER_AREA)
+    r = server.upload(png_of(smallest))
+    assert r.status_code == 200, r.text
+    assert (r.json()["width_px"], r.json()["height_px"]) == (80, 60)
 
 
 def test_upload_refuses_other_media_types(server: Server) -> None:
@@ -480,6 +514,16 @@ def test_goals_off_the_map_or_in_an_obstacle(server: Server) -> None:
     refused(server.goal(box.x, box.y), 422, "goal_occupied")  # type: ignore[union-attr]
     status = server.client.get("/api/ugvs/ugv1", headers=AUTH).json()
     assert status["state"] == "idle" and status["run_id"] is None
+
+
+def test_a_goal_on_the_edge_of_the_map_is_on_it(server: Server) -> None:
+    """The corners (0, 0) and (4, 3) are on the 4 x 3 m map: they are refused as too near
+    its edge for the UGV's centre (a wall to the planner), never as off the map."""
+    server.seen()
+    for x, y in [(0.0, 0.0), (4.0, 3.0), (4.0, 0.0), (0.0, 3.0)]:
+        refused(server.goal(x, y), 422, "goal_occupied", "edge of the map")
+    refused(server.goal(4.0 + 1e-9, 1.0), 422, "goal_out_of_bounds")
+    assert server.client.get("/api/ugvs/ugv1", headers=AUTH).json()["run_id"] is None
 
 
 def test_a_goal_walled_off_from_the_ugv(make_server: Callable[..., Server]) -> None:
@@ -685,12 +729,132 @@ def test_a_run_read_as_mcap_holds_its_samples_plan_map_and_frames(
     assert len(topics["/camera"]) >= 1  # frames were recorded while the run went on
 
 
+def test_runs_are_listed_a_page_at_a_time(server: Server) -> None:
+    """GET /api/runs listed every run (5000 goals: 5000 runs in one reply)."""
+    store = server.runtime.store
+    ids = [store.start_run("ugv1" if k % 3 else "ugv2", (1.0, 1.0), None) for k in range(105)]
+    newest = ids[::-1]
+    first = server.client.get("/api/runs", headers=AUTH)
+    assert first.status_code == 200
+    assert [r["run_id"] for r in first.json()] == newest[:100]  # 100 by default
+    link = first.headers["link"]
+    assert link == f'</api/runs?limit=100&before={newest[99]}>; rel="next"'
+    rest = server.client.get(link[1 : link.index(">")], headers=AUTH)
+    assert [r["run_id"] for r in rest.json()] == newest[100:]
+    assert "link" not in rest.headers  # the last page
+    theirs = server.client.get("/api/runs?limit=3&ugv_id=ugv2", headers=AUTH)
+    assert [r["run_id"] for r in theirs.json()] == [i for i in newest if (i - 1) % 3 == 0][:3]
+    assert "ugv_id=ugv2" in theirs.headers["link"]
+    for bad, words in [
+        ("limit=0", ["limit"]),
+        ("limit=1001", ["limit"]),
+        ("before=0", ["before"]),
+        (f"before={2**63}", ["before"]),
+        ("ugv_id=no%20such", ["ugv_id"]),
+    ]:
+        refused(server.client.get(f"/api/runs?{bad}", headers=AUTH), 422, "invalid_request", *words)
+
+
+def test_a_run_is_streamed_in_every_format(server: Server) -> None:
+    store = server.runtime.store
+    run_id = store.start_run("ugv1", (1.0, 1.0), None)
+    for k in range(5000):
+        store.add_sample(
+            SampleRecord(
+                run_id, 1.0 + k, k, 1.0 + k, 0.5, 0.5, 0.0, 0.1, 0.0, 1.0, "navigating", None
+            )
+        )
+    store.end_run(run_id, "arrived", {})
+    whole = store.run(run_id)
+    for format in ("json", "csv", "mcap"):
+        r = server.client.get(f"/api/runs/{run_id}?format={format}", headers=AUTH)
+        assert r.status_code == 200 and "content-length" not in r.headers  # sent as made
+    as_json = server.client.get(f"/api/runs/{run_id}", headers=AUTH)
+    assert as_json.headers["content-type"] == "application/json"
+    assert as_json.content == json.dumps(whole, separators=(",", ":")).encode()
+    table = list(
+        csv.reader(
+            io.StringIO(server.client.get(f"/api/runs/{run_id}?format=csv", headers=AUTH).text)
+        )
+    )
+    assert len(table) == 5001 and table[-1][1] == "5000.0"
+
+
+def test_one_mcap_export_at_a_time(server: Server) -> None:
+    """The MCAP export of a 1M-step run took 112 s and 1.5 GB: two at once, twice that."""
+    run_id = server.runtime.store.start_run("ugv1", (1.0, 1.0), None)
+    assert server.runtime.mcap_exports.acquire(blocking=False)  # one under way
+    try:
+        refused(
+            server.client.get(f"/api/runs/{run_id}?format=mcap", headers=AUTH),
+            409,
+            "export_busy",
+            "one at a time",
+            "try again",
+        )
+        # JSON and CSV are streamed as well, and take no slot
+        assert server.client.get(f"/api/runs/{run_id}?format=csv", headers=AUTH).status_code == 200
+    finally:
+        server.runtime.mcap_exports.release()
+    assert server.client.get(f"/api/runs/{run_id}?format=mcap", headers=AUTH).status_code == 200
+    # neither a refused nor a finished export keeps the slot
+    refused(server.client.get("/api/runs/99?format=mcap", headers=AUTH), 404, "not_found")
+    assert server.runtime.mcap_exports.acquire(blocking=False)
+    server.runtime.mcap_exports.release()
+
+
+def test_the_server_answers_while_a_run_is_exported(
+    server: Server, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An export is made on worker threads: /healthz answers while one is under way."""
+    import server.viz.recording as recording
+
+    run_id = server.runtime.store.start_run("ugv1", (1.0, 1.0), None)
+    waiting, release = threading.Event(), threading.Event()
+
+    def slow_chunks(reader: Any, run: int) -> Iterator[bytes]:
+        yield b"first"
+        waiting.set()
+        release.wait(30)
+        yield b"last"
+
+    monkeypatch.setattr(recording, "mcap_chunks", slow_chunks)
+    with ThreadPoolExecutor(2) as pool:
+        export = pool.submit(server.client.get, f"/api/runs/{run_id}?format=mcap", headers=AUTH)
+        try:
+            assert waiting.wait(30)
+            health = pool.submit(server.client.get, "/healthz")
+            assert health.result(timeout=30).status_code == 200
+            assert not export.done()
+        finally:
+            release.set()
+        assert export.result(timeout=30).content == b"firstlast"
+
+
+def test_goals_are_rate_limited_per_ugv(make_server: Callable[..., Server]) -> None:
+    """5000 goals in 5 s stored 5000 runs (44 MB)."""
+    server = make_server(goal_burst=2, goal_rate_hz=0.01)
+    server.seen()
+    assert server.goal(*server.scene.goal_xy).status_code == 202
+    assert server.goal(*server.scene.goal_xy).status_code == 202
+    r = server.goal(*server.scene.goal_xy)
+    refused(
+        r, 429, "rate_limited", "'ugv1'", "ISPACE_SERVER_GOAL_RATE_HZ", "send the goal again in"
+    )
+    assert int(r.headers["retry-after"]) >= 90  # 1 goal per 100 s
+    assert len(server.runtime.store.runs()) == 2
+    # Another UGV has its own bucket; an id that never connected has none.
+    server.call(server.runtime.ugv_connected, "ugv2", Outbox(), 3)  # marked, not seen
+    refused(server.goal(1.0, 1.0, "ugv2"), 409, "not_ready")
+    refused(server.goal(1.0, 1.0, "ugv3"), 404, "unknown_ugv")
+
+
 def test_runs_when_the_store_fails(server: Server, monkeypatch: pytest.MonkeyPatch) -> None:
-    def fail(*args: Any) -> None:
+    def fail(*args: Any, **kwargs: Any) -> None:
         raise StoreUnavailable("cannot read a run in the run store x: database is locked")
 
     monkeypatch.setattr(server.runtime.store, "runs", fail)
-    monkeypatch.setattr(server.runtime.store, "run", fail)
+    monkeypatch.setattr(server.runtime.store, "reader", fail)
     refused(server.client.get("/api/runs", headers=AUTH), 503, "store_unavailable", "locked")
     refused(server.client.get("/api/runs/1", headers=AUTH), 503, "store_unavailable", "locked")
 
@@ -711,7 +875,8 @@ def closed(server: Server, path: str, headers: dict[str, str]) -> WebSocketDisco
 def test_the_websockets_need_the_token(server: Server, path: str) -> None:
     for headers in ({}, {"Authorization": "Bearer wrong"}):
         close = closed(server, path, headers)
-        assert close.code == 1008 and "token" in close.reason
+        # 4401, not 1008: the UGV and the camera stop on it, and retry a 1008.
+        assert close.code == 4401 and "token" in close.reason
 
 
 @pytest.mark.parametrize("bad", BAD_IDS)
