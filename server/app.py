@@ -37,6 +37,8 @@ def create_app(settings: ServerSettings) -> FastAPI:
         lifespan=lifespan,
     )
     errors.install(app)
+    errors.amend_document(app, ugvs.goal_document(settings))
+    errors.amend_document(app, workspace.upload_document(settings))
     # The auth rule: everything under /api needs the bearer token (it carries true poses
     # and drives the UGV), as the WebSockets do; /healthz stays open for probes; /metrics
     # is open unless the metrics_token setting closes it. One router holds every /api

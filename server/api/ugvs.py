@@ -1,6 +1,7 @@
 from __future__ import annotations
 
-from typing import Annotated
+from collections.abc import Callable
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Path, Query
 from pydantic import BaseModel, ConfigDict, Field
@@ -9,7 +10,9 @@ from server.api.arrows import DEFAULT_STEP, field_arrows
 from server.api.deps import RuntimeDep
 from server.api.errors import error_responses
 from server.errors import NoPlan
+from server.settings import ServerSettings
 from server.status import GoalAccepted, Point, UGVStatus
+from server.vision.obstacles import goal_clearance_m
 from shared.ids import UGV_ID_PATTERN, UGV_ID_RULE
 
 # Under /api: the token dependency is the parent router's (server.app).
@@ -23,8 +26,37 @@ class GoalIn(BaseModel):
     # strict: "1.5" or true is a mistake in the client, not a coordinate
     model_config = ConfigDict(extra="forbid", strict=True)
 
+    # The model only keeps absurd numbers out: the document states where a goal can be
+    # (goal_document), from the server's settings, and the planner refuses the rest with
+    # a reason a person can act on (goal_out_of_bounds, goal_occupied).
     x: float = Field(allow_inf_nan=False, ge=-1e4, le=1e4)
     y: float = Field(allow_inf_nan=False, ge=-1e4, le=1e4)
+
+
+def goal_document(settings: ServerSettings) -> Callable[[dict[str, Any]], None]:
+    """States in the OpenAPI document where a goal can be: the map (its extent is a
+    setting, so it is known when the app is made) less the band along its edge where
+    the UGV's centre cannot be, since the edge is a wall to the planner. A goal there is
+    refused as goal_occupied, one beyond the edge as goal_out_of_bounds (both 422)."""
+    c = goal_clearance_m()
+    extent = {
+        "x": (settings.workspace_width_m, "width", "WIDTH"),
+        "y": (settings.workspace_height_m, "height", "HEIGHT"),
+    }
+
+    def edit(document: dict[str, Any]) -> None:
+        properties = document["components"]["schemas"]["GoalIn"]["properties"]
+        for axis, (size, side, name) in extent.items():
+            properties[axis].update(
+                minimum=c,
+                maximum=size - c,
+                description=f"meters, on the map (0 to its {side}, "
+                f"ISPACE_SERVER_WORKSPACE_{name}_M) and at least {c:g} m from its edge: "
+                "the UGV's centre keeps its radius and a margin from the edge, a wall to "
+                "the planner, as from any obstacle",
+            )
+
+    return edit
 
 
 class Plan(BaseModel):

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, Literal
 
 import cv2
@@ -11,8 +12,9 @@ from server.api.deps import RuntimeDep
 from server.api.errors import error_responses
 from server.errors import NoWorkspace, UnsupportedMediaType, UploadTooLarge
 from server.planning.interfaces import FieldPlan
+from server.settings import ServerSettings
 from server.status import UploadSummary, WorkspaceInfo
-from server.vision.obstacles import ObstacleMap
+from server.vision.obstacles import ObstacleMap, smallest_image
 from shared.errors import BadImage
 
 # Under /api: the token dependency is the parent router's (server.app).
@@ -66,6 +68,34 @@ async def upload(request: Request, runtime: RuntimeDep) -> UploadSummary:
         if len(body) > limit:
             raise UploadTooLarge(f"upload exceeds the {limit}-byte limit")
     return await runtime.upload_workspace(bytes(body))
+
+
+def upload_document(settings: ServerSettings) -> Callable[[dict[str, Any]], None]:
+    """States in the OpenAPI document which images the upload takes, with this server's
+    numbers: what a binary body's schema cannot say, and why each refusal comes."""
+    size_m = (settings.workspace_width_m, settings.workspace_height_m)
+    min_w, min_h = smallest_image(size_m)
+    smallest = f"at least {min_w} x {min_h} px (a pixel at most half the UGV's radius)"
+    body = (
+        "An image of the empty workspace, as the camera sees it: PNG or JPEG, of the "
+        f"camera's frame size, in the workspace's aspect ({size_m[0]:g} x {size_m[1]:g} m), "
+        f"{smallest}, and at most {settings.max_workspace_pixels} pixels"
+    )
+    why = {
+        "400": "The image cannot be used (bad_image): not PNG or JPEG, undecodable, a "
+        "size that cannot be read or is over the pixel limit, or not the camera's frame "
+        "size while the camera sends frames.",
+        "422": "The image does not fit the workspace (invalid_parameter): not in its "
+        f"aspect, or too coarse to find the UGV and plan on: {smallest}.",
+    }
+
+    def edit(document: dict[str, Any]) -> None:
+        put = document["paths"]["/api/workspace"]["put"]
+        put["requestBody"]["description"] = body
+        for status, text in why.items():
+            put["responses"][status]["description"] = text
+
+    return edit
 
 
 def _png(image: np.ndarray) -> PNGResponse:

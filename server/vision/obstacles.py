@@ -7,6 +7,7 @@ by the robot radius plus a margin.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -16,6 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from server.vision.edges import EdgeParams, detect_edges
 from server.vision.localize import UGVNotFound, localize
+from shared.errors import InvalidParameter
 from shared.geometry import GridGeometry
 
 BoolImage = npt.NDArray[np.bool_]
@@ -36,6 +38,52 @@ class ObstacleParams(BaseModel):
     margin_m: float = Field(0.03, ge=0.0)
     max_hole_fraction: float = Field(0.10, ge=0.0, le=1.0)
     border_is_wall: bool = True
+
+
+# A pixel may be at most this fraction of the UGV's radius. At half (5 cm for the
+# reference UGV) the disc marking is found to 0.6 cm, and the obstacles' margin (0.13 m)
+# is still 2.6 cells; at 0.1 m a pixel the margin is 1.3 cells and walls close the way,
+# at 0.125 m the UGV is not found at all.
+MIN_RADIUS_PX = 2.0
+
+
+def goal_clearance_m(params: ObstacleParams | None = None) -> float:
+    """How far the UGV's centre stays from the map's edge, which is a wall (with
+    ``border_is_wall``): its radius and the margin, as from any obstacle."""
+    params = params or ObstacleParams()
+    return params.robot_radius_m + params.margin_m if params.border_is_wall else 0.0
+
+
+def coarsest_pixel_m(params: ObstacleParams | None = None) -> float:
+    """The largest pixel (m) of an image the server can find the UGV in and plan on."""
+    return (params or ObstacleParams()).robot_radius_m / MIN_RADIUS_PX
+
+
+def smallest_image(
+    size_m: tuple[float, float], params: ObstacleParams | None = None
+) -> tuple[int, int]:
+    """(width, height) in px of the smallest image of a workspace of ``size_m`` (m)."""
+    pixel = coarsest_pixel_m(params)
+    # The tolerance keeps 4.0 / 0.05 at 80, not 81, whatever the rounding.
+    return math.ceil(size_m[0] / pixel - 1e-9), math.ceil(size_m[1] / pixel - 1e-9)
+
+
+def check_image_size(
+    width: int, height: int, size_m: tuple[float, float], params: ObstacleParams | None = None
+) -> None:
+    """InvalidParameter for an image of ``width`` x ``height`` px too coarse for a
+    workspace of ``size_m``: in it the UGV could not be found, nor kept clear of
+    obstacles (a 1 x 1 px image has a 4 m pixel on the reference workspace)."""
+    min_w, min_h = smallest_image(size_m, params)
+    if width >= min_w and height >= min_h:
+        return
+    pixel = max(size_m[0] / width, size_m[1] / height)
+    raise InvalidParameter(
+        f"the image is {width}x{height} px: on the {size_m[0]:g} x {size_m[1]:g} m workspace "
+        f"a pixel is {pixel:.3g} m, coarser than the {coarsest_pixel_m(params):g} m (half "
+        f"the UGV's radius) the server needs to find the UGV and keep it clear of "
+        f"obstacles; send at least {min_w} x {min_h} px"
+    )
 
 
 @dataclass(frozen=True, slots=True)

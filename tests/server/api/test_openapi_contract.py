@@ -9,6 +9,7 @@ documented methods."""
 from __future__ import annotations
 
 import tempfile
+import tomllib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -30,23 +31,16 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 # Per operation and phase: the 13 operations take about 20 s in all at 20.
 MAX_EXAMPLES = 20
 
+# The repo's schemathesis.toml (what `st run` reads there too) lists the refusals of
+# schema-valid input that no schema can express, such as a workspace image that is not
+# the camera's view; here it gets the token, all checks and the examples' budget.
+PROJECT_CONFIG = Path(__file__).resolve().parents[3] / "schemathesis.toml"
 CONFIG = SchemathesisConfig.from_dict(
     {
+        **tomllib.loads(PROJECT_CONFIG.read_text()),
         "headers": AUTH,
         "checks": {"enabled": True},  # all of them
         "generation": {"max-examples": MAX_EXAMPLES},
-        "operations": [
-            {
-                # The document can say "a PNG or JPEG" but not "of the empty workspace,
-                # in the camera's aspect": schemathesis makes real, tiny PNGs, and the
-                # server rightly refuses them, with the documented 400 or 422.
-                "include-path": "/api/workspace",
-                "include-method": "PUT",
-                "checks": {
-                    "positive_data_acceptance": {"expected-statuses": ["2xx", 400, 409, 422]}
-                },
-            }
-        ],
     }
 )
 

@@ -1,16 +1,23 @@
 import cv2
 import numpy as np
+import pytest
 
 from camera_sim.camera import render
 from camera_sim.scenes import Box, Scene, several_boxes
+from server.planning.goal_check import goal_cell
 from server.vision.edges import detect_edges
 from server.vision.obstacles import (
     Disc,
     ObstacleParams,
     build_obstacle_map,
+    check_image_size,
+    coarsest_pixel_m,
     fill_closed_regions,
+    goal_clearance_m,
     grow,
+    smallest_image,
 )
+from shared.errors import GoalOccupied, InvalidParameter
 from shared.geometry import GridGeometry
 
 
@@ -69,3 +76,34 @@ def test_ugv_disc_is_not_an_obstacle():
     cell = geo.cell_of(row, col)
     assert not without.free[cell]
     assert masked.free[cell]
+
+
+# -- what the server can plan on, and where a goal can be -------------------------------
+
+
+def test_an_image_must_resolve_the_ugv() -> None:
+    """A pixel at most half the UGV's radius: 80 x 60 px for the 4 x 3 m workspace."""
+    assert coarsest_pixel_m() == pytest.approx(0.05)
+    assert smallest_image((4.0, 3.0)) == (80, 60)
+    assert smallest_image((2.0, 2.0), ObstacleParams(robot_radius_m=0.2)) == (20, 20)
+    check_image_size(80, 60, (4.0, 3.0))
+    check_image_size(320, 240, (4.0, 3.0))
+    for width, height in [(1, 1), (4, 3), (79, 60), (80, 59)]:
+        with pytest.raises(InvalidParameter, match=f"{width}x{height} px.*at least 80 x 60 px"):
+            check_image_size(width, height, (4.0, 3.0))
+
+
+@pytest.mark.parametrize("shape", [(60, 80), (120, 160), (240, 320), (480, 640), (960, 1280)])
+def test_the_goal_clearance_is_where_the_ugv_s_centre_may_be(shape: tuple[int, int]) -> None:
+    """On an empty map, the UGV's centre may be anywhere at least goal_clearance_m from
+    the map's edge (the document's bounds of a goal), and nowhere nearer."""
+    geo = GridGeometry.from_workspace_size(*shape, (4.0, 3.0))
+    free = build_obstacle_map(np.zeros(shape, bool), geo).free
+    c = goal_clearance_m()
+    assert c == pytest.approx(0.13)
+    for x, y in [(c, c), (4.0 - c, 3.0 - c), (c, 3.0 - c), (4.0 - c, c), (2.0, c)]:
+        goal_cell(free, geo, (x, y))
+    near = c - geo.resolution_m
+    for x, y in [(near, 1.5), (2.0, 3.0 - near), (0.0, 0.0), (4.0, 3.0)]:
+        with pytest.raises(GoalOccupied, match="edge of the map"):
+            goal_cell(free, geo, (x, y))
