@@ -687,48 +687,6 @@ def test_a_run_read_as_mcap_holds_its_samples_plan_map_and_frames(
     assert len(topics["/camera"]) >= 1  # frames were recorded while the run went on
 
 
-def test_runs_when_the_store_fails(server: Server, monkeypatch: pytest.MonkeyPatch) -> None:
-    def fail(*args: Any, **kwargs: Any) -> None:
-        raise StoreUnavailable("cannot read a run in the run store x: database is locked")
-
-    monkeypatch.setattr(server.runtime.store, "runs", fail)
-    monkeypatch.setattr(server.runtime.store, "reader", fail)
-    refused(server.client.get("/api/runs", headers=AUTH), 503, "store_unavailable", "locked")
-    refused(server.client.get("/api/runs/1", headers=AUTH), 503, "store_unavailable", "locked")
-
-
-# -- the WebSocket endpoints ----------------------------------------------------------
-
-
-def closed(server: Server, path: str, headers: dict[str, str]) -> WebSocketDisconnect:
-    with (
-        pytest.raises(WebSocketDisconnect) as info,
-        server.client.websocket_connect(path, headers=headers) as ws,
-    ):
-        ws.receive_text()
-    return info.value
-
-
-@pytest.mark.parametrize("path", ["/ws/camera", "/ws/ugv/ugv1", "/ws/telemetry"])
-def test_the_websockets_need_the_token(server: Server, path: str) -> None:
-    for headers in ({}, {"Authorization": "Bearer wrong"}):
-        close = closed(server, path, headers)
-        assert close.code == 1008 and "token" in close.reason
-
-
-@pytest.mark.parametrize("bad", BAD_IDS)
-def test_the_ugv_websocket_refuses_the_ids_the_routes_refuse(server: Server, bad: str) -> None:
-    """ugvé was let in by str.isalnum, and then could never be addressed over HTTP."""
-    close = closed(server, f"/ws/ugv/{bad}", AUTH)
-    assert close.code == 1008
-    assert close.reason.startswith("a UGV id is 1 to 32 ASCII letters, digits, '-' or '_'")
-    assert server.runtime.ugvs == {}
-
-
-def test_a_ugv_that_drives_can_be_addressed(server: Server) -> None:
-    for ugv_id in ("ugv_2", "A-b_9", "x" * 32):
-        with server.client.websocket_connect(f"/ws/ugv/{ugv_id}", headers=AUTH):
-            r = server.client.get(f"/api/ugvs/{ugv_id}", headers=AUTH)
 def test_runs_are_listed_a_page_at_a_time(server: Server) -> None:
     """GET /api/runs listed every run (5000 goals: 5000 runs in one reply)."""
     store = server.runtime.store
@@ -849,6 +807,48 @@ def test_goals_are_rate_limited_per_ugv(make_server: Callable[..., Server]) -> N
     refused(server.goal(1.0, 1.0, "ugv3"), 404, "unknown_ugv")
 
 
+def test_runs_when_the_store_fails(server: Server, monkeypatch: pytest.MonkeyPatch) -> None:
+    def fail(*args: Any, **kwargs: Any) -> None:
+        raise StoreUnavailable("cannot read a run in the run store x: database is locked")
+
+    monkeypatch.setattr(server.runtime.store, "runs", fail)
+    monkeypatch.setattr(server.runtime.store, "reader", fail)
+    refused(server.client.get("/api/runs", headers=AUTH), 503, "store_unavailable", "locked")
+    refused(server.client.get("/api/runs/1", headers=AUTH), 503, "store_unavailable", "locked")
+
+
+# -- the WebSocket endpoints ----------------------------------------------------------
+
+
+def closed(server: Server, path: str, headers: dict[str, str]) -> WebSocketDisconnect:
+    with (
+        pytest.raises(WebSocketDisconnect) as info,
+        server.client.websocket_connect(path, headers=headers) as ws,
+    ):
+        ws.receive_text()
+    return info.value
+
+
+@pytest.mark.parametrize("path", ["/ws/camera", "/ws/ugv/ugv1", "/ws/telemetry"])
+def test_the_websockets_need_the_token(server: Server, path: str) -> None:
+    for headers in ({}, {"Authorization": "Bearer wrong"}):
+        close = closed(server, path, headers)
+        assert close.code == 1008 and "token" in close.reason
+
+
+@pytest.mark.parametrize("bad", BAD_IDS)
+def test_the_ugv_websocket_refuses_the_ids_the_routes_refuse(server: Server, bad: str) -> None:
+    """ugvé was let in by str.isalnum, and then could never be addressed over HTTP."""
+    close = closed(server, f"/ws/ugv/{bad}", AUTH)
+    assert close.code == 1008
+    assert close.reason.startswith("a UGV id is 1 to 32 ASCII letters, digits, '-' or '_'")
+    assert server.runtime.ugvs == {}
+
+
+def test_a_ugv_that_drives_can_be_addressed(server: Server) -> None:
+    for ugv_id in ("ugv_2", "A-b_9", "x" * 32):
+        with server.client.websocket_connect(f"/ws/ugv/{ugv_id}", headers=AUTH):
+            r = server.client.get(f"/api/ugvs/{ugv_id}", headers=AUTH)
             assert r.status_code == 200 and r.json()["id"] == ugv_id
             assert r.json()["connected"] is True
 
