@@ -255,6 +255,25 @@ def test_the_document_shows_each_route_s_real_shape(server: Server) -> None:
     assert server.client.get("/docs").status_code == 200
 
 
+def test_the_document_bounds_a_goal_by_the_map(make_server: Callable[..., Server]) -> None:
+    """The workspace's extent is the server's setting, so the document can state where a
+    goal can be: on the map, at least the UGV's radius and margin (0.13 m) from its edge
+    (schemathesis holds it to that). The points the document allows have a free cell
+    on an empty map (tests/server/vision/test_obstacles.py)."""
+    server = make_server(workspace_width_m=5.0, workspace_height_m=2.5)
+    goal = server.client.get("/openapi.json").json()["components"]["schemas"]["GoalIn"]
+    for axis, size in (("x", 5.0), ("y", 2.5)):
+        bounds = goal["properties"][axis]["minimum"], goal["properties"][axis]["maximum"]
+        assert bounds == pytest.approx((0.13, size - 0.13))
+
+
+def test_the_document_states_the_smallest_workspace_image(server: Server) -> None:
+    put = server.client.get("/openapi.json").json()["paths"]["/api/workspace"]["put"]
+    assert "at least 80 x 60 px" in put["requestBody"]["description"]
+    assert "at least 80 x 60 px" in put["responses"]["422"]["description"]
+    assert "the camera's frame size" in put["responses"]["400"]["description"]
+
+
 # -- open routes --------------------------------------------------------------------
 
 
@@ -362,6 +381,19 @@ def test_upload_refuses_what_is_not_an_image_of_the_workspace(server: Server) ->
     refused(server.upload(png_of(big)), 400, "bad_image", "320x240", "640x480")
     # and what was refused left nothing behind: the map is the camera's first frame's
     assert server.client.get("/api/workspace", headers=AUTH).json()["uploaded"] is False
+
+
+def test_upload_refuses_an_image_too_coarse_to_plan_on(server: Server) -> None:
+    """A pixel must be at most half the UGV's radius (5 cm): coarser, the camera cannot
+    find the UGV and the obstacles' margin is lost. 1 x 1 and 4 x 3 px are refused
+    with the smallest size; 80 x 60 px, the smallest, is a workspace."""
+    for width, height in [(1, 1), (4, 3), (40, 30), (79, 59)]:
+        tiny = png_of(np.full((height, width, 3), 235, np.uint8))
+        refused(server.upload(tiny), 422, "invalid_parameter", f"{width}x{height} px", "80 x 60 px")
+    smallest = cv2.resize(server.camera.frame(None), (80, 60), interpolation=cv2.INTER_AREA)
+    r = server.upload(png_of(smallest))
+    assert r.status_code == 200, r.text
+    assert (r.json()["width_px"], r.json()["height_px"]) == (80, 60)
 
 
 def test_upload_refuses_other_media_types(server: Server) -> None:
@@ -482,6 +514,16 @@ def test_goals_off_the_map_or_in_an_obstacle(server: Server) -> None:
     refused(server.goal(box.x, box.y), 422, "goal_occupied")  # type: ignore[union-attr]
     status = server.client.get("/api/ugvs/ugv1", headers=AUTH).json()
     assert status["state"] == "idle" and status["run_id"] is None
+
+
+def test_a_goal_on_the_edge_of_the_map_is_on_it(server: Server) -> None:
+    """The corners (0, 0) and (4, 3) are on the 4 x 3 m map: they are refused as too near
+    its edge for the UGV's centre (a wall to the planner), never as off the map."""
+    server.seen()
+    for x, y in [(0.0, 0.0), (4.0, 3.0), (4.0, 0.0), (0.0, 3.0)]:
+        refused(server.goal(x, y), 422, "goal_occupied", "edge of the map")
+    refused(server.goal(4.0 + 1e-9, 1.0), 422, "goal_out_of_bounds")
+    assert server.client.get("/api/ugvs/ugv1", headers=AUTH).json()["run_id"] is None
 
 
 def test_a_goal_walled_off_from_the_ugv(make_server: Callable[..., Server]) -> None:
