@@ -18,7 +18,7 @@ HELP = "run the simulated overhead camera, or save its view of the empty workspa
 
 
 def register(sub: Any) -> None:
-    from camera_sim.scene_files import DEFAULT_SCENE, SCENES
+    from camera_sim.scene_files import SCENARIO_HELP, scenario_argument, scenes_help
 
     c = sub.add_parser(
         "camera",
@@ -48,18 +48,13 @@ def register(sub: Any) -> None:
         help="a UGV's true-pose WebSocket, ws://HOST:PORT (default ws://127.0.0.1:8001); "
         "give it once per UGV of a fleet (ISPACE_CAMERA_UGV_TRUTH: comma-separated)",
     )
-    c.add_argument(
-        "--scene",
-        default=None,
-        help=f"the built-in scene to render: {', '.join(SCENES)} (default {DEFAULT_SCENE})",
-    )
+    c.add_argument("--scene", default=None, help=f"render {scenes_help()}")
     c.add_argument(
         "--scenario",
-        type=Path,
+        type=scenario_argument,
         default=None,
-        metavar="FILE",
-        help="render this scenario file (JSON), its movers moving in real time from the "
-        "camera's start",
+        metavar="FILE|NAME",
+        help=f"render {SCENARIO_HELP}; its movers move in real time from the camera's start",
     )
     c.add_argument(
         "--scenario-epoch",

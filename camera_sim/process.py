@@ -38,6 +38,7 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from camera_sim.calibration import Calibration, load_calibration
 from camera_sim.camera import Camera, CameraParams
+from camera_sim.scene_files import scenario_file
 from camera_sim.scenes import (
     DEFAULT_SCENE,
     Pose,
@@ -152,7 +153,8 @@ FRAME_SUFFIXES = {".png": ".png", ".jpg": ".jpg", ".jpeg": ".jpg"}
 
 def load_scene(settings: CameraSettings) -> Scene:
     if settings.scenario is not None:
-        return scene_from_scenario(load_scenario(settings.scenario))
+        # A name as well as a file (ISPACE_CAMERA_SCENARIO=patrol), as --scenario takes.
+        return scene_from_scenario(load_scenario(scenario_file(settings.scenario)))
     if settings.workspace is None:
         return scene_by_name(settings.scene)
     image = decode_image(read_input(settings.workspace, "an image", MAX_WORKSPACE_FILE_BYTES))

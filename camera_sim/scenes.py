@@ -15,12 +15,14 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from camera_sim.scene_files import ALL_SCENES as ALL_SCENES
 from camera_sim.scene_files import DEFAULT_SCENE as DEFAULT_SCENE
 from camera_sim.scene_files import FLEET_DIR as FLEET_DIR
 from camera_sim.scene_files import FLEET_SCENES as FLEET_SCENES
 from camera_sim.scene_files import SCENARIO_DIR as SCENARIO_DIR
 from camera_sim.scene_files import SCENES as SCENES
 from camera_sim.scene_files import STILL_SCENES as STILL_SCENES
+from camera_sim.scene_files import builtin_path
 from shared import scenario
 from shared.errors import InvalidParameter
 from shared.geometry import GridGeometry
@@ -277,13 +279,10 @@ def clearance_map(scene: Scene, scale: int = 4) -> tuple[npt.NDArray[np.float32]
 
 def builtin_scenario(name: str) -> Scenario:
     """The built-in scenario called ``name``; InvalidParameter naming the choices."""
-    if name in FLEET_SCENES:
-        return load_scenario(FLEET_DIR / f"{name}.json")
-    if name not in SCENES:
-        raise InvalidParameter(
-            f"unknown scene {name!r}; built-in scenes: {', '.join(SCENES + FLEET_SCENES)}"
-        )
-    return load_scenario(SCENARIO_DIR / f"{name}.json")
+    path = builtin_path(name)
+    if path is None:
+        raise InvalidParameter(f"unknown scene {name!r}; built-in scenes: {', '.join(ALL_SCENES)}")
+    return load_scenario(path)
 
 
 def scene_by_name(name: str) -> Scene:

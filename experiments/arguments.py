@@ -8,6 +8,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+from shared.limits import MAX_HEADING_DEG
+
 
 def number(low: float, high: float, open_low: bool = False) -> Any:
     """A number in [low, high] (or (low, high] with ``open_low``); NaN is refused."""
@@ -63,3 +65,15 @@ def floats(count: int, sep: str) -> Any:
         return values
 
     return parse
+
+
+def pose(text: str) -> tuple[float, float, float]:
+    """``X,Y,THETA_DEG``: a position and a heading within a turn either way (a heading of
+    1e308 degrees is no heading, and overflows when drawn)."""
+    x, y, theta = floats(3, ",")(text)
+    if not abs(theta) <= MAX_HEADING_DEG:
+        raise argparse.ArgumentTypeError(
+            f"the heading THETA_DEG must be from -{MAX_HEADING_DEG:g} to {MAX_HEADING_DEG:g} "
+            f"degrees, got {text!r}"
+        )
+    return x, y, theta

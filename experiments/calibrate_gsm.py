@@ -39,16 +39,18 @@ import statistics
 import sys
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
-
-from tqdm import tqdm
+from typing import TYPE_CHECKING, Any
 
 import server.control
-from experiments.catalog import is_true
+from experiments.arguments import writable_path
 from experiments.executors import add_executor_arguments, open_executor
-from experiments.runner import RunSpec, run_specs, write_csv
-from server.control.gsm import GainSchedule, TrustSchedule
 from shared.errors import InvalidParameter, UnreadableInput
+
+# The runs (the simulation, numba, OpenCV) and the server's schedules are imported where
+# they are used: ``ispace calibrate-gsm --help`` loads none of them.
+if TYPE_CHECKING:
+    from experiments.runner import RunSpec
+    from server.control.gsm import GainSchedule, TrustSchedule
 
 DELAYS = (0.0, 0.3, 0.6, 0.9, 1.2, 1.5)
 GAINS = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
@@ -79,6 +81,8 @@ DEFAULT_OUT = Path("gsm_table.json")
 
 
 def cost(row: dict[str, Any]) -> float:
+    from experiments.catalog import is_true
+
     failed = is_true(row["collided"]) or not is_true(row["arrived"])
     return (
         float(row["err_mean_cm"])
@@ -128,7 +132,7 @@ def register(sub: Any) -> None:
     add_executor_arguments(p)
     p.add_argument(
         "--runs",
-        type=Path,
+        type=writable_path,
         default=None,
         metavar="CSV",
         help="also keep every calibration run's row in this CSV",
@@ -144,6 +148,8 @@ def register(sub: Any) -> None:
 
 
 def gsm_specs(seeds: int) -> list[RunSpec]:
+    from experiments.runner import RunSpec
+
     return [
         RunSpec("calibrate-gsm", scene, delay_s=d, gsm="fixed", fixed_gain=g, seed=s,
                 jitter_s=0.1 * d, max_time_s=240.0)
@@ -152,6 +158,8 @@ def gsm_specs(seeds: int) -> list[RunSpec]:
 
 
 def predict_specs(seeds: int) -> list[RunSpec]:
+    from experiments.runner import RunSpec
+
     return [
         RunSpec("calibrate-gsm", scene, delay_s=d, gsm="fixed+predict", fixed_gain=g, seed=s,
                 jitter_s=0.1 * d, max_time_s=240.0, extra={"drive": name}, **fields)  # type: ignore[arg-type]
@@ -165,6 +173,8 @@ def mean_cost(rows: Iterable[dict[str, Any]]) -> float:
 
 
 def gsm_table(rows: list[dict[str, Any]], seeds: int) -> GainSchedule:
+    from server.control.gsm import GainSchedule
+
     best: list[float] = []
     costs: dict[str, dict[str, float]] = {}
     for d in DELAYS:
@@ -190,6 +200,8 @@ def gsm_table(rows: list[dict[str, Any]], seeds: int) -> GainSchedule:
 
 def good(row: dict[str, Any]) -> bool:
     """Arrived, without a collision, within ``ACCURATE_CM`` of the ideal path."""
+    from experiments.catalog import is_true
+
     return (
         is_true(row["arrived"])
         and not is_true(row["collided"])
@@ -200,6 +212,8 @@ def good(row: dict[str, Any]) -> bool:
 def pooled_gain(runs: list[dict[str, Any]]) -> float:
     """The highest gain at which every run of the pool was good; else (already outside
     the accuracy bound) the gain whose worst run strayed least, then the lower cost."""
+    from experiments.catalog import is_true
+
     by_gain = {g: [r for r in runs if r["fixed_gain"] == g] for g in PREDICT_GAINS}
     fine = [g for g, mine in by_gain.items() if mine and all(good(r) for r in mine)]
     if fine:
@@ -229,6 +243,8 @@ def trust_row(runs: dict[str, list[dict[str, Any]]], error: dict[str, float]) ->
 
 
 def predict_table(rows: list[dict[str, Any]], seeds: int) -> TrustSchedule:
+    from server.control.gsm import TrustSchedule
+
     gains: list[list[float]] = []
     priors: list[float] = []
     detail: dict[str, dict[str, Any]] = {}
@@ -304,6 +320,10 @@ def existing_tables(out: Path) -> dict[str, Any]:
 
 
 def run_command(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from experiments.runner import run_specs, write_csv
+
     if args.seeds < 1 or args.workers < 1:
         raise InvalidParameter("--seeds and --workers must be at least 1")
     if not args.out.parent.is_dir():  # found now, not after the sweep

@@ -20,19 +20,21 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from camera_sim.scenes import (
+from camera_sim.scene_files import (
     DEFAULT_SCENE,
-    SCENES,
-    Scene,
-    builtin_scenario,
-    scene_by_name,
-    scene_from_scenario,
+    FLEET_SCENES,
+    SCENARIO_HELP,
+    scenario_argument,
+    scenes_help,
 )
 from shared.errors import InvalidParameter
-from shared.scenario import Scenario, load_scenario
 
+# The scenes (OpenCV), the launcher and the server's rules are imported where they are
+# used: ``ispace demo --help`` loads none of them.
 if TYPE_CHECKING:
+    from camera_sim.scenes import Scene
     from experiments.launcher import LocalSystem
+    from shared.scenario import Scenario
 
 HELP = "run server, UGV and camera locally and drive to a goal"
 FLEET_DEMO = "fleet-swap"
@@ -47,23 +49,20 @@ def register(sub: Any) -> None:
             "Start the server, the UGV and the camera as local processes (on free "
             "loopback ports, with a random token), upload the scene's empty workspace, "
             "drive the UGV to the goal and print its progress and the run's metrics. "
-            "The goal is checked before anything starts. Exit status 0 when the UGV "
-            "arrives, 1 when it does not, 2 on a bad option or goal."
+            "A scene or scenario with several UGVs starts one UGV process each and "
+            "drives every one to its own goal. The goals are checked before anything "
+            "starts. Exit status 0 when the UGVs arrive, 1 when one does not, 2 on a bad "
+            "option or goal."
         ),
     )
     src = p.add_mutually_exclusive_group()
-    src.add_argument(
-        "--scene",
-        default=DEFAULT_SCENE,
-        help=f"one of {', '.join(SCENES)} (default {DEFAULT_SCENE})",
-    )
+    src.add_argument("--scene", default=DEFAULT_SCENE, help=scenes_help())
     src.add_argument(
         "--scenario",
-        type=Path,
+        type=scenario_argument,
         default=None,
-        metavar="FILE",
-        help="a scenario file (JSON): obstacles, movers (moving in real time from the "
-        "camera's start) and the UGV's start and goal",
+        metavar="FILE|NAME",
+        help=f"{SCENARIO_HELP}; its movers move in real time from the camera's start",
     )
     src.add_argument(
         "--ugvs",
@@ -117,7 +116,9 @@ def check_goal(scene: Scene, goal: tuple[float, float]) -> None:
 
 
 def run_demo(args: argparse.Namespace) -> int:
+    from camera_sim.scenes import scene_by_name, scene_from_scenario
     from experiments.launcher import LocalSystem, Stopped, stop_on_signals
+    from shared.scenario import load_scenario
 
     if args.delay < 0 or args.jitter < 0 or not args.timeout > 0:
         raise InvalidParameter("--delay and --jitter must be >= 0 and --timeout > 0")
@@ -144,7 +145,10 @@ def run_demo(args: argparse.Namespace) -> int:
 
 def fleet_scenario(args: argparse.Namespace) -> tuple[Scenario, Path | None] | None:
     """The scenario of a fleet demo (and its file, if the user gave one): ``--ugvs N``,
-    or a ``--scenario`` with several UGVs; None for one UGV."""
+    a built-in fleet ``--scene``, or a ``--scenario`` with several UGVs; None for one UGV."""
+    from camera_sim.scenes import builtin_scenario
+    from shared.scenario import load_scenario
+
     if args.ugvs is not None:
         if not 2 <= args.ugvs <= MAX_DEMO_UGVS:
             raise InvalidParameter(f"--ugvs must be 2 to {MAX_DEMO_UGVS}, got {args.ugvs}")
@@ -154,11 +158,15 @@ def fleet_scenario(args: argparse.Namespace) -> tuple[Scenario, Path | None] | N
         spec = load_scenario(args.scenario)
         if len(spec.ugvs) > 1:
             return spec, args.scenario
+    elif args.scene in FLEET_SCENES:
+        # The camera renders the built-in scene by its name: no file to pass it.
+        return builtin_scenario(args.scene), None
     return None
 
 
 def run_fleet_demo(args: argparse.Namespace, spec: Scenario, path: Path | None) -> int:
     """One UGV process per entry under one camera; each driven to its own goal."""
+    from camera_sim.scenes import scene_from_scenario
     from experiments.launcher import LocalSystem, Stopped, fleet_of, stop_on_signals
 
     if args.goal is not None:

@@ -14,22 +14,25 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
-
-from tqdm import tqdm
+from typing import TYPE_CHECKING, Any
 
 from experiments.arguments import number
-from experiments.catalog import EXPERIMENTS, Experiment
+from experiments.choices import EXPERIMENT_NAMES
 from experiments.executors import DEFAULT_EXECUTOR, add_executor_arguments, open_executor
-from experiments.runner import RunSpec, run_specs, write_csv
 from shared.errors import InvalidParameter, UnreadableInput
+
+# The catalog and the runs (the simulation, numba, OpenCV, matplotlib) are imported
+# where they are used: ``ispace experiment --help`` loads none of them.
+if TYPE_CHECKING:
+    from experiments.catalog import Experiment
+    from experiments.runner import RunSpec
 
 
 def register(sub: Any) -> None:
     p = sub.add_parser(
         "experiment",
         help="reproduce the paper's experiments (tables, CSV, plots)",
-        description="Experiments: " + ", ".join(EXPERIMENTS) + ", or all.",
+        description="Experiments: " + ", ".join(EXPERIMENT_NAMES) + ", or all.",
     )
     p.add_argument("name", help="an experiment name, or 'all'")
     p.add_argument("--out", type=Path, default=Path("results"), help="output folder")
@@ -54,6 +57,8 @@ def register(sub: Any) -> None:
 
 
 def run_command(args: argparse.Namespace) -> int:
+    from experiments.catalog import EXPERIMENTS
+
     if args.name != "all" and args.name not in EXPERIMENTS:
         raise InvalidParameter(
             f"unknown experiment {args.name!r}; choose one of {', '.join(EXPERIMENTS)} or all"
@@ -102,6 +107,10 @@ def run_experiments(
     :func:`~experiments.executors.open_executor`), then write their reports. With
     ``max_time_s`` every run ends by then (a smoke run: its figures are not the
     experiment's, and its summaries say so)."""
+    from tqdm import tqdm
+
+    from experiments.runner import run_specs, write_csv
+
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -13,21 +13,24 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
-import numpy.typing as npt
-
-from camera_sim.camera import render
-from camera_sim.scenes import several_boxes
-from server.maps import LoadedMap, image_map, load_map
-from server.planning.goal_check import map_cell
-from server.planning.hpf import HarmonicField, LaplaceMap
+from experiments.arguments import writable_path
 from shared.errors import InvalidParameter, StartOccupied, StartOutOfBounds, UnreadableInput
+
+# The solver (SciPy, numba), the vision (OpenCV) and the example scene are imported where
+# they are used: ``ispace plan --help`` loads none of them.
+if TYPE_CHECKING:
+    import numpy as np
+    import numpy.typing as npt
+
+    from server.maps import LoadedMap
+    from server.planning.hpf import HarmonicField
 
 MAX_LISTED = 20
 
@@ -68,7 +71,9 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--repeat", type=int, default=1, help="time the solve N times, report the median"
     )
-    p.add_argument("--save", type=Path, help="write free, goal and log_u to this .npz file")
+    p.add_argument(
+        "--save", type=writable_path, help="write free, goal and log_u to this .npz file"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(
         "--workspace-size",
@@ -96,7 +101,7 @@ def parse_xy(text: str) -> tuple[float, float]:
         x, y = (float(v) for v in parts)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected meters X,Y, got {text!r}") from None
-    if not (np.isfinite(x) and np.isfinite(y)):
+    if not (math.isfinite(x) and math.isfinite(y)):
         raise argparse.ArgumentTypeError(f"expected finite meters X,Y, got {text!r}")
     return x, y
 
@@ -144,6 +149,10 @@ def solve_timed(
 
     A tiny solve first loads SuperLU and warms its code, so the first timing is fair.
     """
+    import numpy as np
+
+    from server.planning.hpf import LaplaceMap
+
     LaplaceMap(np.ones((3, 3), dtype=bool)).field((1, 1))
     prepare, per_goal = [], []
     field = None
@@ -160,6 +169,11 @@ def solve_timed(
 
 
 def run(args: argparse.Namespace) -> int:
+    from camera_sim.camera import render
+    from camera_sim.scenes import several_boxes
+    from server.maps import image_map, load_map
+    from server.planning.goal_check import map_cell
+
     if args.repeat < 1:
         raise InvalidParameter(f"--repeat must be at least 1, got {args.repeat}")
     starts = parse_starts(args.starts)
@@ -237,6 +251,8 @@ def run(args: argparse.Namespace) -> int:
 def _start_cells(
     field: HarmonicField, starts: list[tuple[int, int]] | None
 ) -> dict[str, npt.NDArray[np.int64]]:
+    import numpy as np
+
     if starts is None:
         connected = np.argwhere(field.reachable)
         unreachable = np.argwhere(field.free & ~field.reachable)
@@ -253,6 +269,8 @@ def _start_cells(
 
 
 def _save(path: Path, field: HarmonicField) -> None:
+    import numpy as np
+
     try:
         with path.open("wb") as fh:
             np.savez_compressed(fh, free=field.free, goal=np.array(field.goal), log_u=field.log_u)
@@ -263,6 +281,8 @@ def _save(path: Path, field: HarmonicField) -> None:
 def _human(
     report: dict[str, Any], field: HarmonicField, loaded: LoadedMap, start: tuple[int, int] | None
 ) -> str:
+    import numpy as np
+
     h, w = report["shape"]
     gr, gc = report["goal"]
     lines = [f"map       {report['map']}: {w}x{h} cells ({report['kind']})"]

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -14,6 +14,8 @@ import numpy.typing as npt
 from camera_sim.camera import CameraParams
 from camera_sim.perspective import Perspective
 from camera_sim.scenes import Pose, Scene
+from experiments.choices import LINK_CASES as LINK_CASES
+from experiments.choices import LinkCase as LinkCase
 from experiments.scoring import Sample
 from server.actions import SampleRecord
 from server.control.gsm import GainSchedule, GsmOptions
@@ -24,9 +26,6 @@ from shared.delay import DelaySpec, Distribution
 from shared.scenario import Scenario
 from ugv_client.intake import IntakeParams
 from ugv_client.kinematics import UGVParams
-
-LinkCase = Literal["split", "camera", "command"]
-LINK_CASES: tuple[LinkCase, ...] = ("split", "camera", "command")
 
 
 @dataclass(frozen=True)

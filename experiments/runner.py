@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from camera_sim.scenes import Pose, Scene, scene_by_name, scene_from_scenario
+from experiments.choices import GSM_VARIANTS as GSM_VARIANTS
 from experiments.harness import run
 from experiments.run_types import LinkCase, RunConfig, RunResult
 from server.control.gsm import GainSchedule, GsmOptions
@@ -29,13 +30,6 @@ from server.planning.hpf import HarmonicPlanner
 from server.planning.interfaces import Plan
 from shared.scenario import parse_scenario
 from ugv_client.kinematics import UGVParams
-
-# name -> (schedule the gain, predict the pose)
-GSM_VARIANTS: dict[str, tuple[bool, bool]] = {
-    "gsm": (True, False),
-    "gsm+predict": (True, True),
-    "predict": (False, True),
-}
 
 PLANNERS: dict[str, PlannerFactory] = {"hpf": HarmonicPlanner, "fm": FastMarchingPlanner}
 

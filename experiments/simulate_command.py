@@ -18,34 +18,30 @@ import json
 import math
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
-from camera_sim.perspective import Perspective
-from camera_sim.scenes import (
+from camera_sim.scene_files import (
     DEFAULT_SCENE,
     FLEET_SCENES,
-    SCENES,
-    Scene,
-    builtin_scenario,
-    scene_by_name,
-    scene_from_scenario,
-    user_workspace,
+    SCENARIO_HELP,
+    scenario_argument,
+    scenes_help,
 )
-from experiments.arguments import floats, number, seed, writable_path
-from experiments.harness import run
-from experiments.run_types import LINK_CASES, RunConfig
-from experiments.runner import GSM_VARIANTS
-from experiments.scoring import Clearance
-from server.control.gsm import GsmOptions
-from server.control.quadratic import QuadraticParams
-from server.maps import read_bytes
+from experiments.arguments import floats, number, pose, seed, writable_path
+from experiments.choices import GSM_VARIANTS, LINK_CASES
 from server.settings import ServerSettings
 from shared.errors import GoalOutOfBounds, InvalidParameter, StartOccupied, StartOutOfBounds
-from shared.images import decode_image
-from shared.scenario import Scenario, load_scenario
-from ugv_client.kinematics import UGVParams
+
+# The simulation, the scenes and the server's controller are imported where they are
+# used: ``ispace simulate --help`` loads none of them (nor numba, SciPy or OpenCV).
+if TYPE_CHECKING:
+    import numpy as np
+
+    from camera_sim.scenes import Scene
+    from experiments.run_types import RunConfig
+    from server.control.quadratic import QuadraticParams
+    from shared.scenario import Scenario
+    from ugv_client.kinematics import UGVParams
 
 
 def register(sub: Any) -> None:
@@ -55,17 +51,8 @@ def register(sub: Any) -> None:
         description="Simulate one run of the paper's loop with network delay; world meters.",
     )
     src = p.add_mutually_exclusive_group()
-    src.add_argument(
-        "--scene",
-        default=None,
-        help=f"built-in scene: {', '.join(SCENES)}; with several UGVs: "
-        f"{', '.join(FLEET_SCENES)} (default {DEFAULT_SCENE})",
-    )
-    src.add_argument(
-        "--scenario",
-        type=Path,
-        help="a scenario file (JSON): obstacles, movers and the UGV's start and goal",
-    )
+    src.add_argument("--scene", default=None, help=scenes_help())
+    src.add_argument("--scenario", type=scenario_argument, metavar="FILE|NAME", help=SCENARIO_HELP)
     src.add_argument("--workspace", type=Path, help="your own workspace image (PNG/JPEG)")
     p.add_argument("--truth-mask", type=Path, help="grayscale image, non-zero = obstacle")
     p.add_argument(
@@ -75,7 +62,9 @@ def register(sub: Any) -> None:
         metavar="XxY",
         help="the workspace image's extent in meters (default 4.0x3.0)",
     )
-    p.add_argument("--start", type=floats(3, ","), help="X,Y,THETA_DEG (default: the scene's)")
+    p.add_argument(
+        "--start", type=pose, help="X,Y,THETA_DEG, the heading within a turn (default: the scene's)"
+    )
     p.add_argument("--goal", type=floats(2, ","), help="X,Y (default: the scene's)")
     # Half the loop delay goes on each link, and a link takes at most 60 s.
     p.add_argument(
@@ -175,6 +164,8 @@ SERVER_GSM = server_gsm()
 
 
 def parse_lookahead(text: str) -> QuadraticParams:
+    from server.control.quadratic import QuadraticParams
+
     if text == "dynamic":
         return QuadraticParams(lookahead="dynamic")
     if text.startswith("fixed:"):
@@ -188,6 +179,11 @@ def parse_lookahead(text: str) -> QuadraticParams:
 
 
 def build_scene(args: argparse.Namespace) -> Scene:
+    from camera_sim.scenes import scene_by_name, scene_from_scenario, user_workspace
+    from server.maps import read_bytes
+    from shared.images import decode_image
+    from shared.scenario import load_scenario
+
     if args.workspace is None:
         if args.truth_mask is not None:
             raise InvalidParameter("--truth-mask goes with --workspace")
@@ -208,6 +204,10 @@ def build_scene(args: argparse.Namespace) -> Scene:
 
 
 def run_command(args: argparse.Namespace) -> int:
+    from experiments.harness import run
+    from experiments.scoring import Clearance
+    from ugv_client.kinematics import UGVParams
+
     if args.delay < 0 or args.jitter < 0 or args.max_time <= 0:
         raise InvalidParameter("--delay and --jitter must be >= 0 and --max-time > 0")
     controller = parse_lookahead(args.lookahead)
@@ -256,6 +256,10 @@ def run_command(args: argparse.Namespace) -> int:
 
 def run_config(args: argparse.Namespace, scene: Scene, controller: QuadraticParams) -> RunConfig:
     """The harness's configuration from the command's options."""
+    from camera_sim.perspective import Perspective
+    from experiments.run_types import RunConfig
+    from server.control.gsm import GsmOptions
+
     gsm = None if args.gsm == "off" else GsmOptions.from_variant(GSM_VARIANTS[args.gsm])
     return RunConfig(
         scene,
@@ -276,6 +280,8 @@ def run_config(args: argparse.Namespace, scene: Scene, controller: QuadraticPara
 
 def ugv_params(args: argparse.Namespace) -> UGVParams:
     """The simulated UGV, as the model-mismatch options make it differ from its model."""
+    from ugv_client.kinematics import UGVParams
+
     return UGVParams(
         lag_scale=args.ugv_lag_scale,
         speed_scale=args.ugv_speed_scale,
@@ -285,6 +291,9 @@ def ugv_params(args: argparse.Namespace) -> UGVParams:
 
 def fleet_spec(args: argparse.Namespace) -> Scenario | None:
     """The scenario when it has several UGVs (a file's, or a built-in fleet scene's)."""
+    from camera_sim.scenes import builtin_scenario
+    from shared.scenario import load_scenario
+
     spec = None
     if args.workspace is None and args.scenario is not None:
         spec = load_scenario(args.scenario)
@@ -304,6 +313,7 @@ def fleet_spec(args: argparse.Namespace) -> Scenario | None:
 
 def run_fleet_command(args: argparse.Namespace, spec: Scenario, controller: QuadraticParams) -> int:
     """Every UGV of the scenario at once (:mod:`experiments.harness`)."""
+    from camera_sim.scenes import scene_from_scenario
     from experiments.harness import run_fleet
 
     result = run_fleet(spec, run_config(args, scene_from_scenario(spec), controller))
@@ -404,4 +414,6 @@ LINK_TEXT = {
 
 
 def _length(path: np.ndarray) -> float:
+    import numpy as np
+
     return float(np.sum(np.hypot(*np.diff(path, axis=0).T))) if len(path) > 1 else 0.0

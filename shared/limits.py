@@ -15,6 +15,9 @@ if TYPE_CHECKING:
 # this is its default cap (ISPACE_SERVER_MAX_WORKSPACE_PIXELS), and what a scenario or
 # a calibration may ask the camera for.
 MAX_WORKSPACE_PIXELS = 1280 * 1024
+# A start heading in degrees (a scenario's, simulate's --start): a turn either way is
+# room enough, and keeps it within what the wire carries (shared.wire.Heading, 100 rad).
+MAX_HEADING_DEG = 360.0
 # A fleet's ArUco markers are found at 0.625 cm a pixel, mostly not at 1.25 cm.
 MARKER_RESOLUTION_M = 0.008
 

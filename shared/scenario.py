@@ -46,13 +46,10 @@ from shared.errors import InvalidParameter, InvalidUGVId, UnreadableInput
 from shared.files import parse_json, read_input
 from shared.geometry import GridGeometry
 from shared.ids import check_ugv_id
-from shared.limits import MAX_WORKSPACE_PIXELS, too_coarse_for_markers
+from shared.limits import MAX_HEADING_DEG, MAX_WORKSPACE_PIXELS, too_coarse_for_markers
 
 MAX_SCENARIO_BYTES = 1024 * 1024
 MAX_MOVERS = 100
-# A start heading in degrees: a turn either way is room enough, and keeps the heading
-# within what the wire carries (shared.wire.Heading, 100 rad).
-MAX_HEADING_DEG = 360.0
 Meters = Annotated[float, Field(allow_inf_nan=False, ge=-1e4, le=1e4)]
 Positive = Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1e4)]
 Point = tuple[Meters, Meters]
