@@ -16,7 +16,9 @@ that; once a newer command's acknowledgement is back, the run-down after that (t
 UGV never takes an older command after a newer one). So a UGV sent stop commands
 that it acknowledged cannot be anywhere new however long it is refused, and one on a
 slow link may still be driving by a command sent seconds ago. The heading is bounded
-the same way by the commands' turn rates.
+the same way by the commands' turn rates. Each detection is checked from the newest
+pose believed and from the oldest of the last second (``anchor_s``), so that the
+margin is paid once a second: a copy cannot creep away by it a frame at a time.
 
 A detection outside that reach is refused and counted. A few refused in a row make
 the UGV lost (:class:`PoseJumped`, its reason); it is found again by a detection
@@ -82,6 +84,12 @@ class PoseGateParams(BaseModel):
         description="how long a command received moves the UGV with no newer one: its "
         "watchdog (0.5 s) and the run-down",
     )
+    anchor_s: float = Field(
+        1.0,
+        gt=0.0,
+        description="a detection is checked from the newest pose believed and from the "
+        "oldest of this long ago, so that the margin is paid once in this time",
+    )
     refusals_to_lost: int = Field(
         3, ge=1, description="detections refused in a row that make the UGV lost"
     )
@@ -118,6 +126,7 @@ class PoseGate:
     def __init__(self, params: PoseGateParams | None = None) -> None:
         self.params = params or PoseGateParams()
         self._believed: _Believed | None = None
+        self._history: deque[_Believed] = deque()  # believed in the last anchor_s
         self._commands: deque[_Sent] = deque()  # by seq, which grows with time
         self.refused = 0  # detections refused, in all
         self.in_a_row = 0
@@ -151,6 +160,7 @@ class PoseGate:
         a gate that refuses takes the next detection as it is."""
         if self.refusing:
             self._believed = None
+            self._history.clear()
             self.in_a_row = 0
 
     def check(self, x: float, y: float, theta: float, t_capture: float) -> Refusal | None:
@@ -160,13 +170,18 @@ class PoseGate:
         if p.mode == GateMode.OFF or last is None:
             self._believe(x, y, theta, t_capture)
             return None
-        t0, t1 = min(last.t, t_capture), max(last.t, t_capture)  # another camera's frame
-        driven, turned_max = self._reach(t0, t1)
-        reach = p.margin_m + driven
-        jump = math.hypot(x - last.x, y - last.y)
-        turn_reach = p.heading_margin_rad + turned_max
-        turned = abs(math.remainder(theta - last.theta, math.tau))
-        if jump <= reach and turned <= turn_reach:
+        # From the newest pose believed, and from the oldest of the last anchor_s: the
+        # margin is paid once a second, so a copy cannot creep away by it frame by frame.
+        for ref in (last, self._history[0]):
+            t0, t1 = min(ref.t, t_capture), max(ref.t, t_capture)  # another camera's frame
+            driven, turned_max = self._reach(t0, t1)
+            reach = p.margin_m + driven
+            jump = math.hypot(x - ref.x, y - ref.y)
+            turn_reach = p.heading_margin_rad + turned_max
+            turned = abs(math.remainder(theta - ref.theta, math.tau))
+            if jump > reach or turned > turn_reach:
+                break
+        else:
             if t_capture >= last.t:
                 self._believe(x, y, theta, t_capture)
             else:
@@ -202,6 +217,9 @@ class PoseGate:
 
     def _believe(self, x: float, y: float, theta: float, t: float) -> None:
         self._believed = _Believed(t, x, y, theta)
+        self._history.append(self._believed)
+        while self._history[0].t < t - self.params.anchor_s:
+            self._history.popleft()
         self.in_a_row = 0
         self._forget()
 
@@ -209,8 +227,8 @@ class PoseGate:
         """Drop the commands that can move the UGV no more after the last believed
         frame; past MAX_COMMANDS (a link with no acknowledgements for a minute), fold
         the two oldest into one as loose as both."""
-        if self._believed is not None:
-            since = self._believed.t
+        if self._history:
+            since = self._history[0].t
             self._commands = deque(c for c in self._commands if c.end >= since)
         while len(self._commands) > MAX_COMMANDS:
             a, b = self._commands.popleft(), self._commands.popleft()

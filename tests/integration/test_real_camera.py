@@ -85,7 +85,9 @@ class StandInUGV:
 
 def test_the_server_sees_the_ugv_through_a_calibrated_webcam(system, webcam):
     calibration = sidecar(webcam, "calibration")
-    system.start_server()
+    # The video's UGV drives its circle whatever the server sends: bounded by the
+    # drive's top speed, not by the commands (server.pose_gate).
+    system.start_server(pose_gate="top_speed")
     ugv = StandInUGV(system)
     try:
         camera = system.spawn(

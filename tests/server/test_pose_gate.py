@@ -225,3 +225,13 @@ def test_frames_of_the_moving_ugv_are_believed_along_a_run():
     status = session.snapshot()
     assert status.poses_refused == 0 and status.state == NavState.NAVIGATING.value
     assert np.hypot(status.pose.x - sc.start[0], status.pose.y - sc.start[1]) > 0.3  # type: ignore[union-attr]
+
+
+def test_a_copy_cannot_creep_away_by_the_margin_frame_by_frame():
+    gate = PoseGate()
+    gate.check(1.0, 1.0, 0.0, 0.0)
+    gate.acknowledged(drive(gate, 0.0, 0.0), 0.01)  # standing, and it knows
+    verdicts = [gate.check(1.0 + 0.04 * k, 1.0, 0.0, k * FRAME_S) for k in range(1, 8)]
+    assert verdicts[0] is None  # 4 cm: within the noise
+    assert any(v is not None for v in verdicts)  # but not 4 cm every frame
+    assert gate.check(1.02, 1.0, 0.0, 8 * FRAME_S) is None  # where it stands: still believed
