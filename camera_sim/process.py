@@ -53,6 +53,7 @@ from shared.files import read_input
 from shared.images import decode_image
 from shared.scenario import load_scenario
 from shared.startup import close_refused_for_good, handshake_refused_for_good, websocket_base
+from shared.tasks import cancel_and_wait, run_until_interrupted, until_first_ends
 from shared.wire import PoseMsg, SyncMsg, decode_json, encode_frame, encode_json
 
 log = logging.getLogger("ispace.camera")
@@ -147,6 +148,7 @@ class CameraSettings(BaseSettings):
 
 
 DEFAULT_FPS = 15.0
+RECONNECT_S = 0.5
 MAX_WORKSPACE_FILE_BYTES = 64 * 1024 * 1024
 FRAME_SUFFIXES = {".png": ".png", ".jpg": ".jpg", ".jpeg": ".jpg"}
 
@@ -369,7 +371,9 @@ class CameraProcess:
         it is not connected, that UGV is out of the picture."""
         while True:
             try:
-                async for ws in connect(url, proxy=None, compression=None, open_timeout=5):
+                async with connect(
+                    url, proxy=None, compression=None, open_timeout=5, close_timeout=1
+                ) as ws:
                     try:
                         async for raw in ws:
                             try:
@@ -379,27 +383,31 @@ class CameraProcess:
                             if isinstance(msg, PoseMsg):
                                 self.truths[url] = msg
                     except ConnectionClosed:
-                        continue
+                        pass  # reconnect
                     finally:
                         self.truths.pop(url, None)  # no truth, no UGV we can draw
             except (InvalidStatus, OSError, TimeoutError) as exc:
                 self.truths.pop(url, None)
                 log.warning("cannot reach the UGV truth endpoint %s (%s); retrying", url, exc)
-                await asyncio.sleep(0.5)
+                await asyncio.sleep(RECONNECT_S)
 
     async def stream(self) -> None:
+        """Stream to the server, reconnecting, until the token is refused (raised) or a
+        video file ends (``SourceEnded``). ``async with``, not ``async for ws in
+        connect(...)``: the connection is closed by this task, whatever ends it."""
         uri = f"{self.settings.server.rstrip('/')}/ws/camera"
         headers = {"Authorization": f"Bearer {self.settings.token}"}
         while True:
             try:
-                async for ws in connect(
+                async with connect(
                     uri,
                     additional_headers=headers,
                     proxy=None,
                     compression=None,
                     open_timeout=5,
+                    close_timeout=1,
                     max_size=2**16,
-                ):
+                ) as ws:
                     log.info("streaming to %s", uri)
                     try:
                         await self._stream_to(ws)
@@ -409,18 +417,19 @@ class CameraProcess:
                         ):
                             raise token_refused(uri, closed.rcvd.reason) from None
                         log.warning("server link closed (%s); reconnecting", closed)
-                        continue
             except (InvalidStatus, OSError, TimeoutError) as exc:
                 if isinstance(exc, InvalidStatus) and handshake_refused_for_good(
                     exc.response.status_code
                 ):
                     raise token_refused(uri, str(exc)) from None
                 log.warning("cannot reach the server (%s); retrying", exc)
-                await asyncio.sleep(0.5)
+                await asyncio.sleep(RECONNECT_S)
 
     async def _stream_to(self, ws: ClientConnection) -> None:
         """Send the feed's frames on one connection until it closes (ConnectionClosed)
-        or a video file ends (SourceEnded, once the last frame is out)."""
+        or a video file ends (SourceEnded, once the last frame is out). Its tasks (the
+        frame in flight, the sync answers) end with it: one left pending was finalized
+        after the loop had closed, with a traceback."""
         seq = 0
         in_flight: asyncio.Task[None] | None = None
         drain = asyncio.create_task(self._drain(ws))
@@ -447,7 +456,7 @@ class CameraProcess:
                 in_flight = asyncio.create_task(ws.send(encode_frame(seq, t_capture, jpeg)))
                 self.sent += 1
         finally:
-            drain.cancel()
+            await cancel_and_wait(in_flight, drain)
 
     def clock(self) -> float:
         """The camera's own clock, which need not agree with the server's."""
@@ -479,9 +488,10 @@ class CameraProcess:
             if self.settings.source is not None:
                 await self.stream()  # a real camera: no truth to follow
             else:
-                await asyncio.gather(
-                    *(self.follow_truth(url) for url in self.settings.ugv_truth), self.stream()
-                )
+                # The truth followers end (cancelled, their connections closed) when the
+                # stream does: the refused token's one line is all that is printed.
+                followers = (self.follow_truth(url) for url in self.settings.ugv_truth)
+                await until_first_ends(self.stream(), *followers)
         finally:
             self.feed.close()
 
@@ -497,8 +507,7 @@ def main(settings: CameraSettings, process: CameraProcess | None = None) -> None
     """Run the camera until it is stopped, or until its video file has ended."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s camera %(message)s")
     camera = process or CameraProcess(settings)
-    with contextlib.suppress(KeyboardInterrupt):
-        try:
-            asyncio.run(camera.run())
-        except SourceEnded as ended:
-            log.info("%s; %d sent, %d dropped: done", ended, camera.sent, camera.dropped)
+    try:
+        run_until_interrupted(camera.run())
+    except SourceEnded as ended:
+        log.info("%s; %d sent, %d dropped: done", ended, camera.sent, camera.dropped)

@@ -8,6 +8,7 @@ server prints one line saying where, where its run store is, and that it is read
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from pathlib import Path
 from typing import Any
@@ -70,6 +71,14 @@ def ready_line(host: str, port: int, db_path: Path) -> str:
     )
 
 
+def log_to_stderr() -> None:
+    """Our own loggers (``ispace.*``: peers connected, left or refused, runs closed) at
+    INFO on stderr, one line each; other libraries' at WARNING, as before. stdout keeps
+    the one ready line."""
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s server %(message)s")
+    logging.getLogger("ispace").setLevel(logging.INFO)
+
+
 def run(args: argparse.Namespace) -> int:
     import uvicorn
     from pydantic import ValidationError
@@ -89,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
     if not settings.token:
         raise InvalidParameter("set ISPACE_TOKEN: the server refuses to run without a token")
     RunStore(settings.db_path).close()  # an unusable store is one clear line, here
+    log_to_stderr()
 
     class ReadyServer(uvicorn.Server):
         """uvicorn's server, which says so once it listens."""

@@ -15,8 +15,15 @@ from shared.errors import InvalidParameter
 # http(s) is what a user copies from the dashboard's address bar; the WebSocket
 # endpoints are on the same host and port.
 WEBSOCKET_SCHEMES = {"ws": "ws", "wss": "wss", "http": "ws", "https": "wss"}
-# RFC 6455 7.4.1: the server closes with "policy violation" when it refuses a peer.
+# RFC 6455 7.4.1: the server closes with "policy violation" when it refuses a peer for
+# a reason that may pass (the UGV's id held by a live connection, a peer too slow).
 POLICY_VIOLATION = 1008
+# An application close code (RFC 6455 7.4.2 leaves 4000-4999 to applications; 4401
+# echoes HTTP's 401): the token is not valid, and no retry can change that. A code, not
+# a word in the reason: a UGV whose id contains "token" was once taken as refused.
+TOKEN_REFUSED = 4401
+# What a server before TOKEN_REFUSED said instead, with 1008: its exact words.
+OLD_TOKEN_REFUSAL = "a valid token is required"
 # What a server (or a proxy in front of it) answers a handshake without valid
 # credentials.
 AUTH_STATUSES = frozenset({401, 403})
@@ -64,10 +71,14 @@ def handshake_refused_for_good(status: int) -> bool:
 def close_refused_for_good(code: int | None, reason: str) -> bool:
     """A close that says the token is not valid: the server will refuse every retry.
 
-    Other policy closes (the UGV's id held by a live connection, a peer too slow to
-    read) may pass, so they are retried.
+    The server says so with :data:`TOKEN_REFUSED`; an older one closed with 1008 and a
+    reason that begins with :data:`OLD_TOKEN_REFUSAL`. Other policy closes (the UGV's id
+    held by a live connection, a peer too slow to read) may pass, so they are retried,
+    whatever their reason's words (it quotes the UGV's id).
     """
-    return code == POLICY_VIOLATION and "token" in reason.lower()
+    if code == TOKEN_REFUSED:
+        return True
+    return code == POLICY_VIOLATION and reason.startswith(OLD_TOKEN_REFUSAL)
 
 
 def given(args: argparse.Namespace, **names: str) -> dict[str, Any]:

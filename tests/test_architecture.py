@@ -51,7 +51,10 @@ FORBIDDEN_IN_CORES = {"asyncio", "fastapi", "starlette", "uvicorn", "websockets"
 # The I/O shells, per package, as paths inside the package: a module, or a folder (all
 # of it). Everything else is a core, which a new module is too unless it is added here.
 SHELLS: dict[str, set[str]] = {
-    "shared": {"files.py"},  # reads the files a user names, with a bound
+    "shared": {
+        "files.py",  # reads the files a user names, with a bound
+        "tasks.py",  # asyncio: how the process commands run their tasks and end
+    },
     "server": {
         "api",  # the FastAPI routes and WebSocket endpoints
         "app.py",

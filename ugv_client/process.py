@@ -24,7 +24,13 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from shared.errors import InvalidParameter, IspaceError
 from shared.ids import UGV_ID_RULE, check_ugv_id
-from shared.startup import close_refused_for_good, handshake_refused_for_good, websocket_base
+from shared.startup import (
+    POLICY_VIOLATION,
+    close_refused_for_good,
+    handshake_refused_for_good,
+    websocket_base,
+)
+from shared.tasks import run_until_interrupted, until_first_ends
 from shared.wire import AckMsg, CommandMsg, PoseMsg, Verdict, decode_json, encode_json
 from ugv_client.intake import MAX_COMMAND_AGE_S, CommandIntake, IntakeParams
 from ugv_client.kinematics import DiffDrive, UGVParams
@@ -33,6 +39,8 @@ log = logging.getLogger("ispace.ugv")
 PHYSICS_HZ = 100.0
 TRUTH_HZ = 50.0
 REFUSED_RETRY_S = 1.0
+RECONNECT_S = 0.5
+CLOSE_TIMEOUT_S = 1.0  # a closing handshake with a server that does not answer
 
 
 class UGVSettings(BaseSettings):
@@ -133,13 +141,22 @@ class SimulatedUGV:
         return ack
 
     async def link(self) -> None:
+        """One connection to the server, until it closes (a retry is the caller's).
+        ``async with``, not ``async for ws in connect(...)``: the connection is closed by
+        this task whatever ends it (a close, an error, Ctrl-C), not later by the loop's
+        finalizer of an abandoned generator."""
         uri = f"{self.settings.server.rstrip('/')}/ws/ugv/{self.settings.id}"
         if self.settings.marker is not None:
             uri += f"?marker={self.settings.marker}"  # so the server knows which is ours
         headers = {"Authorization": f"Bearer {self.settings.token}"}
-        async for ws in connect(
-            uri, additional_headers=headers, proxy=None, compression=None, open_timeout=5
-        ):
+        async with connect(
+            uri,
+            additional_headers=headers,
+            proxy=None,
+            compression=None,
+            open_timeout=5,
+            close_timeout=CLOSE_TIMEOUT_S,
+        ) as ws:
             # A new session: forget the old one's commands, move only on fresh ones.
             self.intake = CommandIntake(self.intake.params)
             log.info("connected to %s", uri)
@@ -155,22 +172,22 @@ class SimulatedUGV:
                     else:
                         log.info("server says: %s", msg)
                 # The server closed the link cleanly: nothing more will come.
-                self.intake.halt()
             except ConnectionClosed as closed:
                 # A closed link is knowable at once (a dead server's kernel resets the
-                # socket): stop now, not when the watchdog runs out.
+                # socket): stop now (the finally), not when the watchdog runs out.
                 self.intake.halt()
                 if closed.rcvd is not None and close_refused_for_good(
                     closed.rcvd.code, closed.rcvd.reason
                 ):
                     raise token_refused(uri, closed.rcvd.reason) from None
                 log.warning("link to the server closed (%s); reconnecting", closed)
-                if closed.rcvd is not None and closed.rcvd.code == 1008:
+                if closed.rcvd is not None and closed.rcvd.code == POLICY_VIOLATION:
                     # Refused for now (our id taken by a live connection, say): retry,
                     # but slowly; an immediate retry would only be refused again.
                     log.error("the server refused us: %s", closed.rcvd.reason)
                     await asyncio.sleep(REFUSED_RETRY_S)
-                continue
+            finally:
+                self.intake.halt()  # however the link ended: no command is left to run
 
     async def run(self) -> None:
         async with serve(
@@ -178,12 +195,9 @@ class SimulatedUGV:
         ) as server:
             self.truth_port = server.sockets[0].getsockname()[1] if server.sockets else 0
             log.info("true pose published on ws://%s:%d", self.settings.truth_host, self.truth_port)
-            tasks = [asyncio.create_task(self.physics()), asyncio.create_task(self._link_forever())]
-            try:
-                await asyncio.gather(*tasks)
-            finally:
-                for t in tasks:
-                    t.cancel()
+            # Both end before the truth server closes: nothing is left for the loop's
+            # clean-up to finalize (a traceback on Ctrl-C, now and then).
+            await until_first_ends(self.physics(), self._link_forever())
 
     async def _link_forever(self) -> None:
         while True:
@@ -195,7 +209,7 @@ class SimulatedUGV:
                 ):
                     raise token_refused(self.settings.server, str(exc)) from None
                 log.warning("cannot reach the server (%s); retrying", exc)
-                await asyncio.sleep(0.5)
+                await asyncio.sleep(RECONNECT_S)
 
 
 def token_refused(uri: str, reason: str) -> InvalidParameter:
@@ -207,5 +221,4 @@ def token_refused(uri: str, reason: str) -> InvalidParameter:
 
 def main(settings: UGVSettings) -> None:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s ugv %(message)s")
-    with contextlib.suppress(KeyboardInterrupt):
-        asyncio.run(SimulatedUGV(settings).run())
+    run_until_interrupted(SimulatedUGV(settings).run())

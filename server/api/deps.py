@@ -56,9 +56,14 @@ def require_token(request: Request, credentials: Credentials) -> None:
 AuthDep = Depends(require_token)
 
 
+def websocket_token_presented(ws: WebSocket) -> str | None:
+    """The token a WebSocket client gave: as a bearer header or a ``token`` query
+    parameter (browsers cannot set headers on a WebSocket)."""
+    return bearer(ws.headers.get("authorization")) or ws.query_params.get("token")
+
+
 def websocket_token_ok(ws: WebSocket) -> bool:
-    """WebSockets take the token as a bearer header or a ``token`` query parameter
-    (browsers cannot set headers on a WebSocket)."""
+    """Whether a WebSocket client gave the server's token (see
+    :func:`websocket_token_presented`)."""
     runtime: ServerRuntime = ws.app.state.runtime
-    presented = bearer(ws.headers.get("authorization")) or ws.query_params.get("token")
-    return token_ok(runtime.settings.token, presented)
+    return token_ok(runtime.settings.token, websocket_token_presented(ws))

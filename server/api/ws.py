@@ -13,9 +13,9 @@ from typing import Any
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
-from server.api.deps import websocket_token_ok
+from server.api.deps import websocket_token_ok, websocket_token_presented
 from server.api.errors import close_code_of
-from server.errors import UGVBusy
+from server.errors import UGVBusy, Unauthorized
 from server.peers import Outbox, PeerDropped
 from server.runtime import AdmittedFrame, ServerRuntime
 from server.telemetry import TelemetryClient
@@ -26,7 +26,10 @@ from shared.markers import check_marker
 from shared.wire import AckMsg, ErrorMsg, SyncMsg, WireError, decode_json, encode_json
 
 router = APIRouter()
-log = logging.getLogger(__name__)
+# One line at INFO for each peer that connects, leaves, or is refused (ispace server
+# sets the level); a token is never logged, only whether one was given.
+log = logging.getLogger("ispace.server")
+REFUSAL_LOG_PERIOD_S = 1.0  # a peer retrying in a loop gets a line a second, not a flood
 POLICY_VIOLATION = 1008
 UNSUPPORTED = 1003
 FLUSH_BEFORE_CLOSE_S = 0.5
@@ -58,9 +61,51 @@ class Flood:
         return self.tokens < -self.rate
 
 
-async def _refuse(ws: WebSocket, reason: str) -> None:
+def _peer(ws: WebSocket) -> str:
+    client = ws.client
+    if client is None:
+        return "an unknown address"
+    host, port = client.host, client.port
+    return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+
+
+class RefusalLog:
+    """Refusals, logged at most once per ``REFUSAL_LOG_PERIOD_S`` for each (what, host):
+    a client retrying a wrong token in a tight loop must not flood the log. The lines
+    held back are counted in the next one."""
+
+    def __init__(self, period_s: float = REFUSAL_LOG_PERIOD_S) -> None:
+        self.period_s = period_s
+        self._last: dict[tuple[str, str], float] = {}
+        self._held: dict[tuple[str, str], int] = {}
+
+    def refused(self, what: str, ws: WebSocket, why: str) -> None:
+        host = ws.client.host if ws.client is not None else "?"
+        key = (what, host)
+        now = time.monotonic()
+        if now - self._last.get(key, float("-inf")) < self.period_s:
+            self._held[key] = self._held.get(key, 0) + 1
+            return
+        if len(self._last) > 1024:  # many hosts: forget the old ones, keep the bound
+            self._last.clear()
+            self._held.clear()
+        self._last[key] = now
+        held = self._held.pop(key, 0)
+        more = f" (and {held} more refusals from that host)" if held else ""
+        log.info("refused %s from %s: %s%s", what, _peer(ws), why, more)
+
+
+REFUSALS = RefusalLog()
+
+
+async def _refuse_token(ws: WebSocket, what: str, reason: str) -> None:
+    """Close a peer without a valid token: :data:`WS_TOKEN_REFUSED` (4401), which the UGV
+    and the camera take as final, with ``reason``; one log line (the token's value never
+    appears in it)."""
+    given = "a wrong token" if websocket_token_presented(ws) else "no token"
+    REFUSALS.refused(what, ws, f"{given} (ISPACE_TOKEN)")
     await ws.accept()
-    await ws.close(code=POLICY_VIOLATION, reason=reason)
+    await ws.close(code=close_code_of(Unauthorized(reason)), reason=reason)
 
 
 def _error(outbox: Outbox, err: IspaceError | str, code: str = "bad_message") -> None:
@@ -170,10 +215,11 @@ def _outbox(runtime: ServerRuntime, ws: WebSocket) -> Outbox:
 @router.websocket("/ws/camera")
 async def camera(ws: WebSocket) -> None:
     if not websocket_token_ok(ws):
-        await _refuse(ws, "a valid token is required")
+        await _refuse_token(ws, "a camera", "a valid token is required")
         return
     runtime: ServerRuntime = ws.app.state.runtime
     await ws.accept()
+    log.info("camera connected from %s", _peer(ws))
     outbox = _outbox(runtime, ws)
     clock = ClockSync()  # this camera's clock: each connection has its own
     source = runtime.new_camera_source()
@@ -235,6 +281,7 @@ async def camera(ws: WebSocket) -> None:
         await _converse(ws, runtime, "camera", outbox, sync(), process(), serve)
     finally:
         runtime.camera_disconnected()
+        log.info("camera disconnected from %s", _peer(ws))
 
 
 def _marker(text: str | None) -> int | None:
@@ -249,12 +296,13 @@ def _marker(text: str | None) -> int | None:
 @router.websocket("/ws/ugv/{ugv_id}")
 async def ugv(ws: WebSocket, ugv_id: str) -> None:
     if not websocket_token_ok(ws):
-        await _refuse(ws, "a valid token is required")
+        await _refuse_token(ws, "a UGV", "a valid token is required")
         return
     try:
         check_ugv_id(ugv_id)  # the HTTP routes' rule too: an id that drives can be addressed
         marker = _marker(ws.query_params.get("marker"))
     except (InvalidUGVId, InvalidParameter) as err:
+        REFUSALS.refused("a UGV", ws, str(err))
         await ws.accept()
         await _close(ws, close_code_of(err), str(err))
         return
@@ -264,8 +312,11 @@ async def ugv(ws: WebSocket, ugv_id: str) -> None:
     try:
         link = runtime.ugv_connected(ugv_id, outbox, marker)
     except UGVBusy as err:
+        REFUSALS.refused(f"UGV {ugv_id}", ws, str(err))
         await _close(ws, close_code_of(err), str(err))
         return
+    shown = "" if marker is None else f" (marker {marker})"
+    log.info("UGV %s connected from %s%s", ugv_id, _peer(ws), shown)
 
     async def message(msg: Mapping[str, Any]) -> None:
         text = msg.get("text")
@@ -282,6 +333,7 @@ async def ugv(ws: WebSocket, ugv_id: str) -> None:
         await _converse(ws, runtime, "ugv", outbox, serve)
     finally:
         runtime.ugv_disconnected(link, outbox)
+        log.info("UGV %s disconnected from %s", ugv_id, _peer(ws))
 
 
 @router.websocket("/ws/telemetry")
@@ -290,10 +342,11 @@ async def telemetry(ws: WebSocket) -> None:
     as binary JPEG (at most ``telemetry_frame_hz``). A slow client gets fewer updates, never
     late ones, and never slows the control loop. The stream is one-way."""
     if not websocket_token_ok(ws):
-        await _refuse(ws, "a valid token is required (?token=...)")
+        await _refuse_token(ws, "a dashboard", "a valid token is required (?token=...)")
         return
     runtime: ServerRuntime = ws.app.state.runtime
     await ws.accept()
+    log.info("dashboard connected from %s", _peer(ws))
     client = TelemetryClient(ws, send_timeout_s=runtime.settings.peer_send_timeout_s)
     runtime.telemetry.add(client)
 
@@ -305,3 +358,4 @@ async def telemetry(ws: WebSocket) -> None:
         await _converse(ws, runtime, "telemetry", client, serve)
     finally:
         runtime.telemetry.remove(client)
+        log.info("dashboard disconnected from %s", _peer(ws))

@@ -126,7 +126,7 @@ def test_without_the_token_nothing_mutates_and_nothing_drives(running):
     for path in ("/ws/camera", "/ws/ugv/ugv1"):
         with connect(system.ws + path, proxy=None) as ws, pytest.raises(ConnectionClosed) as info:
             ws.recv(timeout=5)
-        assert info.value.rcvd.code == 1008
+        assert info.value.rcvd.code == 4401  # the token: final, unlike a 1008
     assert system.http.get("/api/ugvs/ugv1").status_code == 401  # reads need it too
     assert system.http.get("/api/runs").status_code == 401
     # Nothing changed: the same workspace, no goal, the UGV standing; the intruder,
@@ -265,7 +265,7 @@ def test_telemetry_streams_status_and_frames_and_a_stalled_client_costs_nothing(
         connect(system.ws + "/ws/telemetry?token=wrong", proxy=None) as ws,
     ):
         ws.recv(timeout=5)
-    assert refused.value.rcvd is not None and refused.value.rcvd.code == 1008
+    assert refused.value.rcvd is not None and refused.value.rcvd.code == 4401
     url = f"{system.ws}/ws/telemetry?token={system.token}"
     with connect(url, proxy=None, max_size=2**21) as watcher:
         statuses, frames = [], []

@@ -110,6 +110,8 @@ function refusal(response, data) {
 }
 
 const POLICY_VIOLATION = 1008;
+// The server's close code for a token it refuses (an older server said 1008).
+const TOKEN_REFUSED = 4401;
 
 /**
  * The telemetry socket: JSON status messages and binary JPEG frames. Reconnects with
@@ -144,7 +146,7 @@ export class Telemetry {
     ws.onclose = (event) => {
       this.handlers.onClose();
       if (this.stopped) return;
-      if (event.code === POLICY_VIOLATION) {
+      if (event.code === TOKEN_REFUSED || event.code === POLICY_VIOLATION) {
         this.handlers.onRefused(event.reason || "the server refused the token");
         return;
       }

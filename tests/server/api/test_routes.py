@@ -875,7 +875,8 @@ def closed(server: Server, path: str, headers: dict[str, str]) -> WebSocketDisco
 def test_the_websockets_need_the_token(server: Server, path: str) -> None:
     for headers in ({}, {"Authorization": "Bearer wrong"}):
         close = closed(server, path, headers)
-        assert close.code == 1008 and "token" in close.reason
+        # 4401, not 1008: the UGV and the camera stop on it, and retry a 1008.
+        assert close.code == 4401 and "token" in close.reason
 
 
 @pytest.mark.parametrize("bad", BAD_IDS)
