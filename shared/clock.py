@@ -17,8 +17,27 @@ delays is trusted, and its median offset is the estimate. Over seeded netem link
 jitter, and stays close to NTP's choice for uniform and pareto jitter, where the
 quietest exchange is nearly symmetric anyway.
 
+On a loaded machine an exchange is slowed by scheduling, not by the network: a reply
+waits for a busy event loop to read it, or behind frames in a socket's buffer, and its
+offset is half that wait off. Such waits are long against the link's own jitter and
+may hit most of a window (a burst at connection, while a server imports and compiles,
+can be slowed throughout), so trusting the lower half *by count* took slowed exchanges
+in (20-100 ms off, at 3 quiet exchanges in 16; the patrol demo on a loaded machine
+refused its camera's frames as "captured 0.54 s in the server's future"). So before the
+half is taken, the window is cut to the *quiet* exchanges, those whose round trip is
+within ``QUIET_RATIO`` of the smallest (plus ``QUIET_SLACK_S``), as NTP's clock filter
+keeps to its minimum-delay sample: under jitter alone every exchange is quiet and the
+median of the lower half is as before; under load only the unhindered ones count, and
+a slow exchange, however slow, moves nothing.
+
+Each exchange's offset is within half its round trip of the truth (whatever each
+direction's share of it), so the estimate is within half the largest round trip it
+trusted: that is ``uncertainty_s``, a bound a caller can rely on (what may be taken
+as "in the future", or how old a command may be).
+
 A link whose two directions differ in delay on average biases the offset by half the
-difference: no two-way exchange can tell that apart from a clock offset.
+difference: no two-way exchange can tell that apart from a clock offset. The bound
+above still holds.
 """
 
 from __future__ import annotations
@@ -26,6 +45,14 @@ from __future__ import annotations
 import statistics
 from collections import deque
 from dataclasses import dataclass
+
+# An exchange is quiet when its round trip is within this of the window's smallest:
+# wide enough for a netem link's jitter alone to leave every exchange quiet (30 ms a
+# direction on a 0.6 s round trip: the seeded tests' mean error is 7.5 ms, as it was
+# without the cut), far narrower than a scheduling wait on loopback (a 1 ms round trip
+# against 20 ms and more).
+QUIET_RATIO = 0.5
+QUIET_SLACK_S = 0.002  # ... plus this, for loopback's own sub-millisecond jitter
 
 
 @dataclass(frozen=True, slots=True)
@@ -41,16 +68,18 @@ def sync_sample(t1: float, t2: float, t3: float, t4: float) -> SyncSample:
 
 class ClockSync:
     """The offset of a peer's clock: the median offset of the lower-delay half of the
-    last ``window`` exchanges."""
+    quiet exchanges among the last ``window`` (see the module docstring)."""
 
     def __init__(self, window: int = 16) -> None:
         if window < 1:
             raise ValueError("window must be >= 1")
         self._samples: deque[SyncSample] = deque(maxlen=window)
         self.offset_s: float | None = None
-        # The median round trip of the trusted exchanges: the true offset lies within
-        # about half of it of the estimate, whatever the link's asymmetry.
+        # The median round trip of the trusted exchanges.
         self.delay_s: float | None = None
+        # Half the largest round trip trusted: the true offset is within this of the
+        # estimate, whatever the link's asymmetry.
+        self.uncertainty_s: float | None = None
 
     def add(self, t1: float, t2: float, t3: float, t4: float) -> float | None:
         """Take one exchange; returns the offset now estimated (None if there is none).
@@ -63,9 +92,12 @@ class ClockSync:
             return self.offset_s
         self._samples.append(sample)
         by_delay = sorted(self._samples, key=lambda s: s.delay_s)
-        trusted = by_delay[: max(1, len(by_delay) // 2)]
+        quiet_below = by_delay[0].delay_s * (1.0 + QUIET_RATIO) + QUIET_SLACK_S
+        quiet = [s for s in by_delay if s.delay_s <= quiet_below]
+        trusted = quiet[: max(1, len(quiet) // 2)]
         self.offset_s = statistics.median(s.offset_s for s in trusted)
         self.delay_s = statistics.median(s.delay_s for s in trusted)
+        self.uncertainty_s = trusted[-1].delay_s / 2.0
         return self.offset_s
 
     def to_local(self, t_peer: float) -> float:

@@ -12,9 +12,10 @@ arrival here and the acknowledgement's departure, that is one NTP exchange, whic
 :class:`shared.clock.ClockSync` turns into the server's clock offset. No two-way
 exchange can tell a slow command link from a clock offset (all of a round trip may
 be on the way here), so the age the intake judges by is a *bound*: the estimate plus
-half the exchanges' round trip. Under a sustained delay that bound is steady, so a
-command refused as too old is never accepted later while the delay lasts, and a
-command older than ``max_age_s`` is always refused. Until the first exchange is
+its uncertainty (half the largest round trip the estimate trusted: the truth is
+always within it). Under a sustained delay that bound is steady, so a command refused
+as too old is never accepted later while the delay lasts, and a command older than
+``max_age_s`` is always refused. Until the first exchange is
 complete, a command's age cannot be told, and with ``max_age_s`` set it is refused
 (``unsynced``): the UGV moves only on commands it knows to be fresh.
 """
@@ -133,10 +134,10 @@ class CommandIntake:
 
     def age_bound_s(self, cmd: VelocityCommand, now: float) -> float | None:
         """How old ``cmd``, arrived at ``now``, may be: None before the first exchange."""
-        offset, delay = self.clock.offset_s, self.clock.delay_s
-        if offset is None or delay is None:
+        offset, unsure = self.clock.offset_s, self.clock.uncertainty_s
+        if offset is None or unsure is None:
             return None
-        return now - (cmd.t_sent + offset) + delay / 2.0
+        return now - (cmd.t_sent + offset) + unsure
 
     def _complete_exchange(self, cmd: VelocityCommand) -> None:
         if cmd.ack_seq is None or cmd.t_ack_recv is None:

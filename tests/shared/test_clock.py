@@ -94,3 +94,66 @@ def test_nonsense_exchanges_are_ignored():
     assert sync.offset_s == pytest.approx(1.0)
     with pytest.raises(ValueError):
         ClockSync(window=0)
+
+
+def loaded_exchanges(rng: random.Random, n: int, quiet: set[int], offset: float = 0.7):
+    """``n`` exchanges a second apart over loopback (0.5 ms each way) whose replies,
+    but for those in ``quiet``, wait 20-900 ms for a loaded machine to read them (the
+    receiver's event loop is busy, or the reply is stuck behind frames): each such wait
+    puts the exchange's offset half of it off."""
+    out = []
+    for i in range(n):
+        back = 0.0005 if i in quiet else 0.0005 + rng.uniform(0.02, 0.9)
+        out.append(exchange(float(i), offset, 0.0005, back))
+    return out
+
+
+def test_under_load_the_few_quiet_exchanges_set_the_offset():
+    # 3 of 16 exchanges quiet: the rest were slowed on their way back by the load.
+    # The old estimate, the median of the lower-delay half, took in five slowed
+    # exchanges and was 20-100 ms off; the quiet ones alone are within 1 ms.
+    for seed in range(20):
+        rng = random.Random(seed)
+        sync = ClockSync(window=16)
+        for ts in loaded_exchanges(rng, 16, quiet=set(rng.sample(range(16), 3))):
+            sync.add(*ts)
+        assert sync.offset_s == pytest.approx(0.7, abs=0.001)
+        assert sync.uncertainty_s is not None and sync.uncertainty_s < 0.002
+
+
+def test_one_slow_exchange_does_not_move_the_estimate():
+    rng = random.Random(3)
+    sync = ClockSync(window=16)
+    for i in range(7):  # quiet, with a little jitter each way
+        out, back = (0.001 + rng.uniform(0, 2e-4) for _ in "ab")
+        sync.add(*exchange(float(i), 0.7, out, back))
+    before = sync.offset_s, sync.delay_s, sync.uncertainty_s
+    # Its reply waited 0.6 s for the loop. (The old estimate took the lower half of
+    # the window by count, so this one let a further quiet exchange in: it moved.)
+    sync.add(*exchange(7.0, 0.7, 0.001, 0.6))
+    assert (sync.offset_s, sync.delay_s, sync.uncertainty_s) == before
+
+
+def test_the_first_slow_exchange_is_the_estimate_until_a_quieter_one_comes():
+    sync = ClockSync()
+    sync.add(*exchange(0.0, 0.7, 0.001, 0.8))  # the only one so far: slowed by the load
+    assert sync.offset_s == pytest.approx(0.7 - 0.4, abs=0.001)
+    # Its uncertainty says so: the truth is within half its round trip.
+    assert sync.uncertainty_s == pytest.approx(0.4, abs=0.001)
+    sync.add(*exchange(1.0, 0.7, 0.001, 0.001))
+    assert sync.offset_s == pytest.approx(0.7, abs=1e-9)
+    assert sync.uncertainty_s == pytest.approx(0.001, abs=1e-6)
+
+
+def test_the_truth_is_always_within_the_uncertainty():
+    # Whatever the delays of each direction (never negative), of queueing, jitter or
+    # load, the offset estimate is within its uncertainty of the truth.
+    rng = random.Random(11)
+    for _ in range(300):
+        sync = ClockSync(window=rng.choice([1, 4, 16]))
+        for i in range(rng.randint(1, 40)):
+            out = rng.choice([0.0, 0.001, 0.05, 0.3]) + rng.expovariate(1 / 0.05)
+            back = rng.choice([0.0, 0.001, 0.05, 0.3]) + rng.expovariate(1 / 0.05)
+            sync.add(*exchange(float(i), -4.2, out, back))
+            assert sync.offset_s is not None and sync.uncertainty_s is not None
+            assert abs(sync.offset_s + 4.2) <= sync.uncertainty_s + 1e-9
