@@ -203,6 +203,11 @@ class Session:
         self._changed()
         nav = self.navigator
         before = nav.state
+        # A frame cannot arrive before it was captured: a capture time that the clock
+        # estimate puts after now is the estimate's error (up to half the round trip it
+        # trusts, more on a loaded machine), so the frame is taken as captured now, and
+        # no latency, loop delay or prediction horizon comes out negative.
+        t_capture = min(t_capture, now)
         self.camera_latency_s = now - t_capture
         command = nav.on_frame(image, frame_seq, t_capture, now=now, source=source, seen=seen)
         if command is None:
