@@ -1,8 +1,27 @@
 # One image for the three processes; docker-compose.yml picks the command.
-FROM python:3.11-slim
-ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1
+# BASE is any Debian-like image with python3 (>= 3.11) and its venv module: the default,
+# or one made without a registry by debootstrap (docker/smoke.sh), whose Debian python3
+# has neither the `python` nor the `pip` name. Both get the same venv, /opt/venv.
+ARG BASE=python:3.11-slim
+
+# The build stage: scikit-fmm has no Linux wheels on PyPI, so pip compiles it (C++,
+# against Python.h: python:3.11-slim ships the headers, Debian's python3 needs
+# python3-dev). The compiler stays in this stage.
+FROM ${BASE} AS build
+# PATH is spelt out: an imported base image (podman import) carries no PATH to extend.
+ENV PYTHONDONTWRITEBYTECODE=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PATH=/opt/venv/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
+RUN headers=$(python3 -c 'import os, sysconfig; print(os.path.exists(os.path.join(sysconfig.get_paths()["include"], "Python.h")))') \
+    && apt-get update \
+    && apt-get install -y --no-install-recommends g++ $([ "$headers" = True ] || echo python3-dev) \
+    && rm -rf /var/lib/apt/lists/* \
+    && python3 -m venv /opt/venv
 WORKDIR /app
 COPY pyproject.toml README.md ./
+# The dependencies first, in a layer of their own: a change to the code rebuilds only
+# the layers below.
+RUN python3 -c 'import tomllib; print("\n".join(tomllib.load(open("pyproject.toml", "rb"))["project"]["dependencies"]))' > /tmp/requirements.txt \
+    && pip install -r /tmp/requirements.txt
 COPY shared ./shared
 COPY server ./server
 COPY ugv_client ./ugv_client
@@ -10,12 +29,19 @@ COPY camera_sim ./camera_sim
 COPY experiments ./experiments
 COPY netem ./netem
 COPY ispace_cli ./ispace_cli
-COPY docker/netem-entrypoint.sh /usr/local/bin/netem-entrypoint
+RUN pip install --no-deps . && ispace --help > /dev/null
+
+# The image: the venv, iproute2 for docker-compose.netem.yml's tc, no compiler.
+FROM ${BASE}
+ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 \
+    PATH=/opt/venv/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
 # /data is the run store's volume: created here, owned by the user the server runs as,
 # so that a new named volume takes that owner (an empty one would be root's).
 RUN apt-get update && apt-get install -y --no-install-recommends iproute2 && rm -rf /var/lib/apt/lists/* \
-    && pip install . && useradd --create-home ispace \
+    && useradd --create-home ispace \
     && mkdir -p /data && chown ispace:ispace /data
+COPY --from=build /opt/venv /opt/venv
+COPY docker/netem-entrypoint.sh /usr/local/bin/netem-entrypoint
 USER ispace
 WORKDIR /home/ispace
 EXPOSE 8000 8001
