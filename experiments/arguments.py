@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -40,11 +41,26 @@ def seed(text: str) -> int:
 
 
 def writable_path(text: str) -> Path:
-    """A file to write, in a folder that exists."""
-    path = Path(text)
+    """A file to write, checked when the option is read, before any work: in a folder
+    that exists and may be written, and not itself a folder (nothing is made yet)."""
+    problem = unwritable(Path(text))
+    if problem is not None:
+        raise argparse.ArgumentTypeError(problem)
+    return Path(text)
+
+
+def unwritable(path: Path) -> str | None:
+    """Why the file ``path`` cannot be written, or None when it can (as far as can be
+    told without writing it: a full disk shows only then)."""
+    if path.is_dir():
+        return f"{str(path)!r} is a directory, not a file to write"
     if not path.parent.is_dir():
-        raise argparse.ArgumentTypeError(f"the folder {str(path.parent)!r} does not exist")
-    return path
+        return f"the folder {str(path.parent)!r} does not exist"
+    if path.exists():
+        writable = os.access(path, os.W_OK)
+    else:
+        writable = os.access(path.parent, os.W_OK | os.X_OK)
+    return None if writable else f"cannot write {str(path)!r} (permission denied)"
 
 
 def floats(count: int, sep: str) -> Any:

@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import server.control
-from experiments.arguments import writable_path
+from experiments.arguments import unwritable, writable_path
 from experiments.executors import add_executor_arguments, open_executor
 from shared.errors import InvalidParameter, UnreadableInput
 
@@ -326,8 +326,9 @@ def run_command(args: argparse.Namespace) -> int:
 
     if args.seeds < 1 or args.workers < 1:
         raise InvalidParameter("--seeds and --workers must be at least 1")
-    if not args.out.parent.is_dir():  # found now, not after the sweep
-        raise UnreadableInput(f"--out: the folder {str(args.out.parent)!r} does not exist")
+    problem = unwritable(args.out)  # found now, not after the sweep
+    if problem is not None:
+        raise UnreadableInput(f"--out: {problem}")
     chosen = VARIANTS if args.variant == "both" else (args.variant,)
     specs: list[RunSpec] = []
     if "gsm" in chosen:

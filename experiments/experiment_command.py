@@ -10,6 +10,7 @@ Runs the paper's experiments in the virtual-time harness and writes, per experim
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from dataclasses import replace
@@ -115,6 +116,8 @@ def run_experiments(
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UnreadableInput(f"{out}: cannot create the output folder ({exc.strerror})") from exc
+    if not os.access(out, os.W_OK | os.X_OK):  # found now, not after the runs
+        raise UnreadableInput(f"{out}: the output folder cannot be written (permission denied)")
     specs: list[RunSpec] = [s for e in chosen for s in e.specs(seeds, reduced)]
     if max_time_s is not None:
         specs = [replace(s, max_time_s=min(s.max_time_s, max_time_s)) for s in specs]

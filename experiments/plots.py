@@ -9,6 +9,7 @@ and a caller's own pyplot backend is left as it was.
 
 from __future__ import annotations
 
+import io
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -36,8 +37,13 @@ def _figure(width_in: float, height_in: float) -> Figure:
 
 
 def _save(fig: Figure, path: Path) -> None:
+    """Draw ``fig`` to ``path`` (its format from the suffix, PNG without one). Drawn in
+    memory and written here: savefig to a file says nothing of a failed write (to
+    ``/dev/full`` it returned as if written), and this raises its OSError."""
     fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, dpi=DPI, format=path.suffix.lstrip(".").lower() or "png")
+    path.write_bytes(buffer.getvalue())
 
 
 def plot_run(scene: Scene, result: RunResult, out: Path, title: str | None = None) -> None:

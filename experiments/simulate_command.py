@@ -30,7 +30,13 @@ from camera_sim.scene_files import (
 from experiments.arguments import floats, number, pose, seed, writable_path
 from experiments.choices import GSM_VARIANTS, LINK_CASES
 from server.settings import ServerSettings
-from shared.errors import GoalOutOfBounds, InvalidParameter, StartOccupied, StartOutOfBounds
+from shared.errors import (
+    GoalOutOfBounds,
+    InvalidParameter,
+    StartOccupied,
+    StartOutOfBounds,
+    UnreadableInput,
+)
 
 # The simulation, the scenes and the server's controller are imported where they are
 # used: ``ispace simulate --help`` loads none of them (nor numba, SciPy or OpenCV).
@@ -241,11 +247,12 @@ def run_command(args: argparse.Namespace) -> int:
     if args.plot is not None:
         from experiments.plots import plot_run
 
-        plot_run(
-            dataclasses.replace(scene, start=start, goal_xy=goal),
-            result,
-            args.plot,
-        )
+        try:
+            plot_run(dataclasses.replace(scene, start=start, goal_xy=goal), result, args.plot)
+        except OSError as exc:  # a full disk, or the folder gone meanwhile
+            raise UnreadableInput(
+                f"{args.plot}: cannot be written ({exc.strerror or exc})"
+            ) from None
     summary = result.summary()
     if args.json:
         print(json.dumps(summary))

@@ -58,4 +58,4 @@ def test_the_light_list_of_experiments_is_the_catalogs():
     from experiments.catalog import EXPERIMENTS
     from experiments.choices import EXPERIMENT_NAMES
 
-    assert EXPERIMENT_NAMES == tuple(EXPERIMENTS)
+    assert tuple(EXPERIMENTS) == EXPERIMENT_NAMES
