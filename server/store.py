@@ -106,6 +106,8 @@ MAX_RUN_ID = 2**63 - 1
 READ_BATCH = 2000
 # Rows deleted per transaction by the retention sweep: the lock is held that long only.
 DELETE_BATCH = 5000
+# ... and per pass of the flusher, which commits the samples between passes.
+SWEEP_ROWS_PER_PASS = 4 * DELETE_BATCH
 DAY_S = 86400.0
 
 
@@ -297,36 +299,50 @@ class RunStore:
         return RunReader(self.path)
 
     # -- retention ----------------------------------------------------------------
-    def sweep(self) -> list[int]:
-        """Delete the runs the retention rule no longer keeps (see the module), a few
-        thousand rows per transaction; the ids deleted."""
+    def sweep(self, max_rows: int | None = None) -> list[int]:
+        """Delete the runs the retention rule no longer keeps (see the module), at most
+        DELETE_BATCH rows per transaction, and about ``max_rows`` in all (None: until
+        done; the flusher sweeps a share at a time, between its commits, and goes on at
+        its next pass). The ids of the runs deleted whole."""
         if not self.retention.limited:
             return []
         with contextlib.suppress(StoreUnavailable):
             self.flush()  # the frames buffered are swept too
         with self._lock, self._failing("find the runs past the retention"):
             expired = self._expired()
+        budget = [max_rows if max_rows is not None else -1]
+        deleted = []
         for run_id in expired:
             for table in ("samples", "run_data"):
-                self._delete_batches(
+                done = self._delete_batches(
                     f"DELETE FROM {table} WHERE rowid IN "
                     f"(SELECT rowid FROM {table} WHERE run_id = ? LIMIT {DELETE_BATCH})",
                     (run_id,),
+                    budget,
                 )
-            with self._lock, self._failing("delete a run past the retention"):
-                self._db.execute("DELETE FROM runs WHERE run_id = ?", (run_id,))
-        if expired:
+                if not done:
+                    self._sweep_due.set()  # the rest at the next pass
+                    break
+            else:
+                with self._lock, self._failing("delete a run past the retention"):
+                    self._db.execute("DELETE FROM runs WHERE run_id = ?", (run_id,))
+                deleted.append(run_id)
+                continue
+            break
+        if deleted:
             # A frame is kept for the runs that span it; none spans one older than the
             # oldest run kept (frames are recorded only while a run goes on).
             with self._lock, self._failing("find the oldest run kept"):
                 (oldest,) = self._db.execute("SELECT MIN(started_at) FROM runs").fetchone()
-            self._delete_batches(
+            if not self._delete_batches(
                 "DELETE FROM frames WHERE rowid IN (SELECT rowid FROM frames "
                 f"WHERE t < ? LIMIT {DELETE_BATCH})",
                 (float("inf") if oldest is None else float(oldest),),
-            )
-            log.info("the retention rule deleted %d run(s): %s", len(expired), expired)
-        return expired
+                budget,
+            ):
+                self._sweep_due.set()
+            log.info("the retention rule deleted %d run(s): %s", len(deleted), deleted)
+        return deleted
 
     def _expired(self) -> list[int]:
         keep = self.retention
@@ -345,11 +361,17 @@ class RunStore:
         )
         return [int(r) for (r,) in cur.fetchall()]
 
-    def _delete_batches(self, sql: str, params: tuple[Any, ...]) -> None:
-        while True:
+    def _delete_batches(self, sql: str, params: tuple[Any, ...], budget: list[int]) -> bool:
+        """Run ``sql`` (a DELETE of at most DELETE_BATCH rows) until it deletes fewer;
+        False if the budget (rows, -1: none) ran out first."""
+        while budget[0] != 0:
             with self._lock, self._failing("delete rows past the retention"):
-                if self._db.execute(sql, params).rowcount < DELETE_BATCH:
-                    return
+                n = self._db.execute(sql, params).rowcount
+            if budget[0] > 0:
+                budget[0] = max(0, budget[0] - n)
+            if n < DELETE_BATCH:
+                return True
+        return False
 
     # -- durability ---------------------------------------------------------------
     def flush(self) -> None:
@@ -382,11 +404,15 @@ class RunStore:
     def _flusher(self) -> None:
         failing = False
         while not self._stop.wait(self._interval):
+            if self._sweep_due.is_set():
+                self._sweep_due.clear()
+                try:
+                    self.sweep(max_rows=SWEEP_ROWS_PER_PASS)
+                except StoreUnavailable as err:
+                    log.warning("%s (the retention sweep is retried)", err)
+                    self._sweep_due.set()
             try:
                 self.flush()
-                if self._sweep_due.is_set():
-                    self._sweep_due.clear()
-                    self.sweep()
             except StoreUnavailable as err:
                 if not failing:
                     log.warning("%s (kept in memory; retrying)", err)

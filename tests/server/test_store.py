@@ -3,6 +3,7 @@ import time
 
 import pytest
 
+import server.store
 from server.store import PLAN, SAMPLE_COLUMNS, Retention, RunReader, RunStore, StoreUnavailable
 from tests.server.records import record
 
@@ -262,5 +263,19 @@ def test_a_store_over_its_limit_is_swept_when_opened(tmp_path):
         while len(store.runs()) > 1 and time.monotonic() < deadline:
             time.sleep(0.01)  # no run started: the flusher sweeps once at opening
         assert [r["run_id"] for r in store.runs()] == ids[-1:]
+    finally:
+        store.close()
+
+
+def test_a_large_sweep_is_done_a_share_at_a_time(tmp_path, monkeypatch):
+    monkeypatch.setattr(server.store, "DELETE_BATCH", 25)  # rows per transaction
+    store = RunStore(tmp_path / "runs.sqlite3", flush_interval_s=3600, retention=Retention(1))
+    try:
+        big, small = ended_runs(store, 1, samples=120), ended_runs(store, 1)
+        assert store.sweep(max_rows=50) == []  # 50 of the big run's 120 samples
+        assert len(store.samples(big[0])) == 70
+        assert store.sweep(max_rows=50) == []
+        assert store.sweep(max_rows=50) == big
+        assert [r["run_id"] for r in store.runs()] == small
     finally:
         store.close()
