@@ -250,13 +250,28 @@ def _cross(
 def _fill_disc(
     canvas: npt.NDArray[np.uint8], cx: float, cy: float, radius: float, colour: tuple[int, ...]
 ) -> None:
-    """Fill the pixels whose centres lie in a disc (image coordinates, pixel edges at
-    integers): for a disc far larger than the canvas, a cost of the canvas's size."""
+    """Fill a disc far larger than the canvas (image coordinates, pixel edges at
+    integers) as the polygon of its chords through the canvas's pixel rows, cut to the
+    canvas: a cost of the canvas's height, not of the disc's outline."""
     height, width = canvas.shape[:2]
-    cols = np.arange(width, dtype=np.float64) + 0.5 - cx
-    rows = np.arange(height, dtype=np.float64) + 0.5 - cy
-    inside = rows[:, None] ** 2 + cols[None, :] ** 2 <= radius**2
-    canvas[inside] = colour if canvas.ndim == 3 else colour[0]
+    rows = np.arange(height, dtype=np.float64) + 0.5  # the rows' centres
+    dy = rows - cy
+    hit = np.abs(dy) <= radius
+    if not hit.any():
+        return
+    rows, dy = rows[hit], dy[hit]
+    half = np.sqrt(radius**2 - dy**2)
+    low, high = -_MARGIN, width + _MARGIN
+    left = np.clip(cx - half, low, high)
+    right = np.clip(cx + half, low, high)
+    keep = right > left
+    if not keep.any():
+        return
+    rows, left, right = rows[keep], left[keep], right[keep]
+    k = 1 << 4
+    outline = np.concatenate((np.column_stack((left, rows)), np.column_stack((right, rows))[::-1]))
+    pts = np.rint((outline - 0.5) * k).astype(np.int32)
+    cv2.fillPoly(canvas, [pts], colour, cv2.LINE_8, 4)
 
 
 def clearance_map(scene: Scene, scale: int = 4) -> tuple[npt.NDArray[np.float32], float]:
