@@ -281,9 +281,9 @@ if [ "$netem" -eq 1 ]; then
     else
         exit_code=$(podman inspect -f '{{.State.ExitCode}}' "$server")
         case "$log" in
-            *"Operation not permitted"*) fail "tc was not permitted (NET_ADMIN or root missing): $log" ;;
-            *"netem-entrypoint: tc could not add a netem qdisc"*"Specified qdisc kind is unknown"* | \
-                *"Specified qdisc kind is unknown"*"netem-entrypoint: tc could not add a netem qdisc"*)
+            *"ispace server ready"*) fail "the server started though tc failed: $log" ;;
+            *"RTNETLINK answers: Operation not permitted"*) fail "tc was not permitted (NET_ADMIN or root missing): $log" ;;
+            *"Error: Specified qdisc kind is unknown."*"netem-entrypoint: tc could not add a netem qdisc"*)
                 say "netem   as far as tc, which refused (exit $exit_code), as it must on this kernel:"
                 printf '%s\n' "$log" | sed 's/^/            /'
                 ;;
