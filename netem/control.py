@@ -8,6 +8,14 @@ toxiproxy's.
 - Anything else: ``{"error": "..."}`` with 404, 405, 408 (a body that took too long)
   or 413 (a body over ``CONTROL_MAX_BODY_BYTES``).
 
+Only its own callers, never a web page: a page can make a browser send a ``text/plain``
+POST anywhere without asking (no CORS preflight), and a DNS name rebound to 127.0.0.1
+carries the page's name as ``Host``. So every request is refused (403) whose ``Host``
+is a name other than ``localhost`` or the name the API was bound to (an IP literal
+cannot be rebound), or whose ``Origin``, when there is one, is not the API's own
+(``http://`` + its ``Host``); and a change must be ``Content-Type: application/json``
+(415), which a page cannot send cross-site without a preflight this API never answers.
+
 Every answer is one line of compact JSON and closes the connection. The app is served
 by uvicorn as one more task of the proxy's event loop, so a change reaches the pumps
 with no locking: both run on the same thread.
@@ -17,6 +25,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import ipaddress
 import json
 import logging
 import socket
@@ -72,8 +81,13 @@ class ControlError(Exception):
         self.message = message
 
 
-def control_app(proxy: NetemProxy, request_timeout_s: float = CONTROL_REQUEST_TIMEOUT_S) -> FastAPI:
-    """The ASGI app for ``proxy``; without a server, so tests can drive it in process."""
+def control_app(
+    proxy: NetemProxy,
+    request_timeout_s: float = CONTROL_REQUEST_TIMEOUT_S,
+    host: str = "127.0.0.1",
+) -> FastAPI:
+    """The ASGI app for ``proxy``; without a server, so tests can drive it in process.
+    ``host`` is the address it is served on: a ``Host`` of that name is its own."""
     # No /docs or /openapi.json: the API is the one resource below, and tools address
     # the proxy's control URL as it is.
     app = FastAPI(title="netem control", docs_url=None, redoc_url=None, openapi_url=None)
@@ -82,8 +96,10 @@ def control_app(proxy: NetemProxy, request_timeout_s: float = CONTROL_REQUEST_TI
     # the Allow header of whichever route it tried first.
     @app.api_route("/", methods=["GET", "POST", "PUT"], response_class=OneLineJSON)
     async def settings(request: Request) -> OneLineJSON:
+        check_caller(request, host)
         if request.method == "GET":
             return OneLineJSON(proxy.snapshot())
+        check_json(request)
         body = await _body(request, request_timeout_s)
         try:
             proxy.update(decode_json_body(body))
@@ -105,6 +121,58 @@ def control_app(proxy: NetemProxy, request_timeout_s: float = CONTROL_REQUEST_TI
         return OneLineJSON({"error": str(exc.detail)}, exc.status_code, exc.headers)
 
     return app
+
+
+LOCAL_NAMES = frozenset({"localhost"})
+
+
+def _host_name(value: str) -> str:
+    """The name in a ``Host`` value (``name``, ``name:port``, ``[v6]:port``), lower-case."""
+    value = value.strip().lower()
+    if value.startswith("["):
+        return value[1 : value.find("]")] if "]" in value else value
+    return value.rsplit(":", 1)[0] if value.count(":") == 1 else value
+
+
+def _is_ip(name: str) -> bool:
+    try:
+        ipaddress.ip_address(name)
+    except ValueError:
+        return False
+    return True
+
+
+def check_caller(request: Request, bound: str) -> None:
+    """403 for a request a web page made: a ``Host`` that names another site (DNS
+    rebinding), or an ``Origin`` other than the API's own. A request without either
+    header (curl, httpx, the launcher) is no browser's, and passes."""
+    host = request.headers.get("host")
+    if host is not None:
+        name = _host_name(host)
+        if not (_is_ip(name) or name in LOCAL_NAMES or name == bound.lower()):
+            raise ControlError(
+                403,
+                f"the Host {host[:100]!r} is not this control API's: use its address "
+                f"(an IP, localhost or {bound})",
+            )
+    origin = request.headers.get("origin")
+    if origin is not None and (host is None or origin.lower() != f"http://{host.lower()}"):
+        raise ControlError(
+            403,
+            f"a request from the Origin {origin[:100]!r} is refused: the control API "
+            "takes requests from its own callers only, never a web page's",
+        )
+
+
+def check_json(request: Request) -> None:
+    """415 unless the body says it is JSON: a page's cross-site POST can only be a
+    form or ``text/plain`` without a preflight (which nothing here answers)."""
+    media = request.headers.get("content-type", "").split(";", 1)[0].strip().lower()
+    if media != "application/json":
+        shown = media or "none"
+        raise ControlError(
+            415, f"send the settings as Content-Type: application/json (got {shown[:100]})"
+        )
 
 
 async def _body(request: Request, timeout_s: float) -> bytes:
@@ -138,6 +206,8 @@ def decode_json_body(body: bytes) -> object:
         raise ControlError(400, f"malformed JSON: {err}") from None
     except RecursionError:
         raise ControlError(400, "malformed JSON: nested too deeply") from None
+    except ValueError as err:  # an integer of more digits than Python converts (4300)
+        raise ControlError(400, f"malformed JSON: a number with too many digits ({err})") from None
 
 
 class _EmbeddedServer(uvicorn.Server):
@@ -176,7 +246,7 @@ class ControlServer:
         # InvalidParameter (uvicorn would log it and sys.exit) and port 0 is known at once.
         self._socket = _listening_socket(self._host, self._port)
         config = uvicorn.Config(
-            control_app(self._proxy),
+            control_app(self._proxy, host=self._host),
             http="h11",
             ws="none",
             lifespan="off",

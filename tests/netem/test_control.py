@@ -78,7 +78,16 @@ BAD_UPDATES: list[tuple[str, bytes, str]] = [
     ("unknown key", b'{"sideways": {}}', "sideways"),
     ("unknown nested key", b'{"client_to_upstream": {"delay": {"lag": 1}}}', "lag"),
     ("moved upstream", b'{"upstream": {"host": "127.0.0.1", "port": 1}}', "upstream"),
+    # Past Python's 4300 digits an int is a ValueError, not a JSONDecodeError: it was a 500.
+    ("a 5000-digit integer", b'{"client_to_upstream": {"loss": ' + b"9" * 5000 + b"}}", "digits"),
+    (
+        "a 4000-digit delay",
+        b'{"client_to_upstream": {"delay": {"delay_s": 1' + b"0" * 4000 + b"}}}",
+        "delay_s",
+    ),
+    ("an infinite delay", b'{"client_to_upstream": {"delay": {"delay_s": 1e999}}}', "delay_s"),
 ]
+JSON = {"Content-Type": "application/json"}
 
 
 def test_invalid_updates_get_400_and_change_nothing() -> None:
@@ -89,7 +98,7 @@ def test_invalid_updates_get_400_and_change_nothing() -> None:
         ):
             before = proxy.config
             for name, payload, mention in BAD_UPDATES:
-                reply = await http.post("/", content=payload)
+                reply = await http.post("/", content=payload, headers=JSON)
                 assert reply.status_code == 400, name
                 assert reply.text.count("\n") == 1 and reply.text.endswith("\n"), name
                 error = reply.json()["error"]
@@ -123,14 +132,16 @@ def test_control_api_answers_malformed_http_and_closes() -> None:
             assert status == 400 and b"connection: close" in head
             # An announced body over the limit is refused before it is read.
             status, _, reply = await raw(
-                api.port, b"POST / HTTP/1.1\r\nHost: x\r\nContent-Length: 999999\r\n\r\n"
+                api.port,
+                b"POST / HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+                b"Content-Length: 999999\r\n\r\n",
             )
             assert status == 413 and "larger" in json.loads(reply)["error"]
             status, head, reply = await raw(api.port, b"GET / HTTP/1.0\r\n\r\n")
             assert status == 200 and "counters" in json.loads(reply)
             assert b"content-type: application/json" in head
             # One request per connection: even HTTP/1.1 gets its answer and EOF.
-            status, head, reply = await raw(api.port, b"GET / HTTP/1.1\r\nHost: x\r\n\r\n")
+            status, head, reply = await raw(api.port, b"GET / HTTP/1.1\r\nHost: localhost\r\n\r\n")
             assert status == 200 and b"connection: close" in head and reply.count(b"\n") == 1
 
     run(body())
@@ -159,7 +170,7 @@ async def in_process(
     """The control app over an ASGI transport: no socket, no uvicorn."""
     proxy = NetemProxy(ProxyConfig(upstream=Endpoint(host=LOCAL, port=9)))
     transport = httpx.ASGITransport(app=control_app(proxy, request_timeout_s=timeout_s))
-    async with httpx.AsyncClient(transport=transport, base_url="http://netem") as http:
+    async with httpx.AsyncClient(transport=transport, base_url="http://127.0.0.1:9001") as http:
         yield proxy, http
 
 
@@ -169,7 +180,8 @@ def test_every_answer_is_one_line_json_and_closes() -> None:
             for reply in (
                 await http.get("/"),
                 await http.post("/", json={"client_to_upstream": {"loss": 0.5}}),
-                await http.post("/", content=b"{"),
+                await http.post("/", content=b"{", headers=JSON),
+                await http.post("/", content=b"{}", headers={"Content-Type": "text/plain"}),
                 await http.get("/elsewhere"),
                 await http.delete("/"),
             ):
@@ -194,7 +206,9 @@ def test_a_chunked_body_is_counted_as_it_arrives() -> None:
     async def body() -> None:
         async with in_process() as (proxy, http):
             before = proxy.config
-            reply = await http.post("/", content=chunks(CONTROL_MAX_BODY_BYTES + 4096))
+            reply = await http.post(
+                "/", content=chunks(CONTROL_MAX_BODY_BYTES + 4096), headers=JSON
+            )
             assert reply.status_code == 413 and "larger" in reply.json()["error"]
             assert proxy.config == before
             small = json.dumps({"upstream_to_client": {"loss": 0.25}}).encode()
@@ -202,7 +216,7 @@ def test_a_chunked_body_is_counted_as_it_arrives() -> None:
             async def one() -> AsyncIterator[bytes]:
                 yield small
 
-            assert (await http.put("/", content=one())).status_code == 200
+            assert (await http.put("/", content=one(), headers=JSON)).status_code == 200
             assert proxy.config.upstream_to_client.loss == 0.25
 
     run(body())
@@ -216,7 +230,7 @@ def test_a_body_that_takes_too_long_gets_408() -> None:
 
     async def body() -> None:
         async with in_process(timeout_s=0.1) as (_, http):
-            reply = await http.post("/", content=slow())
+            reply = await http.post("/", content=slow(), headers=JSON)
             assert reply.status_code == 408 and reply.json() == {
                 "error": "the request took too long"
             }
@@ -231,5 +245,57 @@ def test_the_snapshot_is_the_proxys() -> None:
             assert shown == json.loads(json.dumps(proxy.snapshot()))
             members = {"upstream", "client_to_upstream", "upstream_to_client", "counters"}
             assert set(shown) == members
+
+    run(body())
+
+
+# ------------------------------------------------------------------ cross-site requests
+
+
+def test_a_cross_site_request_changes_nothing() -> None:
+    """A web page can make a browser POST text/plain to any address (no preflight), and
+    a DNS name rebound to 127.0.0.1 carries the page's Host; such a POST set a 5 s
+    delay (200). Host and Origin are checked, and a change must say it is JSON."""
+
+    async def body() -> None:
+        async with (
+            proxied(direction(0.01)) as (proxy, api),
+            httpx.AsyncClient(base_url=api.url, timeout=5.0) as http,
+        ):
+            before = proxy.config
+            own = f"http://127.0.0.1:{api.port}"
+            patch = b'{"client_to_upstream": {"delay": {"delay_s": 5}}}'
+            evil = {"Origin": "http://evil.example", "Content-Type": "text/plain"}
+            refusals = [
+                ({**evil, "Host": f"evil.example:{api.port}"}, 403, "Host"),
+                (evil, 403, "Origin"),
+                ({"Origin": "http://evil.example", **JSON}, 403, "Origin"),
+                ({"Origin": "null", **JSON}, 403, "Origin"),
+                ({"Origin": f"http://localhost:{api.port}", **JSON}, 403, "Origin"),
+                ({"Host": f"rebound.example:{api.port}", **JSON}, 403, "Host"),
+                ({"Content-Type": "text/plain"}, 415, "application/json"),
+                ({"Content-Type": "application/x-www-form-urlencoded"}, 415, "application/json"),
+                ({}, 415, "application/json"),
+            ]
+            for headers, status, mention in refusals:
+                reply = await http.post("/", content=patch, headers=headers)
+                assert reply.status_code == status, (headers, reply.text)
+                assert mention in reply.json()["error"], (headers, reply.text)
+                assert proxy.config == before, headers
+            # A read from a foreign page is refused as well (a rebound name could read it).
+            reply = await http.get("/", headers={"Host": f"evil.example:{api.port}"})
+            assert reply.status_code == 403
+            # Its own origin, an IP literal or localhost as Host, and JSON: as before.
+            for headers in (
+                {"Origin": own, **JSON},
+                {
+                    "Host": f"localhost:{api.port}",
+                    "Content-Type": "application/json; charset=utf-8",
+                },
+                JSON,
+            ):
+                reply = await http.post("/", content=patch, headers=headers)
+                assert reply.status_code == 200, (headers, reply.text)
+            assert proxy.config.client_to_upstream.delay.delay_s == 5
 
     run(body())
