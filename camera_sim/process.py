@@ -51,6 +51,7 @@ from camera_sim.source import FrameReader, OpenedSource, open_source, settled_fr
 from shared.errors import InvalidParameter, IspaceError, UnreadableInput
 from shared.files import read_input
 from shared.images import decode_image
+from shared.limits import MAX_WORKSPACE_PIXELS
 from shared.scenario import load_scenario
 from shared.startup import close_refused_for_good, handshake_refused_for_good, websocket_base
 from shared.tasks import cancel_and_wait, run_until_interrupted, until_first_ends
@@ -181,6 +182,21 @@ def open_real_camera(settings: CameraSettings) -> tuple[OpenedSource, Calibratio
             "at this size, or ask the camera for that size (--capture-size)"
         )
     return opened, calibration
+
+
+def _check_sent_as_they_are(settings: CameraSettings, opened: OpenedSource) -> None:
+    """Frames sent without a calibration go to the server as they are: refuse a size
+    the server would refuse, frame after frame (its default pixel cap)."""
+    width, height = opened.size
+    if width * height > MAX_WORKSPACE_PIXELS:
+        opened.capture.release()
+        raise InvalidParameter(
+            f"--source {settings.source} gives {width} x {height} px frames, and without "
+            f"--calibration they go to the server as they are: it plans on at most "
+            f"{MAX_WORKSPACE_PIXELS} px by default (ISPACE_SERVER_MAX_WORKSPACE_PIXELS). "
+            "Rectify them to a smaller image with --calibration (docs/camera.md), or ask "
+            "the camera for a smaller --capture-size"
+        )
 
 
 def save_empty_frame(settings: CameraSettings, path: Path) -> tuple[int, int]:
@@ -357,6 +373,8 @@ class CameraProcess:
         self.feed: FrameFeed
         if settings.source is not None:
             opened, calibration = open_real_camera(settings)
+            if calibration is None:
+                _check_sent_as_they_are(settings, opened)
             self.feed = SourceFeed(self, opened, calibration)
         else:
             self.camera = Camera(load_scene(settings), seed=settings.seed)

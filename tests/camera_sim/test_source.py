@@ -267,3 +267,23 @@ def test_the_scripted_path_is_a_circle_at_the_speed():
         # The heading is the circle's tangent, counter-clockwise.
         tangent = math.atan2(y - 1.5, x - 2.0) + math.pi / 2
         assert math.remainder(theta - tangent, 2 * math.pi) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_source_larger_than_the_server_takes_is_refused_without_a_calibration(tmp_path):
+    """Frames sent as they are must be within the server's pixel cap: 1400 x 1000 px
+    would be refused frame after frame, so the camera refuses to start with them (a
+    snapshot of them, for --calibrate, is still taken)."""
+    from camera_sim.process import save_empty_frame
+
+    path = tmp_path / "big.avi"
+    writer = cv2.VideoWriter(
+        str(path), cv2.CAP_OPENCV_MJPEG, cv2.VideoWriter.fourcc(*"MJPG"), 15.0, (1400, 1000)
+    )
+    for _ in range(3):
+        writer.write(np.full((1000, 1400, 3), 128, np.uint8))
+    writer.release()
+    settings = CameraSettings(source=str(path))
+    with pytest.raises(InvalidParameter, match="1400 x 1000") as info:
+        CameraProcess(settings)
+    assert "--calibration" in str(info.value) and "1310720" in str(info.value)
+    assert save_empty_frame(settings, tmp_path / "snapshot.png") == (1400, 1000)
