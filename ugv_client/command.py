@@ -1,8 +1,9 @@
 """``ispace ugv``: the simulated UGV's command line.
 
-Only the options are defined here; the process (``ugv_client.process``, with its
-websockets and kinematics) is imported when the command runs, so ``ispace ugv --help``
-loads nothing else.
+Only the options are defined here, and the settings they fill (``ugv_client.settings``,
+whose fields the help lists as environment variables); the process
+(``ugv_client.process``, with its websockets and kinematics) is imported when the
+command runs, so ``ispace ugv --help`` loads nothing else.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ import math
 from typing import Any
 
 from shared.errors import InvalidParameter
+from shared.settings_help import EpilogFormatter, environment_epilog
+from ugv_client.settings import UGVSettings
 
 HELP = "run the simulated UGV (kinematics, command intake, true-pose endpoint)"
 
@@ -26,8 +29,11 @@ def register(sub: Any) -> None:
             "command at 100 Hz, acknowledges each one, and stops by itself when commands "
             "stop. Its true pose (simulation only, for the camera) is published on "
             "ws://127.0.0.1:TRUTH_PORT. A lost link is retried; a refused token ends it "
-            "(exit status 2). Every option can also be set as ISPACE_UGV_<NAME>."
+            "(exit status 2). Every setting can also be given in the environment, as "
+            "listed below."
         ),
+        epilog=environment_epilog(UGVSettings),
+        formatter_class=EpilogFormatter,
     )
     u.add_argument(
         "--server",
@@ -90,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from shared.startup import freeze_startup_heap, given, invalid_settings
-    from ugv_client.process import UGVSettings, main
+    from ugv_client.process import main
 
     extra = given(
         args,

@@ -14,26 +14,23 @@ import contextlib
 import logging
 import math
 import time
-from typing import Annotated
 
-from pydantic import AfterValidator, AliasChoices, Field, field_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
 from websockets.asyncio.client import connect
 from websockets.asyncio.server import ServerConnection, serve
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from shared.errors import InvalidParameter, IspaceError
-from shared.ids import UGV_ID_RULE, check_ugv_id
 from shared.startup import (
     POLICY_VIOLATION,
     close_refused_for_good,
     handshake_refused_for_good,
-    websocket_base,
 )
 from shared.tasks import run_until_interrupted, until_first_ends
 from shared.wire import AckMsg, CommandMsg, PoseMsg, Verdict, decode_json, encode_json
-from ugv_client.intake import MAX_COMMAND_AGE_S, CommandIntake, IntakeParams
+from ugv_client.intake import MAX_COMMAND_AGE_S as MAX_COMMAND_AGE_S  # callers look here
+from ugv_client.intake import CommandIntake, IntakeParams
 from ugv_client.kinematics import DiffDrive, UGVParams
+from ugv_client.settings import UGVSettings as UGVSettings  # callers look here
 
 log = logging.getLogger("ispace.ugv")
 PHYSICS_HZ = 100.0
@@ -41,43 +38,6 @@ TRUTH_HZ = 50.0
 REFUSED_RETRY_S = 1.0
 RECONNECT_S = 0.5
 CLOSE_TIMEOUT_S = 1.0  # a closing handshake with a server that does not answer
-
-
-class UGVSettings(BaseSettings):
-    model_config = SettingsConfigDict(env_prefix="ISPACE_UGV_", extra="ignore")
-
-    server: str = "ws://127.0.0.1:8000"
-    id: Annotated[str, AfterValidator(check_ugv_id)] = Field("ugv1", description=UGV_ID_RULE)
-    token: str = Field("", validation_alias=AliasChoices("ISPACE_TOKEN", "ISPACE_UGV_TOKEN"))
-    truth_host: str = "127.0.0.1"
-    truth_port: int = Field(8001, ge=0, le=65535)
-    start_x: float = 0.30
-    start_y: float = 0.30
-    start_theta_deg: float = 0.0
-    seed: int = 0
-    marker: int | None = Field(
-        None,
-        ge=0,
-        le=15,
-        description="the ArUco marker (DICT_4X4_50) on its top, for a fleet under one "
-        "camera; None: the single UGV's disc marking",
-    )
-    # How this UGV differs from the drive the server models (ugv_client.kinematics).
-    lag_scale: float = Field(1.0, gt=0, le=3.0)
-    speed_scale: float = Field(1.0, gt=0, le=2.0)
-    slip_noise: float = Field(0.0, ge=0, le=0.5)
-    cmd_timeout_s: float = Field(0.5, gt=0)
-    max_age_s: float = Field(
-        MAX_COMMAND_AGE_S,
-        gt=0,
-        le=60,
-        description="refuse commands that may be older than this, in s on the server's clock",
-    )
-
-    @field_validator("server")
-    @classmethod
-    def _websocket_base(cls, value: str) -> str:
-        return websocket_base(value, "--server")
 
 
 class SimulatedUGV:
