@@ -22,7 +22,6 @@ from typing import TYPE_CHECKING, Any
 
 from camera_sim.scene_files import (
     DEFAULT_SCENE,
-    FLEET_SCENES,
     SCENARIO_HELP,
     scenario_argument,
     scenes_help,
@@ -184,18 +183,34 @@ def parse_lookahead(text: str) -> QuadraticParams:
     raise InvalidParameter(f"--lookahead must be 'dynamic' or 'fixed:N' with N >= 1, got {text!r}")
 
 
-def build_scene(args: argparse.Namespace) -> Scene:
-    from camera_sim.scenes import scene_by_name, scene_from_scenario, user_workspace
+def chosen_scenario(args: argparse.Namespace) -> Scenario | None:
+    """The scenario of ``--scenario`` or of a built-in ``--scene``, read and checked
+    first, before the simulation is even imported; None with ``--workspace``."""
+    from camera_sim.scene_files import builtin_path
+    from shared.scenario import load_scenario
+
+    if args.workspace is not None:
+        return None
+    if args.scenario is not None:
+        return load_scenario(args.scenario)
+    name = args.scene or DEFAULT_SCENE
+    path = builtin_path(name)
+    if path is None:
+        from camera_sim.scenes import builtin_scenario
+
+        return builtin_scenario(name)  # refused, naming the built-in scenes
+    return load_scenario(path)
+
+
+def build_scene(args: argparse.Namespace, spec: Scenario | None = None) -> Scene:
+    from camera_sim.scenes import scene_from_scenario, user_workspace
     from server.maps import read_bytes
     from shared.images import decode_image
-    from shared.scenario import load_scenario
 
     if args.workspace is None:
         if args.truth_mask is not None:
             raise InvalidParameter("--truth-mask goes with --workspace")
-        if args.scenario is not None:
-            return scene_from_scenario(load_scenario(args.scenario))
-        return scene_by_name(args.scene or DEFAULT_SCENE)
+        return scene_from_scenario(spec if spec is not None else chosen_scenario(args))
     if args.start is None or args.goal is None:
         raise InvalidParameter("--start and --goal are required with --workspace")
     image = decode_image(read_bytes(args.workspace))
@@ -210,17 +225,20 @@ def build_scene(args: argparse.Namespace) -> Scene:
 
 
 def run_command(args: argparse.Namespace) -> int:
+    if args.delay < 0 or args.jitter < 0 or args.max_time <= 0:
+        raise InvalidParameter("--delay and --jitter must be >= 0 and --max-time > 0")
+    # The scenario first: a bad one is refused before the simulation is loaded.
+    spec = chosen_scenario(args)
+    fleet = fleet_spec(args, spec)
+    controller = parse_lookahead(args.lookahead)
+    if fleet is not None:
+        return run_fleet_command(args, fleet, controller)
+
     from experiments.harness import run
     from experiments.scoring import Clearance
     from ugv_client.kinematics import UGVParams
 
-    if args.delay < 0 or args.jitter < 0 or args.max_time <= 0:
-        raise InvalidParameter("--delay and --jitter must be >= 0 and --max-time > 0")
-    controller = parse_lookahead(args.lookahead)
-    spec = fleet_spec(args)
-    if spec is not None:
-        return run_fleet_command(args, spec, controller)
-    scene = build_scene(args)
+    scene = build_scene(args, spec)
     start = scene.start
     if args.start is not None:
         start = (args.start[0], args.start[1], math.radians(args.start[2]))
@@ -296,16 +314,8 @@ def ugv_params(args: argparse.Namespace) -> UGVParams:
     )
 
 
-def fleet_spec(args: argparse.Namespace) -> Scenario | None:
+def fleet_spec(args: argparse.Namespace, spec: Scenario | None) -> Scenario | None:
     """The scenario when it has several UGVs (a file's, or a built-in fleet scene's)."""
-    from camera_sim.scenes import builtin_scenario
-    from shared.scenario import load_scenario
-
-    spec = None
-    if args.workspace is None and args.scenario is not None:
-        spec = load_scenario(args.scenario)
-    elif args.workspace is None and args.scene in FLEET_SCENES:
-        spec = builtin_scenario(args.scene)
     if spec is None or len(spec.ugvs) < 2:
         return None
     if args.start is not None or args.goal is not None or args.plot is not None:
