@@ -210,7 +210,9 @@ def build_scene(args: argparse.Namespace, spec: Scenario | None = None) -> Scene
     if args.workspace is None:
         if args.truth_mask is not None:
             raise InvalidParameter("--truth-mask goes with --workspace")
-        return scene_from_scenario(spec if spec is not None else chosen_scenario(args))
+        spec = spec if spec is not None else chosen_scenario(args)
+        assert spec is not None  # None only with --workspace
+        return scene_from_scenario(spec)
     if args.start is None or args.goal is None:
         raise InvalidParameter("--start and --goal are required with --workspace")
     image = decode_image(read_bytes(args.workspace))
