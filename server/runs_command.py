@@ -16,14 +16,20 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
+import sys
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import TYPE_CHECKING, Any, BinaryIO
 
 from server.settings import ServerSettings
 from shared.errors import InvalidParameter
 
+if TYPE_CHECKING:
+    from server.store import RunReader
+
 MAX_RUN_ID = 2**63 - 1  # SQLite's INTEGER (server.store, not imported for --help)
+STDOUT = "-"
 
 HELP = "list the stored runs, or export one as MCAP (Foxglove) or CSV"
 
@@ -53,10 +59,22 @@ def register(sub: Any) -> None:
     )
     listing = actions.add_parser("list", parents=[common], help="one line per run, newest first")
     listing.add_argument("--limit", type=int, metavar="N", help="only the newest N runs")
-    export = actions.add_parser("export", parents=[common], help="write a run as MCAP and/or CSV")
+    export = actions.add_parser(
+        "export", parents=[common], help="write a run as MCAP, CSV and/or JSON ('-': stdout)"
+    )
     export.add_argument("run_id", type=int, metavar="ID", help="the run's id")
     export.add_argument("--mcap", type=Path, metavar="FILE", help="write the run as MCAP")
     export.add_argument("--csv", type=Path, metavar="FILE", help="write its samples as CSV")
+    export.add_argument(
+        "--json", type=Path, metavar="FILE", help="write its row and samples as JSON (as the API)"
+    )
+    export.add_argument(
+        "--nice",
+        type=int,
+        default=0,
+        metavar="N",
+        help="run N steps lower in priority (the server's exports use 10, below its frames)",
+    )
     p.set_defaults(run=run)
 
 
@@ -64,7 +82,6 @@ def run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from server.settings import load_settings
-    from server.store import RunReader
     from shared.startup import given, invalid_settings
 
     try:
@@ -77,42 +94,66 @@ def run(args: argparse.Namespace) -> int:
     if args.action == "list" and args.limit is not None and args.limit < 1:
         raise InvalidParameter(f"--limit must be at least 1, not {args.limit}")
     if args.action == "export":
-        if args.mcap is None and args.csv is None:
-            raise InvalidParameter("say what to write: --mcap FILE and/or --csv FILE")
+        outputs = {
+            k: v for k, v in (("csv", args.csv), ("json", args.json), ("mcap", args.mcap)) if v
+        }
+        if not outputs:
+            raise InvalidParameter("say what to write: --mcap FILE, --csv FILE and/or --json FILE")
+        if sum(str(path) == STDOUT for path in outputs.values()) > 1:
+            raise InvalidParameter("only one of --mcap, --csv and --json can be '-' (stdout)")
         if not 1 <= args.run_id <= MAX_RUN_ID:
             raise InvalidParameter(
                 f"no run {args.run_id} in {db}: run ids are 1 to {MAX_RUN_ID} "
                 "(ispace runs list shows them)"
             )
+        if args.nice:
+            try:
+                os.nice(args.nice)
+            except OSError as err:  # a higher priority needs privileges
+                raise InvalidParameter(f"--nice {args.nice}: {err.strerror}") from None
+    from server.store import RunReader
+
     with RunReader(db) as reader:
         if args.action == "list":
-            for row in reader.runs(limit=args.limit):
+            for listed in reader.runs(limit=args.limit):
                 print(
-                    f"{row['run_id']:>5}  {row['ugv_id']:<10} {row['end_state'] or 'running':<14}"
-                    f" {row['samples']:>6} samples"
+                    f"{listed['run_id']:>5}  {listed['ugv_id']:<10} "
+                    f"{listed['end_state'] or 'running':<14} {listed['samples']:>6} samples"
                 )
             return 0
-        if reader.run_row(args.run_id) is None:
+        row = reader.run_row(args.run_id)
+        if row is None:
             raise InvalidParameter(f"no run {args.run_id} in {db} (ispace runs list shows them)")
-        with contextlib.ExitStack() as outputs:
-            # Both files opened before any work: a path that cannot be written is said
-            # at once, not after the other file is done.
-            csv_out = None if args.csv is None else outputs.enter_context(_Output(args.csv))
-            mcap_out = None if args.mcap is None else outputs.enter_context(_Output(args.mcap))
-            if csv_out is not None:
-                from server.run_formats import csv_chunks
-
+        with contextlib.ExitStack() as stack:
+            # Every file opened before any work: a path that cannot be written is said
+            # at once, not after another file is done.
+            files = {name: stack.enter_context(_Output(path)) for name, path in outputs.items()}
+            for name, out in files.items():
                 with reader.snapshot():
-                    csv_out.write_all(csv_chunks(reader.samples(args.run_id)))
+                    out.write_all(_chunks(name, reader, row))
                     steps = reader.sample_count(args.run_id)
-                print(f"wrote run {args.run_id}'s {steps} samples to {args.csv}")
-            if mcap_out is not None:
-                from server.viz.recording import mcap_chunks
-
-                mcap_out.write_all(mcap_chunks(reader, args.run_id))
-                steps = reader.sample_count(args.run_id)
-                print(f"wrote run {args.run_id} ({steps} control steps) as MCAP to {args.mcap}")
+                what = {"csv": "samples", "json": "row and samples", "mcap": "recording"}[name]
+                # What it wrote is said on stderr when the data goes to stdout.
+                print(
+                    f"wrote run {args.run_id}'s {what} ({steps} control steps) as "
+                    f"{name.upper()} to {out.path}",
+                    file=sys.stderr if out.to_stdout else sys.stdout,
+                )
         return 0
+
+
+def _chunks(name: str, reader: RunReader, row: dict[str, Any]) -> Iterator[bytes]:
+    """The run as ``name`` (csv, json, mcap), a piece at a time, in the reader's snapshot."""
+    from server.run_formats import csv_chunks, json_chunks
+
+    run_id = int(row["run_id"])
+    if name == "csv":
+        return csv_chunks(reader.samples(run_id))
+    if name == "json":
+        return json_chunks(row, reader.samples(run_id))
+    from server.viz.recording import mcap_body
+
+    return mcap_body(reader, row)
 
 
 class _Output:
@@ -122,11 +163,15 @@ class _Output:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self._regular = not path.exists() or path.is_file()
+        self.to_stdout = str(path) == STDOUT
+        self._regular = not self.to_stdout and (not path.exists() or path.is_file())
         self._file: BinaryIO | None = None
         self._done = False
 
     def __enter__(self) -> _Output:
+        if self.to_stdout:
+            self._file = sys.stdout.buffer
+            return self
         try:
             self._file = self.path.open("wb")
         except OSError as err:
@@ -145,6 +190,8 @@ class _Output:
 
     def __exit__(self, kind: type[BaseException] | None, *rest: object) -> None:
         assert self._file is not None
+        if self.to_stdout:
+            return  # not ours to close
         try:
             self._file.close()
         except OSError as err:

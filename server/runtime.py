@@ -130,7 +130,7 @@ class ServerRuntime:
         self.store = RunStore(settings.db_path, settings.flush_interval_s, retention)
         # What the API bounds: goals per UGV, and one MCAP export at a time.
         self.goal_rate = GoalRate(settings.goal_rate_hz, settings.goal_burst, time.monotonic)
-        self.mcap_exports = threading.BoundedSemaphore(1)
+        self.export_slot = threading.BoundedSemaphore(1)
         self.metrics = Metrics()
         self.geometry: GridGeometry | None = None
         self.obstacles: ObstacleMap | None = None

@@ -1,19 +1,23 @@
 """The stored runs: the list (a page at a time) and one run as JSON, CSV or MCAP.
 
 A run may hold a million control steps, so a run is never read whole: it is streamed,
-each batch of rows read and encoded on a worker thread (the event loop only passes the
-bytes on), from a read-only connection of its own (:class:`server.store.RunReader`),
-which never waits for the store's writer. An MCAP export, the costly one (seven
-messages per step, compressed), is made one at a time: another meanwhile is refused
-with ``export_busy`` (409).
+a batch of rows at a time, from a read-only connection of its own
+(:class:`server.store.RunReader`), which never waits for the store's writer. A short
+run is read and encoded on worker threads (the event loop only passes the bytes on); a
+long one by a child process (``ispace runs export ID --FORMAT -``, niced), whose CPU
+work cannot hold the GIL the frame loop needs; those are made one at a time, another
+meanwhile refused with ``export_busy`` (409).
 """
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import threading
 import weakref
 from collections.abc import AsyncIterator, Generator, Iterator
-from typing import Annotated, Any, Literal
+from pathlib import Path as FilePath
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 from urllib.parse import urlencode
 
 import anyio.to_thread
@@ -23,10 +27,13 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from server.api.deps import RuntimeDep
 from server.api.errors import error_responses
-from server.errors import ExportBusy, NoRun
+from server.errors import ExportBusy, NoRun, StoreUnavailable
 from server.run_formats import csv_chunks, json_chunks
 from server.store import MAX_RUN_ID, RunReader
 from shared.ids import UGV_ID_PATTERN
+
+if TYPE_CHECKING:
+    from server.runtime import ServerRuntime
 
 # Under /api: the token dependency is the parent router's (server.app).
 router = APIRouter(prefix="/runs", tags=["runs"])
@@ -34,6 +41,14 @@ MCAP_MEDIA_TYPE = "application/x-mcap"  # MCAP has no registered media type
 # SQLite's INTEGER is 64-bit: a larger id cannot name a run.
 RunId = Annotated[int, Path(ge=1, le=MAX_RUN_ID, description="a run's id", examples=[1])]
 DEFAULT_PAGE, MAX_PAGE = 100, 1000  # runs per page of the list
+# A run longer than this (control steps) is exported by a child process, niced below
+# the server: made in the server's process, even on worker threads, its Python work
+# contends with the frame loop for the GIL (a 1M-step MCAP export stalled /healthz up to
+# 0.65 s, and the run going on 0.95 s). Shorter runs (2000 steps: 2 minutes at 15 fps)
+# are made on worker threads; MCAP costs ten times what JSON and CSV do per step.
+IN_PROCESS_STEPS = {"json": 20_000, "csv": 20_000, "mcap": 2_000}
+EXPORT_NICE = 10
+PIPE_READ_BYTES = 256 * 1024
 
 
 # A run's row and its samples are the store's columns, which grow between releases: the
@@ -145,50 +160,84 @@ def runs(
 def run(
     run_id: RunId, runtime: RuntimeDep, format: Literal["json", "csv", "mcap"] = "json"
 ) -> StreamingResponse:
-    """One run: JSON (its row and samples), CSV (its samples) or MCAP (a recording);
-    409 ``export_busy`` while another MCAP export is being made."""
-    slot = runtime.mcap_exports if format == "mcap" else None
-    if slot is not None and not slot.acquire(blocking=False):
-        raise ExportBusy(
-            "another run is being exported as MCAP, and the server makes one at a time "
-            "(it leaves the UGVs their memory and a core); try again when it is done"
-        )
-    export = _Export(slot)
-    try:
-        export.reader = reader = runtime.store.reader()
+    """One run: JSON (its row and samples), CSV (its samples) or MCAP (a recording).
+    A long run's is made by a child process, one at a time: 409 ``export_busy`` while
+    another is being made."""
+    with runtime.store.reader() as reader:  # it sees every sample buffered until now
         row = reader.run_row(run_id)
         if row is None:
             raise NoRun(f"no run {run_id}")
+        steps = reader.sample_count(run_id)
+    if steps > IN_PROCESS_STEPS[format]:
+        body = _in_child(runtime, run_id, format)
+    else:
+        body = _in_threads(runtime, run_id, format, row)
+    if format == "mcap":
+        disposition = f'attachment; filename="run-{run_id}.mcap"'
+        return StreamingResponse(
+            body, media_type=MCAP_MEDIA_TYPE, headers={"Content-Disposition": disposition}
+        )
+    media = "text/csv; charset=utf-8" if format == "csv" else "application/json"
+    return StreamingResponse(body, media_type=media)
+
+
+def export_argv(db: FilePath, run_id: int, format: str) -> list[str]:
+    """The child process that exports a long run: ``ispace runs export`` to its stdout,
+    below the server in priority."""
+    return [
+        sys.executable, "-m", "ispace_cli", "runs", "export", str(run_id),
+        f"--{format}", "-", "--nice", str(EXPORT_NICE), "--db", str(db.resolve()),
+    ]  # fmt: skip
+
+
+def _in_child(runtime: ServerRuntime, run_id: int, format: str) -> AsyncIterator[bytes]:
+    """The run exported by a child process (``export_argv``), its output passed on as it
+    comes. Its failure to start is this request's error (503), not a cut-off stream."""
+    if not runtime.export_slot.acquire(blocking=False):
+        raise ExportBusy(
+            "another long run is being exported, and the server makes one such export at "
+            "a time (it leaves the UGVs their memory and CPU); try again when it is done"
+        )
+    export = _Export(runtime.export_slot)
+    try:
+        export.process = subprocess.Popen(
+            export_argv(runtime.store.path, run_id, format),
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            bufsize=0,
+        )
+        chunks = _piped(export.process, run_id)
+        first = next(chunks, b"")
     except BaseException:
         export.close()
         raise
+    return _streamed(_after(first, chunks), export)
+
+
+def _in_threads(
+    runtime: ServerRuntime, run_id: int, format: str, row: dict[str, Any]
+) -> AsyncIterator[bytes]:
+    """A short run's export, made a batch at a time on worker threads."""
+    export = _Export(None)
+    export.reader = reader = runtime.store.reader()
     if format == "mcap":
         from server.viz.recording import mcap_chunks  # the Foxglove SDK, when asked for
 
-        disposition = f'attachment; filename="run-{run_id}.mcap"'
-        return StreamingResponse(
-            _streamed(mcap_chunks(reader, run_id), export),
-            media_type=MCAP_MEDIA_TYPE,
-            headers={"Content-Disposition": disposition},
-        )
+        return _streamed(mcap_chunks(reader, run_id), export)
     if format == "csv":
-        return StreamingResponse(
-            _streamed(_snapshot(reader, csv_chunks(reader.samples(run_id))), export),
-            media_type="text/csv; charset=utf-8",
-        )
-    return StreamingResponse(
-        _streamed(_snapshot(reader, json_chunks(row, reader.samples(run_id))), export),
-        media_type="application/json",
-    )
+        return _streamed(_snapshot(reader, csv_chunks(reader.samples(run_id))), export)
+    return _streamed(_snapshot(reader, json_chunks(row, reader.samples(run_id))), export)
 
 
 class _Export:
-    """What one streamed run holds (its reader, and its MCAP slot if it has one), given
-    back once: when the stream ends, fails or is cut off, or is never started at all
-    (a client that left before it began: then when the stream is collected)."""
+    """What one streamed run holds (its reader or its child process, and the slot if it
+    has one), given back once: when the stream ends, fails or is cut off, or is never
+    started at all (a client that left before it began: then when it is collected)."""
 
     def __init__(self, slot: threading.BoundedSemaphore | None) -> None:
         self.reader: RunReader | None = None
+        self.process: subprocess.Popen[bytes] | None = None
         self._slot = slot
         self._lock = threading.Lock()
         self._closed = False
@@ -198,10 +247,38 @@ class _Export:
             if self._closed:
                 return
             self._closed = True
-        if self.reader is not None:
-            self.reader.close()
-        if self._slot is not None:
-            self._slot.release()
+        try:
+            if self.reader is not None:
+                self.reader.close()
+            if self.process is not None:
+                if self.process.poll() is None:
+                    self.process.kill()  # a client that left: the rest is not wanted
+                self.process.wait()
+                for pipe in (self.process.stdout, self.process.stderr):
+                    if pipe is not None:
+                        pipe.close()
+        finally:
+            if self._slot is not None:
+                self._slot.release()
+
+
+def _piped(process: subprocess.Popen[bytes], run_id: int) -> Generator[bytes, None, None]:
+    """The child's output as it comes; StoreUnavailable (with its one line) if it fails."""
+    assert process.stdout is not None and process.stderr is not None
+    while chunk := process.stdout.read(PIPE_READ_BYTES):  # unbuffered: what is there
+        yield chunk
+    if process.wait() != 0:
+        said = process.stderr.read().decode(errors="replace").strip().splitlines()
+        why = said[-1] if said else f"it exited with status {process.returncode}"
+        raise StoreUnavailable(f"the export of run {run_id} failed: {why}")
+
+
+def _after(first: bytes, rest: Generator[bytes, None, None]) -> Generator[bytes, None, None]:
+    try:
+        yield first
+        yield from rest
+    finally:
+        rest.close()
 
 
 def _snapshot(reader: RunReader, chunks: Iterator[bytes]) -> Generator[bytes, None, None]:

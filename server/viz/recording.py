@@ -112,45 +112,53 @@ def mcap_chunks(
     """The stored run ``run_id`` as MCAP, in pieces as they are written: its row, run
     data (PLAN, MAP), samples and the frames it spans, in time order. NoRun if there is
     no such run (raised by the first ``next``). All of it is read in one snapshot of
-    the file, whatever the server writes meanwhile. The writer holds up to
-    ``chunk_bytes`` of messages (uncompressed) before it compresses them as a chunk."""
+    the file, whatever the server writes meanwhile."""
     with reader.snapshot():
         run = reader.run_row(run_id)
         if run is None:
             raise NoRun(f"no run {run_id}")
-        t0, t1 = reader.span(run_id)
-        spool = Spool()
-        context = foxglove.Context()  # its own: a live server's channels stay out of it
-        # One thread for compression: the export must leave the other core to the server.
-        options = MCAPWriteOptions(compression_threads=0, chunk_size=chunk_bytes)
-        writer = foxglove.open_mcap(spool, context=context, writer_options=options)
-        topics = Topics(context)
-        try:
-            _write_head(topics, run, reader.run_data(run_id))
-            ugv = str(run["ugv_id"])
-            goal = (
-                None if run.get("goal_x") is None else (float(run["goal_x"]), float(run["goal_y"]))
-            )
-            # Samples and frames, merged by time (each comes in time order already; a
-            # frame before a sample of the same time, as the camera saw it first).
-            frames: Iterator[_Event] = ((t, 0, jpeg) for t, jpeg in reader.frames(t0, t1))
-            samples: Iterator[_Event] = (
-                (float(s["t"]), 1, s) for s in reader.samples(run_id, batch)
-            )
-            events = heapq.merge(frames, samples, key=lambda e: (e[0], e[1]))
-            for n, (t, _, item) in enumerate(events, 1):
-                if isinstance(item, bytes):
-                    topics.log(fm.CAMERA_TOPIC, fm.compressed_image(item, t), t)
-                else:
-                    _sample(topics, ugv, goal, item, t)
-                if n % batch == 0 and (piece := spool.take()):
-                    yield piece
-            writer.write_metadata(
-                "ispace.run", {k: "" if v is None else str(v) for k, v in run.items()}
-            )
-        finally:
-            topics.close()
-            writer.close()
+        yield from mcap_body(reader, run, batch, chunk_bytes)
+
+
+def mcap_body(
+    reader: RunReader,
+    run: dict[str, Any],
+    batch: int = READ_BATCH,
+    chunk_bytes: int = CHUNK_BYTES,
+) -> Generator[bytes, None, None]:
+    """The run of row ``run`` as MCAP (as :func:`mcap_chunks`), read in the reader's
+    current snapshot. The writer holds up to ``chunk_bytes`` of messages (uncompressed)
+    before it compresses them as a chunk."""
+    run_id = int(run["run_id"])
+    t0, t1 = reader.span(run_id)
+    spool = Spool()
+    context = foxglove.Context()  # its own: a live server's channels stay out of it
+    # One thread for compression: the export must leave the other core to the server.
+    options = MCAPWriteOptions(compression_threads=0, chunk_size=chunk_bytes)
+    writer = foxglove.open_mcap(spool, context=context, writer_options=options)
+    topics = Topics(context)
+    try:
+        _write_head(topics, run, reader.run_data(run_id))
+        ugv = str(run["ugv_id"])
+        goal = None if run.get("goal_x") is None else (float(run["goal_x"]), float(run["goal_y"]))
+        # Samples and frames, merged by time (each comes in time order already; a
+        # frame before a sample of the same time, as the camera saw it first).
+        frames: Iterator[_Event] = ((t, 0, jpeg) for t, jpeg in reader.frames(t0, t1))
+        samples: Iterator[_Event] = ((float(s["t"]), 1, s) for s in reader.samples(run_id, batch))
+        events = heapq.merge(frames, samples, key=lambda e: (e[0], e[1]))
+        for n, (t, _, item) in enumerate(events, 1):
+            if isinstance(item, bytes):
+                topics.log(fm.CAMERA_TOPIC, fm.compressed_image(item, t), t)
+            else:
+                _sample(topics, ugv, goal, item, t)
+            if n % batch == 0 and (piece := spool.take()):
+                yield piece
+        writer.write_metadata(
+            "ispace.run", {k: "" if v is None else str(v) for k, v in run.items()}
+        )
+    finally:
+        topics.close()
+        writer.close()
     yield spool.take(everything=True)
 
 

@@ -4,6 +4,7 @@ back and compared with the store."""
 from __future__ import annotations
 
 import csv
+import json
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -127,14 +128,33 @@ def test_an_export_is_written_as_it_is_read(
     store.close()
     mcap = tmp_path / "run.mcap"
     sizes: list[int] = []
-    real = recording.mcap_chunks
+    real = recording.mcap_body
 
     def watched(*args: Any) -> Iterator[bytes]:
         for piece in real(*args, batch=100, chunk_bytes=32 * 1024):  # small pieces
             sizes.append(mcap.stat().st_size)  # what is in the file when the next comes
             yield piece
 
-    monkeypatch.setattr(recording, "mcap_chunks", watched)
+    monkeypatch.setattr(recording, "mcap_body", watched)
     assert main(["runs", "export", str(run_id), "--mcap", str(mcap), "--db", str(db)]) == 0
     assert len(sizes) > 2 and 0 < sizes[-1] < mcap.stat().st_size
     assert len(read_mcap(mcap.read_bytes())["/ugv/ugv1/pose"]) == 3000
+
+
+def test_a_run_to_stdout_and_as_json(tmp_path: Path, capsysbinary) -> None:
+    """What the server's exports of a long run run in a child process (docs/api.md)."""
+    db = tmp_path / "runs.sqlite3"
+    store = RunStore(db)
+    try:
+        run_id = stored_run(store)
+        whole = store.run(run_id)
+    finally:
+        store.close()
+    assert main(["runs", "export", str(run_id), "--mcap", "-", "--nice", "5", "--db", str(db)]) == 0
+    out, err = capsysbinary.readouterr()
+    assert len(read_mcap(out)["/ugv/ugv1/pose"]) == 20 and b"as MCAP to -" in err
+    assert main(["runs", "export", str(run_id), "--json", "-", "--db", str(db)]) == 0
+    assert capsysbinary.readouterr().out == json.dumps(whole, separators=(",", ":")).encode()
+    both = ["runs", "export", str(run_id), "--json", "-", "--csv", "-", "--db", str(db)]
+    assert main(both) == 2
+    assert b"only one of" in capsysbinary.readouterr().err

@@ -13,6 +13,8 @@ import csv
 import io
 import json
 import math
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -758,7 +760,7 @@ def test_runs_are_listed_a_page_at_a_time(server: Server) -> None:
 def test_a_run_is_streamed_in_every_format(server: Server) -> None:
     store = server.runtime.store
     run_id = store.start_run("ugv1", (1.0, 1.0), None)
-    for k in range(5000):
+    for k in range(1500):
         store.add_sample(
             SampleRecord(
                 run_id, 1.0 + k, k, 1.0 + k, 0.5, 0.5, 0.0, 0.1, 0.0, 1.0, "navigating", None
@@ -777,39 +779,69 @@ def test_a_run_is_streamed_in_every_format(server: Server) -> None:
             io.StringIO(server.client.get(f"/api/runs/{run_id}?format=csv", headers=AUTH).text)
         )
     )
-    assert len(table) == 5001 and table[-1][1] == "5000.0"
+    assert len(table) == 1501 and table[-1][1] == "1500.0"
 
 
-def test_one_mcap_export_at_a_time(server: Server) -> None:
+def fake_export(monkeypatch: pytest.MonkeyPatch, script: str) -> None:
+    """Every run exported by a child process, which runs ``script`` (Python)."""
+    import server.api.runs as runs_api
+
+    monkeypatch.setattr(runs_api, "IN_PROCESS_STEPS", dict.fromkeys(("json", "csv", "mcap"), 0))
+    monkeypatch.setattr(runs_api, "export_argv", lambda *args: [sys.executable, "-c", script])
+
+
+def test_one_long_export_at_a_time(server: Server, monkeypatch: pytest.MonkeyPatch) -> None:
     """The MCAP export of a 1M-step run took 112 s and 1.5 GB: two at once, twice that."""
-    run_id = server.runtime.store.start_run("ugv1", (1.0, 1.0), None)
-    assert server.runtime.mcap_exports.acquire(blocking=False)  # one under way
+    store = server.runtime.store
+    run_id = store.start_run("ugv1", (1.0, 1.0), None)
+    store.add_sample(SampleRecord(run_id, 1.0, 1, 1.0, 0.5, 0.5, 0.0, 0.1, 0.0, 1.0, "x", None))
+    fake_export(monkeypatch, "import sys; sys.stdout.buffer.write(b'exported')")
+    slot = server.runtime.export_slot
+    assert slot.acquire(blocking=False)  # one under way
     try:
-        refused(
-            server.client.get(f"/api/runs/{run_id}?format=mcap", headers=AUTH),
-            409,
-            "export_busy",
-            "one at a time",
-            "try again",
-        )
-        # JSON and CSV are streamed as well, and take no slot
-        assert server.client.get(f"/api/runs/{run_id}?format=csv", headers=AUTH).status_code == 200
+        for format in ("mcap", "json", "csv"):
+            refused(
+                server.client.get(f"/api/runs/{run_id}?format={format}", headers=AUTH),
+                409,
+                "export_busy",
+                "one such export at a time",
+                "try again",
+            )
     finally:
-        server.runtime.mcap_exports.release()
-    assert server.client.get(f"/api/runs/{run_id}?format=mcap", headers=AUTH).status_code == 200
+        slot.release()
+    r = server.client.get(f"/api/runs/{run_id}?format=mcap", headers=AUTH)
+    assert r.status_code == 200 and r.content == b"exported"
     # neither a refused nor a finished export keeps the slot
     refused(server.client.get("/api/runs/99?format=mcap", headers=AUTH), 404, "not_found")
-    assert server.runtime.mcap_exports.acquire(blocking=False)
-    server.runtime.mcap_exports.release()
+    assert slot.acquire(blocking=False)
+    slot.release()
+
+
+def test_an_export_that_fails_says_why(server: Server, monkeypatch: pytest.MonkeyPatch) -> None:
+    store = server.runtime.store
+    run_id = store.start_run("ugv1", (1.0, 1.0), None)
+    store.add_sample(SampleRecord(run_id, 1.0, 1, 1.0, 0.5, 0.5, 0.0, 0.1, 0.0, 1.0, "x", None))
+    fake_export(
+        monkeypatch,
+        "import sys; sys.stderr.write('ispace runs: error: database disk image is malformed\\n');"
+        " sys.exit(2)",
+    )
+    r = server.client.get(f"/api/runs/{run_id}?format=mcap", headers=AUTH)
+    refused(r, 503, "store_unavailable", f"export of run {run_id} failed", "malformed")
+    assert server.runtime.export_slot.acquire(blocking=False)
+    server.runtime.export_slot.release()
 
 
 def test_the_server_answers_while_a_run_is_exported(
-    server: Server, monkeypatch: pytest.MonkeyPatch
+    server: Server, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
 ) -> None:
-    """An export is made on worker threads: /healthz answers while one is under way."""
+    """A long run is exported by a child process, a short one on worker threads: the
+    event loop answers /healthz meanwhile, and the store takes a run's start and end."""
     import server.viz.recording as recording
 
-    run_id = server.runtime.store.start_run("ugv1", (1.0, 1.0), None)
+    store = server.runtime.store
+    run_id = store.start_run("ugv1", (1.0, 1.0), None)
+    store.add_sample(SampleRecord(run_id, 1.0, 1, 1.0, 0.5, 0.5, 0.0, 0.1, 0.0, 1.0, "x", None))
     waiting, release = threading.Event(), threading.Event()
 
     def slow_chunks(reader: Any, run: int) -> Iterator[bytes]:
@@ -819,16 +851,83 @@ def test_the_server_answers_while_a_run_is_exported(
         yield b"last"
 
     monkeypatch.setattr(recording, "mcap_chunks", slow_chunks)
-    with ThreadPoolExecutor(2) as pool:
-        export = pool.submit(server.client.get, f"/api/runs/{run_id}?format=mcap", headers=AUTH)
-        try:
-            assert waiting.wait(30)
-            health = pool.submit(server.client.get, "/healthz")
-            assert health.result(timeout=30).status_code == 200
-            assert not export.done()
-        finally:
-            release.set()
-        assert export.result(timeout=30).content == b"firstlast"
+    flag, started = tmp_path / "go", tmp_path / "started"
+    child = (
+        "import pathlib, sys, time; out = sys.stdout.buffer; out.write(b'first'); out.flush();"
+        f" pathlib.Path({str(started)!r}).touch()\n"
+        f"while not pathlib.Path({str(flag)!r}).exists(): time.sleep(0.01)\n"
+        "out.write(b'last')"
+    )
+    for where in ("threads", "child"):
+        if where == "child":
+            fake_export(monkeypatch, child)
+        with ThreadPoolExecutor(2) as pool:
+            url = f"/api/runs/{run_id}?format=mcap"
+            export = pool.submit(server.client.get, url, headers=AUTH)
+            try:
+                if where == "threads":
+                    assert waiting.wait(30)
+                else:
+                    deadline = time.monotonic() + 30
+                    while not started.exists() and time.monotonic() < deadline:
+                        time.sleep(0.01)
+                health = pool.submit(server.client.get, "/healthz")
+                assert health.result(timeout=30).status_code == 200
+                other = store.start_run("ugv2", (1.0, 1.0), None)
+                store.end_run(other, "arrived", {})
+                assert not export.done()
+            finally:
+                release.set()
+                flag.touch()
+            assert export.result(timeout=30).content == b"firstlast"
+
+
+@pytest.mark.slow
+def test_a_long_run_is_exported_by_a_child_process(
+    server: Server, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The child's JSON, CSV and MCAP are the worker threads' (the same code, in
+    ``ispace runs export``)."""
+    import server.api.runs as runs_api
+
+    store = server.runtime.store
+    run_id = store.start_run("ugv1", (1.0, 1.0), None)
+    for k in range(300):
+        store.add_sample(
+            SampleRecord(run_id, 1.0 + k, k, 1.0 + k, 0.5, 0.5, 0.0, 0.1, 0.0, 1.0, "x", 0.01)
+        )
+    store.end_run(run_id, "arrived", {"final": None})
+    made = {}
+    for where, limit in (("threads", 10**9), ("child", 0)):
+        monkeypatch.setattr(
+            runs_api, "IN_PROCESS_STEPS", dict.fromkeys(("json", "csv", "mcap"), limit)
+        )
+        for format in ("json", "csv", "mcap"):
+            r = server.client.get(f"/api/runs/{run_id}?format={format}", headers=AUTH)
+            assert r.status_code == 200, r.text
+            made[where, format] = r.content
+    for format in ("json", "csv"):
+        assert made["child", format] == made["threads", format]
+    assert read_mcap(made["child", "mcap"]) == read_mcap(made["threads", "mcap"])
+
+
+def test_a_stream_never_started_gives_back_its_child_and_slot() -> None:
+    """A client that leaves before its stream begins: the stream is collected unread."""
+    import gc
+
+    import server.api.runs as runs_api
+
+    slot = threading.BoundedSemaphore(1)
+    assert slot.acquire(blocking=False)
+    export = runs_api._Export(slot)
+    export.process = subprocess.Popen(
+        [sys.executable, "-c", "import time; time.sleep(60)"], stdout=subprocess.PIPE
+    )
+    stream = runs_api._streamed((b for b in [b"x"]), export)
+    del stream
+    gc.collect()
+    assert export.process.poll() is not None  # killed
+    assert slot.acquire(blocking=False)
 
 
 def test_goals_are_rate_limited_per_ugv(make_server: Callable[..., Server]) -> None:
