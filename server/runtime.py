@@ -128,7 +128,8 @@ class ServerRuntime:
         self.clock = clock
         retention = Retention(settings.keep_runs, settings.keep_days)
         self.store = RunStore(settings.db_path, settings.flush_interval_s, retention)
-        # What the API bounds: goals per UGV, and one MCAP export at a time.
+        # What the API bounds: goals per UGV, and one export by a child process at a
+        # time (server.api.runs: a long run's).
         self.goal_rate = GoalRate(settings.goal_rate_hz, settings.goal_burst, time.monotonic)
         self.export_slot = threading.BoundedSemaphore(1)
         self.metrics = Metrics()
