@@ -74,11 +74,15 @@ def test_the_cases_it_failed_on(system: System) -> None:
     assert {"400", "422"} <= set(expected("PUT /api/workspace"))
 
 
-def test_st_run_checks_all_finds_nothing(system: System) -> None:
+def test_st_run_checks_all_finds_nothing(system: System, tmp_path: Path) -> None:
     st = Path(sys.executable).with_name("st")
     proc = subprocess.run(
         [
             str(st),
+            # What `st run` finds by itself in the repo; named, so that its cache goes
+            # to the test's folder rather than the repo's.
+            "--config-file",
+            str(REPO / "schemathesis.toml"),
             "run",
             f"http://127.0.0.1:{system.port}/openapi.json",
             "--checks",
@@ -93,7 +97,7 @@ def test_st_run_checks_all_finds_nothing(system: System) -> None:
             "24",
             "--no-color",
         ],
-        cwd=REPO,  # where schemathesis.toml is found
+        cwd=tmp_path,
         capture_output=True,
         text=True,
         timeout=600,
