@@ -80,8 +80,8 @@ def same(doc: Any, code: Any) -> bool:
         code = code.value
     if isinstance(code, Path):
         code = str(code)
-    if isinstance(code, list) and len(code) == 1:
-        code = code[0]
+    if isinstance(code, list) and len(code) <= 1:
+        code = code[0] if code else ""  # an empty list is written "empty"
     if isinstance(code, bool) or code is None or isinstance(code, str):
         return bool(doc == code)
     numeric = isinstance(doc, int | float) and not isinstance(doc, bool)
@@ -116,3 +116,4 @@ def test_the_table_reader_reads_what_the_tables_write() -> None:
     assert value_of("`ispace-runs.sqlite3` in the working directory") == "ispace-runs.sqlite3"
     assert value_of("0: off") == 0.0 and value_of("true") is True
     assert same(value_of("3.0"), 3.0) and not same(value_of("3.0"), 6.5)
+    assert same(value_of("empty: only the server's own"), [])
