@@ -157,3 +157,21 @@ def test_the_truth_is_always_within_the_uncertainty():
             sync.add(*exchange(float(i), -4.2, out, back))
             assert sync.offset_s is not None and sync.uncertainty_s is not None
             assert abs(sync.offset_s + 4.2) <= sync.uncertainty_s + 1e-9
+
+
+def test_after_a_slowed_burst_the_first_quiet_exchange_sets_the_offset():
+    # The connection's burst of four exchanges, all of whose replies were read about
+    # 1.1 s late (by an event loop busy for that long): a camera on our own clock looks
+    # 0.55 s behind, and its frames 0.55 s ahead, over the 0.5 s allowed. The
+    # uncertainty says how far off that may be.
+    sync = ClockSync()
+    for i in range(4):
+        sync.add(*exchange(0.1 * i, 0.0, 0.0005, 1.1 - 0.01 * i))
+    assert sync.offset_s == pytest.approx(-0.54, abs=0.01)
+    assert sync.uncertainty_s is not None and sync.uncertainty_s >= abs(sync.offset_s)
+    # The next exchange, a second later, is quiet. The old estimate (the lower half by
+    # count) averaged it with a slowed one and was still 0.27 s off: frames stayed
+    # refused for another second, past the 20 in a row (1.3 s at 15 fps) that drop the
+    # camera.
+    sync.add(*exchange(1.5, 0.0, 0.0005, 0.0005))
+    assert sync.offset_s == pytest.approx(0.0, abs=1e-9)
