@@ -1,6 +1,8 @@
 """The clock sync under heavy CPU load: the patrol run with CPU burners beside it.
 
     python -m bench.clock_load [--burners 2] [--runs 1] [--timeout 150]
+        [--burn-from server|camera|goal] [--cold] [--stutter RUN,STOP
+        [--stutter-what server|camera]] [--camera-offset S]
 
 Starts the server, the UGV and the camera as processes on loopback, as ``ispace demo
 --scene patrol`` does, with CPU burners (``tests/tools/burn.py``, each as busy as a
@@ -13,11 +15,16 @@ status' ``ugv_clock_offset_s``). It prints, per run:
 
 * the run's end, its time and the mean estimate error (estimate at capture against the
   truth at apply, as ``ispace demo`` prints it);
-* how often the state became ``ugv_lost``;
+* how often the state became ``ugv_lost``, and the frames the server processed a
+  second (the frame watchdog calls a UGV lost after 0.5 s without one);
 * frames refused (``ispace_bad_frames_total``: here, frames taken to be captured in the
   server's future), and how often the camera was dropped and connected again;
 * the worst error of each clock offset estimate once it had one, and its median;
 * what the status said when the UGV was lost.
+
+``--cold`` gives the processes an empty numba cache, as in a fresh clone (they compile
+on first use, under the load). ``--stutter`` stops a process (SIGSTOP) for STOP s
+after each RUN s: a machine so loaded that it is not scheduled for long stretches.
 """
 
 from __future__ import annotations
@@ -114,6 +121,7 @@ def one_run(
     burn_from: str,
     cold: bool,
     stutter: tuple[float, float] | None,
+    stutter_what: str = "server",
 ) -> dict[str, Any]:
     burn = None
     stutters: Stutter | None = None
@@ -132,10 +140,13 @@ def one_run(
                 system.start_ugv()
                 if burn_from == "camera":
                     burn = burners(n_burners, timeout_s + 300.0)
-                if stutter is not None:
+                if stutter is not None and stutter_what == "server":
                     stutters = Stutter(server, *stutter)
                     stutters.start()
                 system.start_camera(clock_offset_s=camera_offset_s)
+                if stutter is not None and stutter_what == "camera":
+                    stutters = Stutter(system.procs["camera"], *stutter)
+                    stutters.start()
                 system.wait_seen()
                 _, png = cv2.imencode(".png", Camera(system.scene).empty_frame())
                 system.http.put(
@@ -270,6 +281,13 @@ def main(argv: list[str] | None = None) -> int:
         metavar="RUN,STOP",
         help="from before the camera connects, stop the server STOP s after each RUN s",
     )
+    p.add_argument(
+        "--stutter-what",
+        choices=("server", "camera"),
+        default="server",
+        help="the process --stutter stops (default the server): a camera stopped while "
+        "a clock-sync request waits for it answers it late",
+    )
     args = p.parse_args(argv)
     stutter = None
     if args.stutter is not None:
@@ -278,7 +296,11 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"patrol, {args.burners} CPU burners from the {args.burn_from}'s start, "
         f"{'a cold' if args.cold else 'the'} numba cache, "
-        + (f"the server stopped {stutter[1]} s every {sum(stutter)} s, " if stutter else "")
+        + (
+            f"the {args.stutter_what} stopped {stutter[1]} s every {sum(stutter)} s, "
+            if stutter
+            else ""
+        )
         + f"camera clock {args.camera_offset:+.1f} s ahead (the estimates' errors are against "
         "that and 0)\n"
     )
@@ -287,7 +309,13 @@ def main(argv: list[str] | None = None) -> int:
     why: list[str] = []
     for k in range(args.runs):
         row = one_run(
-            args.burners, args.timeout, args.camera_offset, args.burn_from, args.cold, stutter
+            args.burners,
+            args.timeout,
+            args.camera_offset,
+            args.burn_from,
+            args.cold,
+            stutter,
+            args.stutter_what,
         )
         cells = " | ".join(_cell(row[key]) for key, _ in COLUMNS)
         print(f"| {k + 1} | {cells} |", flush=True)
