@@ -53,6 +53,7 @@ from server.nav_states import NavigatorParams, NavState
 from server.navigator import Navigator
 from server.navigator_factory import NavigatorSpec, Workspace
 from server.planning.hpf import HarmonicPlanner
+from server.pose_gate import PoseGateParams
 from server.session import Session
 from server.vision.live import LiveObstacles
 from server.world import WorldResult
@@ -104,6 +105,7 @@ def spec_for(config: RunConfig, controller: Controller | None = None) -> Navigat
         make_planner=config.make_planner,
         blocked_wait_s=config.blocked_wait_s,
         peer_guard=config.peer_guard,
+        pose_gate=PoseGateParams(mode=config.pose_gate),
     )
     if not config.live:
         params = params.model_copy(update={"live": None})

@@ -22,6 +22,7 @@ from server.control.gsm import GainSchedule, GsmOptions
 from server.control.quadratic import QuadraticParams
 from server.nav_states import NavigatorParams, PlannerFactory
 from server.planning.hpf import HarmonicPlanner
+from server.pose_gate import GateMode
 from shared.delay import DelaySpec, Distribution
 from shared.scenario import Scenario
 from ugv_client.intake import IntakeParams
@@ -57,6 +58,8 @@ class RunConfig:
     # the empty workspace alone (the paper's frozen world, the moving experiment's baseline).
     live: bool = True
     blocked_wait_s: float = NavigatorParams.model_fields["blocked_wait_s"].default
+    # Which detections are believed (server.pose_gate), as ISPACE_SERVER_POSE_GATE says.
+    pose_gate: GateMode = GateMode.COMMANDS
     # A camera that sees the workspace in perspective (a tilted mount) instead of from
     # straight above: each frame is seen through it and rectified with its calibration,
     # as ``ispace camera --source ... --calibration`` does with a real camera.

@@ -12,6 +12,7 @@ from camera_sim.scenes import builtin_scenario, scene_by_name, scene_from_scenar
 from experiments.harness import Simulation, fleet_simulation
 from experiments.run_types import RunConfig
 from server.control.gsm import GsmOptions
+from server.pose_gate import GateMode
 from server.runtime import ServerRuntime
 from server.settings import ServerSettings
 from shared.wire import CommandMsg, encode_frame
@@ -52,12 +53,14 @@ def frames(n: int):
 
 def test_the_same_frames_give_the_same_commands_and_samples(tmp_path):
     scene = scene_by_name("several-boxes")
-    sim = Simulation(RunConfig(scene, gsm=GsmOptions(schedule=True, predict=True)))
+    # The frames' UGV drives its arc whatever it is sent: bounded by its top speed.
+    gsm = GsmOptions(schedule=True, predict=True)
+    sim = Simulation(RunConfig(scene, gsm=gsm, pose_gate=GateMode.TOP_SPEED))
     clock = Clock()
-    runtime = ServerRuntime(
-        ServerSettings(token="t", db_path=tmp_path / "runs.sqlite3", gsm=True, predict=True),
-        clock=clock,
+    settings = ServerSettings(
+        token="t", db_path=tmp_path / "runs.sqlite3", gsm=True, predict=True, pose_gate="top_speed"
     )
+    runtime = ServerRuntime(settings, clock=clock)
     outbox = Outbox()
     link = runtime.ugv_connected("ugv1", outbox)
     source = runtime.new_camera_source()
