@@ -96,7 +96,7 @@ def measure(
         if foxglove:
             port = free_port()
             system.env["ISPACE_SERVER_FOXGLOVE_PORT"] = str(port)
-            subscriber = Subscriber(f"ws://127.0.0.1:{port}")
+            subscriber = Subscriber(f"ws://127.0.0.1:{port}/?token={system.token}")
         try:
             system.start_all()
             system.upload()

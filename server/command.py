@@ -60,6 +60,22 @@ def register(sub: Any) -> None:
         help="also serve the Foxglove WebSocket protocol on PORT, for Foxglove's panels "
         "(default off; ISPACE_SERVER_FOXGLOVE_PORT; see docs/foxglove.md)",
     )
+    s.add_argument(
+        "--foxglove-origin",
+        action="append",
+        default=None,
+        metavar="ORIGIN",
+        help="a browser Origin the Foxglove port also takes, such as "
+        "https://app.foxglove.dev (repeatable; ISPACE_SERVER_FOXGLOVE_ORIGINS, "
+        "comma-separated); a viewer always needs ?token=$ISPACE_TOKEN in its URL",
+    )
+    s.add_argument(
+        "--foxglove-public",
+        action="store_true",
+        default=None,
+        help="allow the Foxglove port on a --host other than loopback (it shows the camera "
+        "and the true poses; ISPACE_SERVER_FOXGLOVE_PUBLIC)",
+    )
     s.set_defaults(run=run)
 
 
@@ -69,6 +85,21 @@ def ready_line(host: str, port: int, db_path: Path) -> str:
         f"ispace server ready: listening on http://{netloc} (WebSockets ws://{netloc}), "
         f"run store {db_path.resolve()}"
     )
+
+
+def check_foxglove_exposure(settings: ServerSettings) -> None:
+    """The Foxglove port shows the camera and the true poses: on a host reachable from
+    other machines, only when asked for (before anything starts: one line)."""
+    from server.viz.gate import is_loopback
+
+    exposed = settings.foxglove_port is not None and not is_loopback(settings.host)
+    if exposed and not settings.foxglove_public:
+        raise InvalidParameter(
+            f"--foxglove-port on --host {settings.host} would show the camera and the "
+            "true poses to the network: add --foxglove-public "
+            "(ISPACE_SERVER_FOXGLOVE_PUBLIC=true) to allow it, or keep --host on "
+            "loopback and reach it through a tunnel"
+        )
 
 
 def log_to_stderr() -> None:
@@ -91,12 +122,21 @@ def run(args: argparse.Namespace) -> int:
     from shared.wire import MAX_FRAME_BYTES
 
     try:
-        options = given(args, host="host", port="port", db_path="db", foxglove_port="foxglove_port")
+        options = given(
+            args,
+            host="host",
+            port="port",
+            db_path="db",
+            foxglove_port="foxglove_port",
+            foxglove_origins="foxglove_origin",
+            foxglove_public="foxglove_public",
+        )
         settings = load_settings(**options)
     except ValidationError as err:
         raise invalid_settings(err) from None
     if not settings.token:
         raise InvalidParameter("set ISPACE_TOKEN: the server refuses to run without a token")
+    check_foxglove_exposure(settings)
     RunStore(settings.db_path).close()  # an unusable store is one clear line, here
     log_to_stderr()
 

@@ -158,7 +158,13 @@ class ServerRuntime:
 
             try:
                 self.foxglove = FoxglovePublisher(
-                    settings.host, settings.foxglove_port, settings.telemetry_status_hz
+                    settings.host,
+                    settings.foxglove_port,
+                    settings.telemetry_status_hz,
+                    token=settings.token,
+                    origins=settings.foxglove_origins,
+                    public=settings.foxglove_public,
+                    server_port=settings.port,
                 )
             except BaseException:
                 self._world_pool.shutdown(wait=False)

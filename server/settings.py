@@ -4,9 +4,10 @@ factory, never at import time."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated, Any
 
-from pydantic import AliasChoices, Field
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import AliasChoices, Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from server.pose_gate import GateMode
 from shared.drive import MAX_WHEEL_ACCEL, MAX_WHEEL_SPEED, MOTOR_LAG_S, TRACK_M, DriveParams
@@ -46,6 +47,12 @@ class ServerSettings(BaseSettings):
     # The Foxglove WebSocket protocol (foxglove.websocket.v1) on this port, on the same
     # host as the server (docs/foxglove.md); None: off, and the SDK is not loaded.
     foxglove_port: int | None = Field(None, ge=0, le=65535)
+    # The Foxglove port takes the token (?token=) and refuses a browser whose Origin is
+    # not the server's own or one of these (comma-separated in the environment), such
+    # as https://app.foxglove.dev; and it is refused on a host other than loopback
+    # unless foxglove_public (it shows the camera and the true poses).
+    foxglove_origins: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    foxglove_public: bool = False
     # Keep the camera's frames, at most this often, while a run goes on, for the run's
     # recording (GET /api/runs/ID?format=mcap); 0: off (a frame is ~20 kB).
     record_frames_hz: float = Field(0.0, ge=0, le=30)
@@ -74,6 +81,26 @@ class ServerSettings(BaseSettings):
     # keep_runs newer runs are stored, or keep_days after it ended; 0: no such limit.
     keep_runs: int = Field(1000, ge=0)
     keep_days: float = Field(0.0, ge=0, le=365_000)
+
+    @field_validator("foxglove_origins", mode="before")
+    @classmethod
+    def _origins(cls, value: Any) -> list[str]:
+        """A browser's ``Origin``: ``scheme://host[:port]``, no path; comma-separated in
+        the environment."""
+        items = value.split(",") if isinstance(value, str) else list(value)
+        origins = []
+        for item in items:
+            origin = str(item).strip().rstrip("/").lower()
+            if not origin:
+                continue
+            scheme, sep, rest = origin.partition("://")
+            if scheme not in ("http", "https") or not sep or not rest or "/" in rest:
+                raise ValueError(
+                    f"{origin!r} is not an origin such as https://app.foxglove.dev "
+                    "(a scheme and a host, no path)"
+                )
+            origins.append(origin)
+        return origins
 
     def drive(self) -> DriveParams:
         return DriveParams(

@@ -65,6 +65,7 @@ SHELLS: dict[str, set[str]] = {
         "maps.py",  # reads map files
         "viz/channels.py",  # Foxglove SDK channels: logging hands bytes to its sinks
         "viz/live.py",  # the Foxglove WebSocket server
+        "viz/gate.py",  # the Foxglove port's gate: checks the token and Origin, relays
         "viz/recording.py",  # reads the run store, writes MCAP
     },
     "ugv_client": {"process.py"},

@@ -17,6 +17,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any
 
@@ -34,6 +35,7 @@ from foxglove.websocket import ServerListener
 from server.planning.hpf import HarmonicPlan
 from server.viz import messages as fm
 from server.viz.channels import Topics
+from server.viz.gate import FoxgloveGate, is_loopback, private_loopback
 from shared.errors import InvalidParameter
 
 if TYPE_CHECKING:
@@ -66,23 +68,49 @@ class _Listener(ServerListener):
 class FoxglovePublisher:
     """Our runtime's state on a Foxglove WebSocket server (see the module docstring)."""
 
-    def __init__(self, host: str, port: int, status_hz: float = 2.0) -> None:
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        status_hz: float = 2.0,
+        token: str = "",
+        origins: Sequence[str] = (),
+        public: bool = False,
+        server_port: int | None = None,
+    ) -> None:
+        """The SDK's server on a private loopback address, and the gate
+        (:mod:`server.viz.gate`) on ``host:port``, which relays only a viewer with the
+        ``token`` and, from a browser, an Origin of the server's own (``server_port``
+        and ``port``) or one of ``origins`` (an empty token lets no one in). On a
+        ``host`` reachable from other machines only with ``public``: the port shows the
+        camera and the true poses."""
+        if not is_loopback(host) and not public:
+            raise InvalidParameter(
+                f"--foxglove-port on --host {host} would show the camera and the true poses "
+                "to the network: add --foxglove-public (ISPACE_SERVER_FOXGLOVE_PUBLIC=true) "
+                "to allow it, or serve on a loopback host behind a tunnel"
+            )
         self.context = foxglove.Context()
         self.topics = Topics(self.context)
         self._listener = _Listener()
+        backend = private_loopback()
         try:
             self.server = foxglove.start_server(
                 name="ispace-nav",
-                host=host,
-                port=port,
+                host=backend,
+                port=0,
                 context=self.context,
                 server_listener=self._listener,
             )
-        except RuntimeError as err:  # the SDK's FoxgloveError: a port in use, say
-            raise InvalidParameter(
-                f"cannot serve Foxglove on {host}:{port} ({err}): choose another "
-                "--foxglove-port (ISPACE_SERVER_FOXGLOVE_PORT)"
-            ) from None
+        except RuntimeError as err:  # the SDK's FoxgloveError
+            raise InvalidParameter(f"cannot start the Foxglove server ({err})") from None
+        try:
+            self.gate = FoxgloveGate(
+                host, port, (backend, int(self.server.port)), token, origins, server_port
+            )
+        except BaseException:
+            self.server.stop()
+            raise
         self.status_period_s = 1.0 / status_hz
         # One thread builds the grids, in turn (at most one per grid topic per period).
         self._grids = ThreadPoolExecutor(1, "ispace-foxglove-grids")
@@ -100,11 +128,13 @@ class FoxglovePublisher:
 
     @property
     def port(self) -> int:
-        """The port it listens on (the one asked for, or the free one 0 found)."""
-        return int(self.server.port)
+        """The port viewers connect to (the one asked for, or the free one 0 found):
+        the gate's; the SDK's own is private."""
+        return self.gate.port
 
     def close(self) -> None:
         self._grids.shutdown(wait=True, cancel_futures=True)
+        self.gate.close()
         self.server.stop()
         self.topics.close()
 

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from websockets.exceptions import InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 from websockets.typing import Subprotocol
 
@@ -96,7 +97,7 @@ def test_foxglove_client_sees_channels_pose_map_and_field_as_the_server_does(sys
     system.start_all()
     up = system.upload()
     assert up.status_code == 200, up.text
-    url = f"ws://127.0.0.1:{fox}"
+    url = f"ws://127.0.0.1:{fox}/?token={system.token}"  # the URL a Foxglove app is given
     offered = [Subprotocol(name) for name in SUBPROTOCOLS]
     with connect(url, subprotocols=offered, proxy=None, open_timeout=10) as ws:
         client = ProtocolClient(ws)
@@ -156,3 +157,50 @@ def test_foxglove_client_sees_channels_pose_map_and_field_as_the_server_does(sys
         assert np.isnan(log_u).any()  # obstacles: u = 0
         speed = np.hypot(field["guidance_x"], field["guidance_y"])
         assert speed.max() == pytest.approx(1.0, abs=1e-3)
+
+
+def test_a_web_page_or_a_peer_without_the_token_reads_nothing(system):
+    """Any page open in a browser on the host read the camera and the true poses from
+    the Foxglove port (63 JPEGs in 4 s with Origin: http://evil.example): the SDK checks
+    nothing at its handshake. The gate in front of it refuses a foreign Origin (403),
+    even with the token, and a missing or wrong token (401); the server's own origin,
+    or a client with no Origin (the desktop app, a script), with the token, is served."""
+    fox = free_port()
+    system.env["ISPACE_SERVER_FOXGLOVE_PORT"] = str(fox)
+    system.env["ISPACE_SERVER_FOXGLOVE_ORIGINS"] = "https://app.foxglove.dev"
+    system.start_all()
+    assert system.upload().status_code == 200
+    offered = [Subprotocol(name) for name in SUBPROTOCOLS]
+    base = f"ws://127.0.0.1:{fox}/"
+    refusals = [
+        (f"{base}?token={system.token}", "http://evil.example", 403),
+        (f"{base}?token={system.token}", "null", 403),
+        (base, "http://evil.example", 401),
+        (base, None, 401),
+        (f"{base}?token=wrong", None, 401),
+    ]
+    for url, origin, status in refusals:
+        with pytest.raises(InvalidStatus) as refused:
+            connect(url, origin=origin, subprotocols=offered, proxy=None, open_timeout=10)
+        assert refused.value.response.status_code == status, (url, origin)
+    served = [
+        (f"{base}?token={system.token}", None, {}),
+        (base, None, system.auth),
+        (f"{base}?token={system.token}", f"http://127.0.0.1:{system.port}", {}),
+        (f"{base}?token={system.token}", "https://app.foxglove.dev", {}),
+    ]
+    for url, origin, headers in served:
+        with connect(
+            url,
+            origin=origin,
+            additional_headers=headers,
+            subprotocols=offered,
+            proxy=None,
+            open_timeout=10,
+        ) as ws:
+            client = ProtocolClient(ws)
+            client.read_until(lambda c=client: "/camera" in c.channels, what="/camera")
+            client.subscribe("/camera")
+            assert client.newest("/camera").format == "jpeg"
+    log = (system.tmp / "server.log").read_text()
+    assert "refused a Foxglove viewer" in log and system.token not in log
