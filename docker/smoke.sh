@@ -80,7 +80,7 @@ cleanup() {
     for name in $names; do podman rm -f -t 2 "$name" > /dev/null 2>&1 || true; done
     podman volume rm -f "${project}_runs" > /dev/null 2>&1 || true
     podman network rm -f "${project}_default" > /dev/null 2>&1 || true
-    if [ "$keep" -eq 1 ] || [ "$rc" -ne 0 ]; then
+    if [ "$keep" -eq 1 ] || { [ "$rc" -ne 0 ] && [ -n "$(ls -A "$work")" ]; }; then
         echo "smoke: logs kept in $work" >&2
     else
         rm -rf "$work"
@@ -145,7 +145,7 @@ elif [ "$ISPACE_BASE" = "$DEFAULT_BASE" ]; then
     as_root debootstrap --variant=minbase --include=python3,python3-venv,python3-pip,ca-certificates \
         bookworm "$work/rootfs" > "$work/debootstrap.log" 2>&1 \
         || fail "debootstrap failed, see $work/debootstrap.log"
-    as_root tar -C "$work/rootfs" -c . | podman import - "$ISPACE_BASE" > /dev/null \
+    as_root tar -C "$work/rootfs" -c . | podman import -q - "$ISPACE_BASE" > /dev/null \
         || fail "podman import of the debootstrap tree failed"
     as_root rm -rf "$work/rootfs"
     say "base    $ISPACE_BASE made in $((SECONDS - t0)) s"
