@@ -29,6 +29,7 @@ import ipaddress
 import json
 import logging
 import socket
+import sys
 from collections.abc import Iterator, Mapping
 from typing import Any, Self
 
@@ -206,8 +207,9 @@ def decode_json_body(body: bytes) -> object:
         raise ControlError(400, f"malformed JSON: {err}") from None
     except RecursionError:
         raise ControlError(400, "malformed JSON: nested too deeply") from None
-    except ValueError as err:  # an integer of more digits than Python converts (4300)
-        raise ControlError(400, f"malformed JSON: a number with too many digits ({err})") from None
+    except ValueError:  # an integer of more digits than Python converts (4300)
+        limit = sys.get_int_max_str_digits()
+        raise ControlError(400, f"malformed JSON: a number of more than {limit} digits") from None
 
 
 class _EmbeddedServer(uvicorn.Server):
