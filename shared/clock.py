@@ -22,7 +22,7 @@ waits for a busy event loop to read it, or behind frames in a socket's buffer, a
 offset is half that wait off. Such waits are long against the link's own jitter and
 may hit most of a window (a burst at connection, while a server imports and compiles,
 can be slowed throughout), so trusting the lower half *by count* took slowed exchanges
-in (20-100 ms off, at 3 quiet exchanges in 16; the patrol demo on a loaded machine
+in (16-88 ms off, at 3 quiet exchanges in 16; the patrol demo on a loaded machine
 refused its camera's frames as "captured 0.54 s in the server's future"). So before the
 half is taken, the window is cut to the *quiet* exchanges, those whose round trip is
 within ``QUIET_RATIO`` of the smallest (plus ``QUIET_SLACK_S``), as NTP's clock filter

@@ -111,7 +111,7 @@ def loaded_exchanges(rng: random.Random, n: int, quiet: set[int], offset: float 
 def test_under_load_the_few_quiet_exchanges_set_the_offset():
     # 3 of 16 exchanges quiet: the rest were slowed on their way back by the load.
     # The old estimate, the median of the lower-delay half, took in five slowed
-    # exchanges and was 20-100 ms off; the quiet ones alone are within 1 ms.
+    # exchanges and was 16-88 ms off; the quiet ones alone are within 1 ms.
     for seed in range(20):
         rng = random.Random(seed)
         sync = ClockSync(window=16)
