@@ -202,7 +202,9 @@ def next_error(ws):
 
 def test_hostile_websocket_messages_leave_others_unaffected(running):
     system = running
-    with connect(system.ws + "/ws/ugv/intruder", proxy=None, additional_headers=system.auth) as ws:
+    # The hostile clients carry markers: a second UGV on the disc marking is refused.
+    intruder = system.ws + "/ws/ugv/intruder?marker=6"
+    with connect(intruder, proxy=None, additional_headers=system.auth) as ws:
         for bad in (
             "not json",
             '{"type": "ack", "seq": 1, "t_recv": NaN, "t_apply": 1}',
@@ -242,8 +244,16 @@ def test_hostile_websocket_messages_leave_others_unaffected(running):
             ws.recv(timeout=5)
         assert info.value.rcvd is not None and info.value.rcvd.code == 1008
         assert "already connected" in info.value.rcvd.reason
+    # A stand-in on the disc marking, which ugv1 carries: the camera could not tell
+    # them apart, so it is refused (once, 15 connected, all listed at ugv1's pose).
+    with connect(system.ws + "/ws/ugv/stand-in", proxy=None, additional_headers=system.auth) as ws:
+        with pytest.raises(ConnectionClosed) as info:
+            ws.recv(timeout=5)
+        assert info.value.rcvd is not None and info.value.rcvd.code == 1008
+        assert "disc marking" in info.value.rcvd.reason
     assert system.status()["connected"]
-    with connect(system.ws + "/ws/ugv/flooder", proxy=None, additional_headers=system.auth) as ws:
+    flooder = system.ws + "/ws/ugv/flooder?marker=7"
+    with connect(flooder, proxy=None, additional_headers=system.auth) as ws:
         with pytest.raises(ConnectionClosed) as info:
             for _ in range(5000):
                 ws.send('{"type": "error", "code": "x", "message": "spam"}')
