@@ -10,13 +10,15 @@ with a map and an ideal path), from this process, while the server is idle. Then
 
 1. It sets a goal, and drives the UGV to it and back while the rest goes on: a run
    going on, stored by the server.
-2. For 3 s it GETs ``/healthz`` at about 20 requests/s: the baseline, on the same
-   server, client and machine. Then, while a second client downloads
-   ``GET /api/runs/ID?format=mcap`` (to a file), it goes on: the latency during the
-   export.
+2. For ``--baseline-seconds`` (30) it GETs ``/healthz`` at about 20 requests/s: the
+   baseline, on the same server, client and machine. Then, while a second client
+   downloads ``GET /api/runs/ID?format=mcap`` (to a file), it goes on: the latency
+   during the export, and how many replies took longer than the UGV's 0.5 s watchdog.
 3. The server's peak RSS (``VmHWM`` in ``/proc/PID/status``) before the export (the
-   baseline) and after it; the largest gap between consecutive stored samples of the
-   run going on, before the export began (the baseline) and while it went on.
+   baseline) and after it; the gaps between consecutive stored samples of the runs
+   going on (a control step a frame, 1/15 s), before the export began (the baseline)
+   and while it went on: the largest, the 99th percentile, and how many were longer
+   than the watchdog.
 4. ``ispace runs export ID --mcap FILE --db DB`` as a child process: its peak RSS
    (``ru_maxrss`` from ``wait4``) and time, beside the same command on a run of one step
    (the baseline: the same modules, no data).
@@ -49,7 +51,7 @@ from server.nav_states import ACTIVE_STATES, NavState
 from server.store import MAP, PLAN, RunStore, pack_map, pack_path
 
 RATE_HZ = 20.0  # /healthz requests per second
-BASELINE_S = 3.0  # of /healthz before the export
+WATCHDOG_S = 0.5  # the UGV stops when no command came for this long
 FILL_BATCH = 20_000  # samples buffered between commits while filling
 STEP_S = 1 / 15  # the camera's frame period: a control step per frame
 SETTLE_S = 3.0  # of driving before the baseline (the goal's planning is behind)
@@ -182,24 +184,36 @@ class Driver(threading.Thread):
                 self.stop.wait(0.25)
 
 
-def largest_gaps(db: Path, runs: list[int], t_split: float) -> tuple[float, float]:
-    """The largest gap (s) between consecutive samples of ``runs``, before ``t_split``
-    (Unix s) and after it."""
+def sample_gaps(
+    db: Path, runs: list[int], t0: float, t1: float, t2: float
+) -> tuple[list[float], list[float]]:
+    """The gaps (s) between consecutive samples of ``runs`` that end from ``t0`` to
+    ``t1`` (Unix s: the baseline), and from ``t1`` to ``t2`` (the export)."""
     store = RunStore(db, flush_interval_s=3600)
     try:
-        before, after = 0.0, 0.0
+        before: list[float] = []
+        during: list[float] = []
         for run_id in runs:
             t = np.array([s["t"] for s in store.samples(run_id)])
             if t.size < 2:
                 continue
             gaps, ends = np.diff(t), t[1:]
-            if (ends < t_split).any():
-                before = max(before, float(gaps[ends < t_split].max()))
-            if (ends >= t_split).any():
-                after = max(after, float(gaps[ends >= t_split].max()))
-        return before, after
+            before += gaps[(ends >= t0) & (ends < t1)].tolist()
+            during += gaps[(ends >= t1) & (ends < t2)].tolist()
+        return before, during
     finally:
         store.close()
+
+
+def gap_stats(gaps: list[float]) -> dict[str, float]:
+    if not gaps:
+        return {"n": 0}
+    return {
+        "n": len(gaps),
+        "p99_s": round(float(np.percentile(gaps, 99)), 3),
+        "max_s": round(max(gaps), 3),
+        "over_watchdog": sum(g > WATCHDOG_S for g in gaps),
+    }
 
 
 def cli_export(db: Path, run_id: int, out: Path) -> dict[str, float]:
@@ -226,10 +240,11 @@ def stats(values: list[float]) -> dict[str, float]:
         "p50_ms": round(float(p50), 2),
         "p99_ms": round(float(p99), 2),
         "max_ms": round(max(values), 2),
+        "over_watchdog": sum(ms > 1e3 * WATCHDOG_S for ms in values),
     }
 
 
-def measure(steps: int) -> dict[str, Any]:
+def measure(steps: int, baseline_s: float) -> dict[str, Any]:
     scene = scene_by_name(MAIN_SCENE)
     system = LocalSystem(scene, prefix="ispace-bench-export-")
     db = system.work / "runs.sqlite3"
@@ -252,7 +267,7 @@ def measure(steps: int) -> dict[str, Any]:
         out["hwm_reset"] = reset_hwm(server_pid)
         out["server_rss_before_mb"] = round(vm_hwm_mb(server_pid), 1)
         prober.start()
-        time.sleep(BASELINE_S)
+        time.sleep(baseline_s)
         export_t0, export_unix = time.monotonic(), time.time()
         mcap = system.work / "http.mcap"
         with (
@@ -271,12 +286,15 @@ def measure(steps: int) -> dict[str, Any]:
         out["http_export_s"] = round(export_t1 - export_t0, 2)
         out["http_bytes"] = mcap.stat().st_size
         out["server_rss_after_mb"] = round(vm_hwm_mb(server_pid), 1)
-        out["healthz_before"] = stats(prober.between(export_t0 - BASELINE_S, export_t0))
+        out["baseline_s"] = baseline_s
+        out["healthz_before"] = stats(prober.between(export_t0 - baseline_s, export_t0))
         out["healthz_during"] = stats(prober.between(export_t0, export_t1))
         out["healthz_failed"] = prober.failed
-        gap_before, gap_during = largest_gaps(db, driver.runs, export_unix)
-        out["run_gap_before_s"] = round(gap_before, 3)
-        out["run_gap_during_s"] = round(gap_during, 3)
+        before, during = sample_gaps(
+            db, driver.runs, export_unix - baseline_s, export_unix, time.time()
+        )
+        out["gaps_before"] = gap_stats(before)
+        out["gaps_during"] = gap_stats(during)
         out["live_runs"] = len(driver.runs)
     finally:
         system.stop()
@@ -301,18 +319,32 @@ def print_figures(f: dict[str, Any]) -> None:
         f"{f['server_rss_after_mb'] - f['server_rss_before_mb']:.1f} MB)"
         + ("" if f["hwm_reset"] else " [peak not reset: includes start-up]")
     )
-    print("\n| /healthz | requests | p50 (ms) | p99 (ms) | max (ms) |")
-    print("|---|---:|---:|---:|---:|")
+    print(f"\n| /healthz | requests | p50 (ms) | p99 (ms) | max (ms) | > {WATCHDOG_S} s |")
+    print("|---|---:|---:|---:|---:|---:|")
     for name in ("before", "during"):
         s = f[f"healthz_{name}"]
         row = f"| {name} the export | {s['n']} |"
-        row += " - | - | - |" if not s["n"] else f" {s['p50_ms']} | {s['p99_ms']} | {s['max_ms']} |"
+        row += (
+            " - | - | - | - |"
+            if not s["n"]
+            else f" {s['p50_ms']} | {s['p99_ms']} | {s['max_ms']} | {s['over_watchdog']} |"
+        )
         print(row)
-    print(f"({f['healthz_failed']} failed)")
+    print(f"({f['healthz_failed']} failed; the baseline: {f['baseline_s']:.0f} s before)")
     print(
-        f"\nthe run going on, largest gap between stored samples: {f['run_gap_before_s']} s "
-        f"before the export, {f['run_gap_during_s']} s during it"
+        f"\n| the runs going on: gaps between samples | gaps | p99 (s) | max (s) "
+        f"| > {WATCHDOG_S} s |"
     )
+    print("|---|---:|---:|---:|---:|")
+    for name in ("before", "during"):
+        g = f[f"gaps_{name}"]
+        row = f"| {name} the export | {g['n']} |"
+        row += (
+            " - | - | - |"
+            if not g["n"]
+            else f" {g['p99_s']} | {g['max_s']} | {g['over_watchdog']} |"
+        )
+        print(row)
     print("\n| ispace runs export --mcap | exit | peak RSS (MB) | time (s) | bytes |")
     print("|---|---:|---:|---:|---:|")
     for name, label in (("cli_small", "1 step (baseline)"), ("cli_big", f"{f['steps']} steps")):
@@ -325,11 +357,16 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("--steps", type=int, default=1_000_000, help="the run's control steps")
+    p.add_argument(
+        "--baseline-seconds", type=float, default=30.0, help="of /healthz before the export"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object instead")
     args = p.parse_args()
     if args.steps < 1:
         p.error("--steps must be >= 1")
-    result = measure(args.steps)
+    if args.baseline_seconds <= 0:
+        p.error("--baseline-seconds must be > 0")
+    result = measure(args.steps, args.baseline_seconds)
     if args.json:
         print(json.dumps(result))
     else:
