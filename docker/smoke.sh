@@ -209,12 +209,12 @@ arrived() {
     esac
     if [ $((SECONDS - last_print)) -ge 5 ]; then
         last_print=$SECONDS
-        say "        $state, $(json '"%.2f" % d["distance_to_goal_m"] if d["distance_to_goal_m"] is not None else "?"') m to go"
+        say "        $state, $(json '"%.2f" % d["distance_to_goal_m"] if d["distance_to_goal_m"] is not None else "?"') m to go$(json '" (%s)" % d["error"] if d["error"] else ""')"
     fi
     return 1
 }
 wait_for "ugv1 to arrive" arrived
-say "arrived after $((SECONDS - t0)) s, $(json '"%.3f" % d["distance_to_goal_m"]') m from the goal"
+say "arrived after $((SECONDS - t0)) s, $(json '"%.3f m from the goal; %d poses refused, %d commands rejected" % (d["distance_to_goal_m"], d.get("poses_refused", 0), d["commands_rejected"])')"
 
 # --- 5. the run outlives the server's container ----------------------------------------
 stored() { # the run is in GET /api/runs, arrived, with its samples: its row in $work/row
