@@ -9,7 +9,9 @@ frames' capture times ``t0`` and ``t1`` the UGV can have covered at most
     reach = margin_m + speed_factor * integral over [t0, t1] of v(t) dt
 
 where ``v(t)`` is the fastest linear speed among the commands that may be acting at
-``t`` (capped at the drive's top speed). A command may act from when it is sent until
+``t`` (capped at the drive's top speed), and the integral starts ``lag_s`` early,
+since a frame may show the UGV as it was a little before its capture time (a camera
+that stalled, then drew what it had). A command may act from when it is sent until
 the first of: its age limit (the UGV refuses older ones) and its hold; once its
 acknowledgement is back, its watchdog and the motors' run-down (``hold_s``) after
 that; once a newer command's acknowledgement is back, the run-down after that (the
@@ -83,6 +85,13 @@ class PoseGateParams(BaseModel):
         ge=0.0,
         description="how long a command received moves the UGV with no newer one: its "
         "watchdog (0.5 s) and the run-down",
+    )
+    lag_s: float = Field(
+        1.0,
+        ge=0.0,
+        description="how much older than its capture time a frame's view may be (a "
+        "camera that stalled, then sent what it had): the commands acting this long "
+        "before the reference count too",
     )
     anchor_s: float = Field(
         1.0,
@@ -228,7 +237,7 @@ class PoseGate:
         frame; past MAX_COMMANDS (a link with no acknowledgements for a minute), fold
         the two oldest into one as loose as both."""
         if self._history:
-            since = self._history[0].t
+            since = self._history[0].t - self.params.lag_s
             self._commands = deque(c for c in self._commands if c.end >= since)
         while len(self._commands) > MAX_COMMANDS:
             a, b = self._commands.popleft(), self._commands.popleft()
@@ -242,6 +251,7 @@ class PoseGate:
         if p.mode == GateMode.TOP_SPEED:
             dt = t1 - t0
             return p.speed_factor * p.top_speed_m_s * dt, p.speed_factor * p.top_turn_rad_s * dt
+        t0 -= p.lag_s
         cmds = [c for c in self._commands if c.t < t1 and c.end > t0]
         if not cmds:
             return 0.0, 0.0

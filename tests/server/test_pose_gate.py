@@ -235,3 +235,15 @@ def test_a_copy_cannot_creep_away_by_the_margin_frame_by_frame():
     assert verdicts[0] is None  # 4 cm: within the noise
     assert any(v is not None for v in verdicts)  # but not 4 cm every frame
     assert gate.check(1.02, 1.0, 0.0, 8 * FRAME_S) is None  # where it stands: still believed
+
+
+def test_a_frame_that_shows_the_ugv_a_little_late_is_still_believed():
+    """A camera that stalled draws the pose it had with a fresh capture time; the next
+    frame catches up by more than the time between the two."""
+    gate = PoseGate()
+    gate.check(1.0, 1.0, 0.0, 0.0)
+    for k in range(8):  # 0.3 m/s, sent and acknowledged every frame
+        gate.acknowledged(drive(gate, k * FRAME_S, 0.3), k * FRAME_S + 0.01)
+    stale = gate.check(1.0, 1.0, 0.0, 0.4)  # the stall: the old pose, a new time
+    caught_up = gate.check(1.0 + 0.3 * 0.47, 1.0, 0.0, 0.47)  # 0.14 m in 0.07 s
+    assert stale is None and caught_up is None
