@@ -877,8 +877,10 @@ def test_the_server_answers_while_a_run_is_exported(
                 store.end_run(other, "arrived", {})
                 assert not export.done()
             finally:
-                release.set()
-                flag.touch()
+                if where == "threads":
+                    release.set()
+                else:
+                    flag.touch()
             assert export.result(timeout=30).content == b"firstlast"
 
 
