@@ -48,7 +48,7 @@ def last_command(live: LiveRuntime) -> dict:
 
 def test_a_stalled_peer_beside_a_ugv_never_holds_up_the_frame_loop(make_live):
     async def main():
-        live = make_live()
+        live = make_live(pose_gate="off")  # its frames move the UGV 1 cm a few ms apart
         await navigating(live)
         stalled = PeerOutbox(StalledSocket(), send_timeout_s=0.3)
         live.runtime.ugv_connected("stall", stalled, marker=3)
@@ -68,7 +68,7 @@ def test_a_stalled_peer_beside_a_ugv_never_holds_up_the_frame_loop(make_live):
 
 def test_a_link_the_ugv_finds_too_slow_pauses_the_run_and_says_why(make_live):
     async def main():
-        live = make_live()
+        live = make_live(pose_gate="off")  # its frames move the UGV cm a few ms apart
         link = await navigating(live)
         x, y, _ = live.scene.start
         for k in range(3):  # the UGV refuses three commands in a row as too old

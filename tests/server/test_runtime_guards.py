@@ -248,7 +248,7 @@ def test_a_second_ugv_on_the_disc_marking_is_refused(make_live):
     async def main():
         live = make_live()
         await live.start()  # ugv1, on the disc marking
-        with pytest.raises(UGVBusy, match="disc marking already.*--marker"):
+        with pytest.raises(UGVBusy, match=r"disc marking already.*--marker"):
             live.runtime.ugv_connected("stand-in", Outbox())
         marked = live.runtime.ugv_connected("ugv2", Outbox(), marker=1)  # told apart
         assert marked.marker == 1
