@@ -271,9 +271,14 @@ class Navigator:
         """The fleet's other UGVs as last seen (:func:`server.fleet_loop.tell_peers`)."""
         self.peers = peers
 
-    def on_frames_stopped(self) -> None:
+    def on_frames_stopped(self, silent_s: float | None = None) -> None:
         """The camera has gone quiet: a UGV we cannot see is a UGV we must not drive."""
-        self._fire(Event.UGV_LOST)
+        if self._fire(Event.UGV_LOST):
+            quiet = "" if silent_s is None else f" for {silent_s:.1f} s"
+            self.last_error = UGVNotFound(
+                f"no camera frame{quiet}: a UGV that is not seen is not driven; it goes "
+                "on when frames come again"
+            )
 
     def on_frame(
         self,
@@ -317,8 +322,8 @@ class Navigator:
                 self.last_error = refusal.error
             else:
                 self.pose = detected
-                if isinstance(self.last_error, PoseJumped):
-                    self.last_error = None
+                if isinstance(self.last_error, PoseJumped | UGVNotFound):
+                    self.last_error = None  # seen again, where it can be
         if self.gsm is not None:
             # What the frame shows checks the poses predicted for its time (trust).
             now_seen = self.pose if found else None

@@ -639,15 +639,25 @@ class ServerRuntime:
         # The commands are out before the live world is looked at: its re-solve takes
         # tens of ms, on a worker thread, while acknowledgements and other peers go on.
         tell_peers(links)
-        if len(sent) == 1:
-            await self._see(sent[0], image, t_capture)
-        elif sent:
-            # A fleet's re-solves would add up to more than a frame: they go on by
-            # themselves, and the next frame is read meanwhile (a UGV whose job is still
-            # out skips the live world of that frame: newest wins).
-            task = asyncio.create_task(self._see_fleet(sent, image, t_capture))
+        if sent:
+            # The re-solves go on by themselves, and the next frame is read meanwhile (a
+            # UGV whose job is still out skips the live world of that frame: newest wins).
+            # One UGV's is awaited a while, so that its next command steers by this
+            # frame's field, but only so long: on a loaded machine the world worker (at
+            # a lower priority) is starved, and waiting for it slowed the commands to
+            # its pace (6 of 15 frames a second with two CPU burners, and ugv_lost at
+            # each gap over 0.5 s). A late field is allowed for: each mover is swept by
+            # how late re-solves land (LiveWorld.lag_s).
+            see = (
+                self._see(sent[0], image, t_capture)
+                if len(sent) == 1
+                else self._see_fleet(sent, image, t_capture)
+            )
+            task = asyncio.create_task(see)
             self._world_tasks.add(task)
             task.add_done_callback(self._world_done)
+            if len(sent) == 1:
+                await asyncio.wait({task}, timeout=WORLD_WAIT_S)
         self.publish_telemetry(jpeg)  # after the command went out: never delays it
         self._record_frame(t_capture, jpeg)
 
@@ -774,9 +784,10 @@ class ServerRuntime:
                 self._carry_out(link, link.tick(now))
                 self._drop_if_silent(link, now)
             self._prune_links()
-            if time.monotonic() - self.last_frame > timeout_s:
+            silent_s = time.monotonic() - self.last_frame
+            if silent_s > timeout_s:
                 for link in self.ugvs.values():
-                    link.frames_stopped()
+                    link.frames_stopped(silent_s)
                 self.publish_telemetry()  # dashboards still learn the state without frames
 
     # -- clocks ---------------------------------------------------------------------
@@ -803,6 +814,9 @@ class ServerRuntime:
 
 
 WORLD_NICE = 10
+# How long a frame waits for one UGV's live-world job before the next frame is read:
+# the re-solves take 10-40 ms (bench/replan.py), a frame comes every 67 ms.
+WORLD_WAIT_S = 0.05
 
 
 def _log_failure(future: Future[None]) -> None:

@@ -174,10 +174,10 @@ class Session:
         self._changed()
         self.navigator.cancel()
 
-    def frames_stopped(self) -> None:
-        """The camera has gone quiet (:meth:`Navigator.on_frames_stopped`)."""
+    def frames_stopped(self, silent_s: float | None = None) -> None:
+        """The camera has gone quiet for ``silent_s`` (:meth:`Navigator.on_frames_stopped`)."""
         self._changed()
-        self.navigator.on_frames_stopped()
+        self.navigator.on_frames_stopped(silent_s)
 
     def see_peers(self, peers: tuple[Peer, ...]) -> None:
         self.navigator.see_peers(peers)

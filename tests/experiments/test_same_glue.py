@@ -72,6 +72,7 @@ def test_the_same_frames_give_the_same_commands_and_samples(tmp_path):
             now = t_capture + CAMERA_S
             clock.t = now
             await runtime.on_frame(encode_frame(seq, t_capture, jpeg), None, source)
+            await runtime.world_settled()  # the simulation's job lands within its frame
             sim.on_frame(now, (seq, t_capture, jpeg))
             if seq == 2:  # once the UGV has been seen: the goal, planned at once
                 await runtime.set_goal("ugv1", scene.goal_xy)

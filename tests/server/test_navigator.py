@@ -194,3 +194,15 @@ def test_every_pair_is_a_transition_ignored_or_a_bug():
     # A UGV lost while it plans, or told a way is clear while on its way, is unmoved.
     assert step(NavState.PLANNING, Event.UGV_LOST) is None
     assert step(NavState.NAVIGATING, Event.PATH_CLEAR) is None
+
+
+def test_a_camera_gone_quiet_says_why_the_ugv_is_lost_until_it_is_seen():
+    rig = Rig()
+    rig.nav.set_goal(rig.scene.goal_xy)
+    rig.frame(rig.scene.start)
+    rig.plan()
+    rig.nav.on_frames_stopped(0.6)
+    assert rig.nav.state == NavState.UGV_LOST
+    assert "no camera frame for 0.6 s" in str(rig.nav.last_error)
+    assert rig.frame(rig.scene.start).state == NavState.NAVIGATING
+    assert rig.nav.last_error is None
