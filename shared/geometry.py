@@ -79,4 +79,3 @@ class GridGeometry:
     def cell_of(self, row: float, col: float) -> tuple[int, int]:
         """The integer cell whose square holds a sub-pixel position."""
         return round(row), round(col)
-
