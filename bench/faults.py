@@ -72,7 +72,7 @@ def stall(tmp: Path) -> dict[str, Any]:
         try:
             if stalled:
                 peers = [
-                    StalledPeer(f"{system.ws}/ws/ugv/stall", system.token, rate=180.0),
+                    StalledPeer(f"{system.ws}/ws/ugv/stall?marker=3", system.token, rate=180.0),
                     StalledPeer(f"{system.ws}/ws/telemetry", system.token, rate=0.0),
                 ]
             times[stalled] = time_to_goal(system)

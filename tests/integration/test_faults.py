@@ -37,7 +37,8 @@ def test_a_stalled_peer_costs_the_fleet_nothing(system: System) -> None:
     time.sleep(BASELINE_S)
     frames_per_s = (system.metric("ispace_frames_total") - before) / (time.monotonic() - t0)
     peers = [
-        StalledPeer(f"{system.ws}/ws/ugv/stall", system.token, rate=180.0),
+        # With a marker: a second UGV on ugv1's disc marking would be refused at once.
+        StalledPeer(f"{system.ws}/ws/ugv/stall?marker=3", system.token, rate=180.0),
         StalledPeer(f"{system.ws}/ws/telemetry", system.token, rate=0.0),
     ]
     try:
