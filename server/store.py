@@ -241,12 +241,8 @@ class RunStore:
         with self._pending_lock:
             self._pending_frames.append((t, jpeg))
 
-    @contextlib.contextmanager
-    def _failing(self, what: str) -> Iterator[None]:
-        try:
-            yield
-        except sqlite3.Error as err:
-            raise StoreUnavailable(f"cannot {what} in the run store {self.path}: {err}") from None
+    def _failing(self, what: str) -> contextlib.AbstractContextManager[None]:
+        return failing(self.path, what)
 
     # -- reads --------------------------------------------------------------------
     def runs(
@@ -484,12 +480,8 @@ class RunReader:
     def close(self) -> None:
         self._db.close()
 
-    @contextlib.contextmanager
-    def _failing(self, what: str) -> Iterator[None]:
-        try:
-            yield
-        except sqlite3.Error as err:
-            raise StoreUnavailable(f"cannot {what} in the run store {self.path}: {err}") from None
+    def _failing(self, what: str) -> contextlib.AbstractContextManager[None]:
+        return failing(self.path, what)
 
     @contextlib.contextmanager
     def snapshot(self) -> Iterator[None]:
@@ -579,6 +571,15 @@ class RunReader:
 
 
 # -- the queries both share -------------------------------------------------------
+
+
+@contextlib.contextmanager
+def failing(path: Path | str, what: str) -> Iterator[None]:
+    """A SQLite error inside, as StoreUnavailable: what could not be done, and where."""
+    try:
+        yield
+    except sqlite3.Error as err:
+        raise StoreUnavailable(f"cannot {what} in the run store {path}: {err}") from None
 
 
 def _fits(run_id: int) -> bool:
