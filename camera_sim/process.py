@@ -34,7 +34,7 @@ import numpy.typing as npt
 from pydantic import AliasChoices, Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 from websockets.asyncio.client import ClientConnection, connect
-from websockets.exceptions import ConnectionClosed, InvalidStatus
+from websockets.exceptions import ConnectionClosed, InvalidStatus, WebSocketException
 
 from camera_sim.calibration import Calibration, load_calibration
 from camera_sim.camera import Camera, CameraParams
@@ -404,7 +404,7 @@ class CameraProcess:
                         pass  # reconnect
                     finally:
                         self.truths.pop(url, None)  # no truth, no UGV we can draw
-            except (InvalidStatus, OSError, TimeoutError) as exc:
+            except (WebSocketException, OSError, TimeoutError) as exc:
                 self.truths.pop(url, None)
                 log.warning("cannot reach the UGV truth endpoint %s (%s); retrying", url, exc)
                 await asyncio.sleep(RECONNECT_S)
@@ -435,7 +435,7 @@ class CameraProcess:
                         ):
                             raise token_refused(uri, closed.rcvd.reason) from None
                         log.warning("server link closed (%s); reconnecting", closed)
-            except (InvalidStatus, OSError, TimeoutError) as exc:
+            except (WebSocketException, OSError, TimeoutError) as exc:
                 if isinstance(exc, InvalidStatus) and handshake_refused_for_good(
                     exc.response.status_code
                 ):

@@ -17,7 +17,7 @@ import time
 
 from websockets.asyncio.client import connect
 from websockets.asyncio.server import ServerConnection, serve
-from websockets.exceptions import ConnectionClosed, InvalidStatus
+from websockets.exceptions import ConnectionClosed, InvalidStatus, WebSocketException
 
 from shared.errors import InvalidParameter, IspaceError
 from shared.startup import (
@@ -160,10 +160,13 @@ class SimulatedUGV:
             await until_first_ends(self.physics(), self._link_forever())
 
     async def _link_forever(self) -> None:
+        """Connect again and again, whatever ends a connection or a handshake but a
+        refused token: a server that dies mid-handshake (its restart) fails it with
+        InvalidMessage, which ``async for ws in connect`` used to retry by itself."""
         while True:
             try:
                 await self.link()
-            except (InvalidStatus, OSError, TimeoutError) as exc:
+            except (WebSocketException, OSError, TimeoutError) as exc:
                 if isinstance(exc, InvalidStatus) and handshake_refused_for_good(
                     exc.response.status_code
                 ):

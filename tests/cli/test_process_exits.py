@@ -116,3 +116,51 @@ def test_a_ugv_whose_busy_id_holds_the_word_token_keeps_retrying(tmp_path: Path)
         assert "refused this UGV's token" not in log.read_text()
     finally:
         system.close()
+
+
+@pytest.mark.parametrize("command", ["ugv", "camera"])
+def test_a_server_that_dies_mid_handshake_is_retried_not_fatal(tmp_path: Path, command: str):
+    """A server restarting accepts the connection and drops it before its handshake
+    answer (InvalidMessage): the UGV exited on it once, mid-test, its truth server
+    going away with it."""
+    import socket
+    import threading
+
+    listener = socket.create_server(("127.0.0.1", 0))
+    port = listener.getsockname()[1]
+    accepted: list[int] = []
+
+    def drop_every_handshake() -> None:
+        while True:
+            try:
+                conn, _ = listener.accept()
+            except OSError:
+                return
+            accepted.append(1)
+            conn.recv(4096)
+            conn.close()
+
+    threading.Thread(target=drop_every_handshake, daemon=True).start()
+    args = ["--server", f"ws://127.0.0.1:{port}"]
+    if command == "ugv":
+        args += ["--truth-port", str(free_port())]
+    else:
+        args += ["--ugv-truth", f"ws://127.0.0.1:{free_port()}", "--scene", "several-boxes"]
+    proc = subprocess.Popen(
+        ispace(command, *args),
+        cwd=REPO,
+        env={**System(tmp_path).env, "ISPACE_TOKEN": "t"},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        wait_for(lambda: len(accepted) >= 3 or proc.poll() is not None, 60, "3 handshakes")
+        assert proc.poll() is None, proc.communicate()[1][-2000:]
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=20)
+        finally:
+            proc.kill()
+        listener.close()
