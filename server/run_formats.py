@@ -11,7 +11,7 @@ import json
 from collections.abc import Iterable, Iterator, Mapping
 from typing import Any
 
-from server.store import READ_BATCH, SAMPLE_COLUMNS
+from server.run_reader import READ_BATCH, SAMPLE_COLUMNS
 
 
 def csv_chunks(samples: Iterable[Mapping[str, Any]], batch: int = READ_BATCH) -> Iterator[bytes]:

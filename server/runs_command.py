@@ -26,7 +26,7 @@ from server.settings import ServerSettings
 from shared.errors import InvalidParameter
 
 if TYPE_CHECKING:
-    from server.store import RunReader
+    from server.run_reader import RunReader
 
 MAX_RUN_ID = 2**63 - 1  # SQLite's INTEGER (server.store, not imported for --help)
 STDOUT = "-"
@@ -111,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
                 os.nice(args.nice)
             except OSError as err:  # a higher priority needs privileges
                 raise InvalidParameter(f"--nice {args.nice}: {err.strerror}") from None
-    from server.store import RunReader
+    from server.run_reader import RunReader
 
     with RunReader(db) as reader:
         if args.action == "list":

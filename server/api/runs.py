@@ -2,7 +2,7 @@
 
 A run may hold a million control steps, so a run is never read whole: it is streamed,
 a batch of rows at a time, from a read-only connection of its own
-(:class:`server.store.RunReader`), which never waits for the store's writer. A short
+(:class:`server.run_reader.RunReader`), which never waits for the store's writer. A short
 run is read and encoded on worker threads (the event loop only passes the bytes on); a
 long one by a child process (``ispace runs export ID --FORMAT -``, niced), whose CPU
 work cannot hold the GIL the frame loop needs; those are made one at a time, another
@@ -29,7 +29,7 @@ from server.api.deps import RuntimeDep
 from server.api.errors import error_responses
 from server.errors import ExportBusy, NoRun, StoreUnavailable
 from server.run_formats import csv_chunks, json_chunks
-from server.store import MAX_RUN_ID, RunReader
+from server.run_reader import MAX_RUN_ID, RunReader
 from shared.ids import UGV_ID_PATTERN
 
 if TYPE_CHECKING:

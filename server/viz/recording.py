@@ -8,7 +8,7 @@ store and writes through the SDK's MCAP writer.
 
 A run may hold a million control steps (seven messages each): the recording is made
 as a stream, never whole in memory. :func:`mcap_chunks` reads the rows a batch at a
-time (:class:`server.store.RunReader`) and yields the bytes the writer has finished
+time (:class:`server.run_reader.RunReader`) and yields the bytes the writer has finished
 after each batch; the memory it needs is a batch's and a chunk's, whatever the run.
 """
 
@@ -23,7 +23,8 @@ import foxglove
 from foxglove.mcap import MCAPWriteOptions
 
 from server.errors import NoRun
-from server.store import MAP, PLAN, READ_BATCH, RunReader, RunStore, unpack_map, unpack_path
+from server.run_reader import READ_BATCH, RunReader
+from server.store import MAP, PLAN, RunStore, unpack_map, unpack_path
 from server.viz import messages as fm
 from server.viz.channels import Topics
 

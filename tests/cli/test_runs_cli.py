@@ -13,7 +13,8 @@ import pytest
 
 import server.viz.recording as recording
 from ispace_cli import main
-from server.store import SAMPLE_COLUMNS, RunStore
+from server.run_reader import SAMPLE_COLUMNS
+from server.store import RunStore
 from tests.foxglove_decode import read_mcap
 from tests.server.test_viz_recording import long_run, stored_run
 

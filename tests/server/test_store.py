@@ -4,7 +4,8 @@ import time
 import pytest
 
 import server.store
-from server.store import PLAN, SAMPLE_COLUMNS, Retention, RunReader, RunStore, StoreUnavailable
+from server.run_reader import SAMPLE_COLUMNS, RunReader
+from server.store import PLAN, Retention, RunStore, StoreUnavailable
 from tests.server.records import record
 
 

@@ -37,9 +37,9 @@ from server.api.arrows import field_arrows
 from server.app import create_app
 from server.errors import StoreUnavailable
 from server.planning.hpf import HarmonicPlanner
+from server.run_reader import SAMPLE_COLUMNS
 from server.runtime import ServerRuntime, UGVLink
 from server.settings import ServerSettings
-from server.store import SAMPLE_COLUMNS
 from shared.errors import SolverFailed
 from shared.wire import AckMsg, encode_frame
 from tests.foxglove_decode import read_mcap
